@@ -1,0 +1,46 @@
+# The default scene: the Anny avatar kicks a 0.5 kg ball off the ground plane.
+# World frame: metres, seconds, y up, ground at y = 0; the avatar faces +z.
+avatar:
+  type: anny
+  rig: cmu_mb
+  num_gaussians: 15000
+  position_m: [0.0, 0.0, 0.0]
+  yaw_deg: 0.0
+motion:
+  type: procedural
+  name: kick
+  params: {side: right}
+objects:
+  - type: sphere
+    name: ball
+    radius_m: 0.11
+    mass_kg: 0.5
+    youngs_modulus_pa: 3.0e4
+    poisson_ratio: 0.3
+    position_m: null          # null: on the ground, in the kicking foot's path
+    velocity_mps: [0.0, 0.0, 0.0]
+    color: [0.95, 0.55, 0.1]
+sim:
+  method: decoupled
+  dx_m: 0.025
+  frame_dt_s: 0.0333333333
+  frames: 75                  # 2.5 s at 30 fps
+  substeps: auto
+  gravity_mps2: [0.0, -9.81, 0.0]
+  avatar_gravity: false
+  ground_friction: 0.5
+  domain_margin_m: 0.8
+  device: auto
+material:
+  youngs_modulus_pa: 1.0e5
+  poisson_ratio: 0.35
+  density_kgpm3: 1000.0
+render:
+  enabled: true
+  width: 512
+  height: 512
+  cameras:
+    - name: front
+      fov_deg: 40.0
+eval:
+  frames: null                # every 10th frame and the last

@@ -1,0 +1,172 @@
+"""Rig files and avatar folders.
+
+Rig file (``.npz``, written with ``allow_pickle=False``), format version 1:
+
+=================  ===========  ========  ====================================================
+key                shape        dtype     meaning
+=================  ===========  ========  ====================================================
+format_version     ()           int32     1
+joint_names        (J,)         unicode   joint (bone) names
+parents            (J,)         int32     parent index, -1 for the root, parents first
+rest_transforms    (J, 4, 4)    float32   global rest joint frames [m] (column 3 = head)
+tails              (J, 3)       float32   rest bone tails [m]
+skin_indices       (N, k)       int32     top-k joint indices per Gaussian
+skin_weights       (N, k)       float32   matching weights, rows sum to 1
+name               ()           unicode   optional avatar name
+=================  ===========  ========  ====================================================
+
+Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.ply`` (see ``gaussians.ply``),
+``rig.npz`` (above; the skinning rows match the PLY rows) and, when the avatar has a mesh,
+``mesh.npz`` with ``format_version``, ``vertices (V, 3) float32 [m]``, ``faces (T, 3) int32``,
+``skin_indices (V, k) int32``, ``skin_weights (V, k) float32``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ._types import Avatar, Rig
+from .ply import read_ply, write_ply
+
+__all__ = ["write_rig", "read_rig", "save_avatar", "load_avatar", "RIG_FORMAT_VERSION"]
+
+RIG_FORMAT_VERSION = 1
+
+
+def _save_npz_atomic(path: Path, **arrays: np.ndarray) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _require(path: Path, data, keys: list[str]) -> None:
+    for key in keys:
+        if key not in data:
+            raise ValueError(f"{path}: key {key!r} must be present, got keys {sorted(data.keys())}")
+
+
+def _check_version(path: Path, data) -> None:
+    version = int(data["format_version"])
+    if version != RIG_FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version must be {RIG_FORMAT_VERSION}, got {version}")
+
+
+def write_rig(
+    path: str | os.PathLike, rig: Rig, skin_indices: np.ndarray, skin_weights: np.ndarray, name: str = ""
+) -> Path:
+    """Write a rig and per-Gaussian skinning weights as a ``.npz`` (format in the module docstring).
+
+    Args:
+        path: Destination ``.npz`` (written atomically).
+        rig: The skeleton.
+        skin_indices: Joint indices, shape (N, k), int32, each in [0, J).
+        skin_weights: Weights, shape (N, k), float32.
+        name: Optional avatar name stored alongside.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    if skin_indices.shape != skin_weights.shape or skin_indices.ndim != 2:
+        raise ValueError(
+            f"skin_indices and skin_weights must have the same (N, k) shape, got {skin_indices.shape} and {skin_weights.shape}"
+        )
+    if skin_indices.size and (skin_indices.min() < 0 or skin_indices.max() >= len(rig)):
+        raise ValueError(f"skin_indices must be in [0, {len(rig)}), got range [{skin_indices.min()}, {skin_indices.max()}]")
+    _save_npz_atomic(
+        path,
+        format_version=np.int32(RIG_FORMAT_VERSION),
+        joint_names=np.array(rig.joint_names, dtype=np.str_),
+        parents=rig.parents.astype(np.int32),
+        rest_transforms=rig.rest_transforms.astype(np.float32),
+        tails=rig.tails.astype(np.float32),
+        skin_indices=skin_indices.astype(np.int32),
+        skin_weights=skin_weights.astype(np.float32),
+        name=np.str_(name),
+    )
+    return path
+
+
+def read_rig(path: str | os.PathLike) -> tuple[Rig, np.ndarray, np.ndarray]:
+    """Read a rig file written by ``write_rig``.
+
+    Returns:
+        ``(rig, skin_indices (N, k) int32, skin_weights (N, k) float32)``.
+    """
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as data:
+        _require(path, data, ["format_version", "joint_names", "parents", "rest_transforms", "tails", "skin_indices", "skin_weights"])
+        _check_version(path, data)
+        rig = Rig(
+            joint_names=[str(s) for s in data["joint_names"]],
+            parents=data["parents"].astype(np.int32),
+            rest_transforms=data["rest_transforms"].astype(np.float32),
+            tails=data["tails"].astype(np.float32),
+        )
+        return rig, data["skin_indices"].astype(np.int32), data["skin_weights"].astype(np.float32)
+
+
+def _read_name(path: Path) -> str:
+    with np.load(path, allow_pickle=False) as data:
+        return str(data["name"]) if "name" in data else ""
+
+
+def save_avatar(directory: str | os.PathLike, avatar: Avatar) -> Path:
+    """Write ``gaussians.ply``, ``rig.npz`` and (if the avatar has a mesh) ``mesh.npz`` into ``directory``.
+
+    Returns:
+        The folder (created if needed).
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    write_ply(directory / "gaussians.ply", avatar.cloud)
+    write_rig(directory / "rig.npz", avatar.rig, avatar.skin_indices, avatar.skin_weights, name=avatar.name)
+    if avatar.mesh_vertices is not None:
+        if avatar.mesh_faces is None or avatar.mesh_skin_indices is None or avatar.mesh_skin_weights is None:
+            raise ValueError("avatar mesh_faces, mesh_skin_indices and mesh_skin_weights must be set with mesh_vertices, got None")
+        _save_npz_atomic(
+            directory / "mesh.npz",
+            format_version=np.int32(RIG_FORMAT_VERSION),
+            vertices=avatar.mesh_vertices.astype(np.float32),
+            faces=avatar.mesh_faces.astype(np.int32),
+            skin_indices=avatar.mesh_skin_indices.astype(np.int32),
+            skin_weights=avatar.mesh_skin_weights.astype(np.float32),
+        )
+    elif (directory / "mesh.npz").exists():
+        (directory / "mesh.npz").unlink()
+    return directory
+
+
+def load_avatar(directory: str | os.PathLike) -> Avatar:
+    """Read an avatar folder written by ``save_avatar``."""
+    directory = Path(directory)
+    for required in ("gaussians.ply", "rig.npz"):
+        if not (directory / required).is_file():
+            raise ValueError(f"{directory}: avatar folder must contain {required}, got {sorted(p.name for p in directory.iterdir()) if directory.is_dir() else 'no folder'}")
+    cloud = read_ply(directory / "gaussians.ply")
+    rig, idx, w = read_rig(directory / "rig.npz")
+    if idx.shape[0] != len(cloud):
+        raise ValueError(f"{directory / 'rig.npz'}: skin_indices must have {len(cloud)} rows (one per Gaussian), got {idx.shape[0]}")
+    mesh = {}
+    mesh_path = directory / "mesh.npz"
+    if mesh_path.is_file():
+        with np.load(mesh_path, allow_pickle=False) as data:
+            _require(mesh_path, data, ["format_version", "vertices", "faces", "skin_indices", "skin_weights"])
+            _check_version(mesh_path, data)
+            mesh = dict(
+                mesh_vertices=data["vertices"].astype(np.float32),
+                mesh_faces=data["faces"].astype(np.int32),
+                mesh_skin_indices=data["skin_indices"].astype(np.int32),
+                mesh_skin_weights=data["skin_weights"].astype(np.float32),
+            )
+    return Avatar(cloud=cloud, rig=rig, skin_indices=idx, skin_weights=w, name=_read_name(directory / "rig.npz") or directory.name, **mesh)

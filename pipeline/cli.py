@@ -1,0 +1,63 @@
+"""Command-line entry points (the scripts in ``scripts/`` only call these)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main_simulate"]
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _setup_warp() -> None:
+    os.environ.setdefault("WARP_CACHE_PATH", str(REPO / ".cache" / "warp"))
+    import warp as wp
+
+    wp.config.quiet = True
+
+
+def main_simulate(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="simulate_and_render.py",
+        description="Simulate a physically interactive Gaussian avatar scene; write video.mp4, metrics.json, "
+                    "config.resolved.yaml.")
+    parser.add_argument("config", nargs="?", default=None, help="YAML config (default: configs/default.yaml)")
+    parser.add_argument("--out", default=None, help="output folder (default: outputs/<config name>/)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help="override a config value (YAML-parsed), e.g. --set sim.frames=10; repeatable")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    parser.add_argument("--no-render", action="store_true", help="simulate and evaluate only")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_warp()
+
+    from .config import ConfigError, load_config
+    from .run import run
+
+    overrides = list(args.overrides)
+    if args.device is not None:
+        overrides.append(f"sim.device={args.device}")
+    try:
+        cfg = load_config(args.config, overrides)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
+    result = run(cfg, out, render=False if args.no_render else None)
+    t = result.metrics["timing"]
+    print(f"wrote {out}/ ({', '.join(p.name for p in result.videos) or 'no video'}, metrics.json, config.resolved.yaml)")
+    print(f"time: scene {t['scene_s']:.1f} s, simulation {t['sim_s']:.1f} s ({t['substeps']} substeps, "
+          f"{t['ms_per_substep']:.1f} ms each; first frame incl. kernel compiles {t['first_frame_s']:.1f} s), "
+          f"render {t['render_s']:.1f} s, total {t['total_s']:.1f} s")
+    last = result.metrics["per_frame"][-1] if result.metrics["per_frame"] else None
+    if last:
+        print(f"frame {last['frame']}: mean {last['mean_m']:.4f} m, rmse {last['rmse_m']:.4f} m, "
+              f"PCK@1/2/3cm {last['pck_1cm']:.3f}/{last['pck_2cm']:.3f}/{last['pck_3cm']:.3f}")
+    return 0

@@ -1,0 +1,423 @@
+"""The run configuration: one dataclass per YAML section, validated strictly on load.
+
+World frame everywhere: metres, seconds, y up, ground plane at y = 0.
+
+Loading rejects unknown keys and wrong types and reports every error at once, naming the dotted
+key (``sim.dx_m``, ``objects[0].mass_kg``). ``--set key.path=value`` overrides use the same paths
+(list items as ``objects.0.mass_kg``); values are parsed as YAML.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+import yaml
+
+__all__ = [
+    "AvatarConfig", "MotionConfig", "ObjectConfig", "SimConfig", "MaterialConfig", "CameraConfig",
+    "RenderConfig", "EvalConfig", "Config", "ConfigError", "load_config", "config_from_dict", "config_to_dict",
+    "apply_overrides",
+]
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message lists every offending key."""
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass
+class AvatarConfig:
+    type: Literal["anny"] = "anny"
+    """Avatar source: ``anny`` (the Anny body model; ``ply`` and ``smplx`` arrive with the assets issue)."""
+    path: Optional[str] = None
+    """Folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one."""
+    rig: Literal["cmu_mb", "default"] = "cmu_mb"
+    """Anny rig: ``cmu_mb`` (31 CMU-named bones) or ``default`` (104 bones)."""
+    num_gaussians: int = 15000
+    """Surface Gaussians sampled over the body mesh."""
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    """Where the avatar's canonical origin (between the feet, on the ground) is placed [m]."""
+    yaw_deg: float = 0.0
+    """Rotation about +y applied to the avatar and its motion [deg]; 0 faces +z."""
+    phenotype: dict = field(default_factory=dict)
+    """Anny phenotype parameters (e.g. ``{gender: 0.5, weight: 0.7}``), values in [0, 1]."""
+    seed: int = 0
+    """Random seed of the Gaussian sampling."""
+
+
+@dataclass
+class MotionConfig:
+    type: Literal["procedural"] = "procedural"
+    """Motion source: ``procedural`` (keyframed in code; ``bvh``, ``amass``, ``anny_walk`` arrive later)."""
+    name: str = "kick"
+    """Procedural motion name (``kick``, ``idle``, ...)."""
+    path: Optional[str] = None
+    """Motion file (BVH / AMASS) for file-based motion types."""
+    joint_map: dict = field(default_factory=dict)
+    """Source joint name -> rig joint name, for retargeting file motions."""
+    params: dict = field(default_factory=dict)
+    """Parameters of the procedural motion (e.g. ``{side: right, duration_s: 2.5}``)."""
+
+
+@dataclass
+class ObjectConfig:
+    type: Literal["sphere", "box"] = "sphere"
+    """Object shape: ``sphere`` or ``box`` (``ply`` objects arrive with the assets issue)."""
+    name: Optional[str] = None
+    """Name in metrics and logs (default: ``<type><index>``)."""
+    path: Optional[str] = None
+    """Asset path (for ``ply`` objects)."""
+    radius_m: float = 0.11
+    """Sphere radius [m]."""
+    size_m: Vec3 = (0.2, 0.2, 0.2)
+    """Box edge lengths [m]."""
+    mass_kg: float = 0.5
+    """Total mass [kg]; sets the density."""
+    youngs_modulus_pa: float = 3.0e4
+    """Young's modulus [Pa]."""
+    poisson_ratio: float = 0.3
+    """Poisson's ratio, in [0, 0.5)."""
+    position_m: Optional[Vec3] = None
+    """Centre [m]; None puts a sphere on the ground in the kick's path (the kicking foot's contact point)."""
+    velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    """Initial velocity [m/s]."""
+    color: Vec3 = (0.9, 0.45, 0.1)
+    """Base colour (linear RGB in [0, 1])."""
+    num_gaussians: int = 1500
+    """Surface Gaussians of the object."""
+
+
+@dataclass
+class SimConfig:
+    method: Literal["decoupled", "basic"] = "decoupled"
+    """F update: ``decoupled`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F) or ``basic`` ((I + dt grad v) F)."""
+    dx_m: float = 0.025
+    """Grid spacing [m]."""
+    fill_spacing_m: Optional[float] = None
+    """Interior particle spacing [m]; None = dx_m / 2."""
+    frame_dt_s: float = 1.0 / 30.0
+    """Frame duration [s]."""
+    frames: int = 75
+    """Frames to simulate."""
+    substeps: Union[int, Literal["auto"]] = "auto"
+    """Substeps per frame, or ``auto`` (per frame, from CFL and the elastic wave speed)."""
+    cfl: float = 0.5
+    """Auto substeps: fraction of a cell a particle may move per substep."""
+    wave_safety: float = 0.4
+    """Auto substeps: time step as a fraction of dx / c, c = sqrt((lam + 2 mu) / rho)."""
+    gravity_mps2: Vec3 = (0.0, -9.81, 0.0)
+    """Gravity [m/s^2]."""
+    avatar_gravity: bool = False
+    """Whether gravity acts on avatars (the pose sequence carries no torques to hold the body up)."""
+    ground_friction: float = 0.5
+    """Coulomb friction coefficient of the ground plane."""
+    pose_recovery_alpha: float = 0.0
+    """Blend of the kinematic velocity toward the simulated pose, in [0, 1]."""
+    exact_kinematics: bool = True
+    """Decoupled only: driven particles follow their own commanded velocity plus the physical response."""
+    domain_margin_m: float = 0.5
+    """Free space around the scene's initial bounding box (sides and top) [m]."""
+    device: str = "auto"
+    """``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
+
+
+@dataclass
+class MaterialConfig:
+    youngs_modulus_pa: float = 1.0e5
+    """Avatar Young's modulus [Pa]."""
+    poisson_ratio: float = 0.35
+    """Avatar Poisson's ratio, in [0, 0.5)."""
+    density_kgpm3: float = 1000.0
+    """Avatar density [kg/m^3]."""
+    bone_youngs_modulus_pa: Optional[float] = None
+    """Young's modulus of the bone particles [Pa]; None = the avatar's."""
+
+
+@dataclass
+class CameraConfig:
+    name: str = "front"
+    """Camera name (the video is ``<name>.mp4`` for extra cameras, ``video.mp4`` for the first)."""
+    eye_m: Optional[Vec3] = None
+    """Camera position [m]; None frames the scene automatically."""
+    target_m: Optional[Vec3] = None
+    """Look-at point [m]; None = the scene's centre."""
+    up: Vec3 = (0.0, 1.0, 0.0)
+    """Up direction."""
+    fov_deg: float = 40.0
+    """Vertical field of view [deg]."""
+
+
+@dataclass
+class RenderConfig:
+    enabled: bool = True
+    """Render frames and write the video."""
+    width: int = 512
+    """Image width [px]."""
+    height: int = 512
+    """Image height [px]."""
+    cameras: list[CameraConfig] = field(default_factory=lambda: [CameraConfig()])
+    """Cameras; the first one writes ``video.mp4``."""
+    background: Vec3 = (1.0, 1.0, 1.0)
+    """Background colour (RGB in [0, 1])."""
+
+
+@dataclass
+class EvalConfig:
+    frames: Optional[list[int]] = None
+    """Frames at which metrics are computed; None = every 10th frame (and the last)."""
+
+
+@dataclass
+class Config:
+    name: Optional[str] = None
+    """Run name (default: the config file's stem)."""
+    avatar: AvatarConfig = field(default_factory=AvatarConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    objects: list[ObjectConfig] = field(default_factory=list)
+    sim: SimConfig = field(default_factory=SimConfig)
+    material: MaterialConfig = field(default_factory=MaterialConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def eval_frames(self) -> list[int]:
+        """The frames (0..sim.frames) at which metrics are computed."""
+        if self.eval.frames is not None:
+            return sorted(set(self.eval.frames))
+        frames = list(range(10, self.sim.frames + 1, 10))
+        if not frames or frames[-1] != self.sim.frames:
+            frames.append(self.sim.frames)
+        return frames
+
+
+# ---------------------------------------------------------------------------------------- loading
+
+
+def _type_name(tp) -> str:
+    if typing.get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _convert(value: Any, tp, key: str, errors: list[str]) -> Any:
+    """Check ``value`` against the annotation ``tp``; return the converted value (or None on error)."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        last: list[str] = []
+        for a in args:
+            if a is type(None):
+                continue
+            trial: list[str] = []
+            out = _convert(value, a, key, trial)
+            if not trial:
+                return out
+            last = trial
+        if len([a for a in args if a is not type(None)]) == 1:
+            errors.extend(last)
+        else:
+            errors.append(f"{key}: must be " + " or ".join(_type_name(a) for a in args if a is not type(None)) + f", got {value!r}")
+        return None
+    if origin is Literal:
+        if value not in args:
+            errors.append(f"{key}: must be one of {', '.join(repr(a) for a in args)}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            errors.append(f"{key}: must be a mapping, got {type(value).__name__}")
+            return None
+        return _build(tp, value, key, errors)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            errors.append(f"{key}: must be a list of {len(args)} numbers, got {value!r}")
+            return None
+        return tuple(_convert(v, a, f"{key}[{i}]", errors) for i, (v, a) in enumerate(zip(value, args)))
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            errors.append(f"{key}: must be a list, got {type(value).__name__}")
+            return None
+        return [_convert(v, args[0], f"{key}[{i}]", errors) for i, v in enumerate(value)]
+    if tp is dict:
+        if not isinstance(value, dict):
+            errors.append(f"{key}: must be a mapping, got {type(value).__name__}")
+        return dict(value) if isinstance(value, dict) else None
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, str):
+                try:
+                    return float(value)  # YAML 1.1 reads "1e5" as a string
+                except ValueError:
+                    pass
+            errors.append(f"{key}: must be a number, got {value!r}")
+            return None
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            errors.append(f"{key}: must be an integer, got {value!r}")
+            return None
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            errors.append(f"{key}: must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            errors.append(f"{key}: must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported annotation {tp} at {key}")
+
+
+def _build(cls, data: dict, prefix: str, errors: list[str]):
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            errors.append(f"{prefix + '.' if prefix else ''}{k}: unknown key; allowed keys are {', '.join(sorted(names))}")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            kwargs[f.name] = _convert(data[f.name], hints[f.name], f"{prefix + '.' if prefix else ''}{f.name}", errors)
+    try:
+        return cls(**kwargs)
+    except TypeError as e:  # pragma: no cover - only when errors already hold the cause
+        errors.append(f"{prefix}: {e}")
+        return None
+
+
+def _validate(cfg: Config, errors: list[str]) -> None:
+    def positive(key: str, value, strict=True):
+        if value is not None and (value <= 0 if strict else value < 0):
+            errors.append(f"{key}: must be {'> 0' if strict else '>= 0'}, got {value}")
+
+    s = cfg.sim
+    positive("sim.dx_m", s.dx_m)
+    positive("sim.fill_spacing_m", s.fill_spacing_m)
+    positive("sim.frame_dt_s", s.frame_dt_s)
+    positive("sim.frames", s.frames)
+    positive("sim.cfl", s.cfl)
+    positive("sim.wave_safety", s.wave_safety)
+    positive("sim.ground_friction", s.ground_friction, strict=False)
+    positive("sim.domain_margin_m", s.domain_margin_m)
+    if isinstance(s.substeps, int) and s.substeps < 1:
+        errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
+    if not 0.0 <= s.pose_recovery_alpha <= 1.0:
+        errors.append(f"sim.pose_recovery_alpha: must lie in [0, 1], got {s.pose_recovery_alpha}")
+    if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
+        errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
+    m = cfg.material
+    positive("material.youngs_modulus_pa", m.youngs_modulus_pa, strict=False)
+    positive("material.density_kgpm3", m.density_kgpm3)
+    positive("material.bone_youngs_modulus_pa", m.bone_youngs_modulus_pa, strict=False)
+    if not 0.0 <= m.poisson_ratio < 0.5:
+        errors.append(f"material.poisson_ratio: must lie in [0, 0.5), got {m.poisson_ratio}")
+    positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
+    for i, o in enumerate(cfg.objects):
+        positive(f"objects[{i}].mass_kg", o.mass_kg)
+        positive(f"objects[{i}].radius_m", o.radius_m)
+        positive(f"objects[{i}].youngs_modulus_pa", o.youngs_modulus_pa, strict=False)
+        positive(f"objects[{i}].num_gaussians", o.num_gaussians)
+        if not 0.0 <= o.poisson_ratio < 0.5:
+            errors.append(f"objects[{i}].poisson_ratio: must lie in [0, 0.5), got {o.poisson_ratio}")
+        if any(v <= 0 for v in o.size_m):
+            errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")
+        if o.position_m is None and o.type != "sphere":
+            errors.append(f"objects[{i}].position_m: required for type {o.type!r} (only spheres are placed automatically)")
+    r = cfg.render
+    positive("render.width", r.width)
+    positive("render.height", r.height)
+    if r.width * r.height > 1920 * 1080 or max(r.width, r.height) > 1920:
+        errors.append(f"render.width/height: at most 1920x1080, got {r.width}x{r.height}")
+    if not r.cameras:
+        errors.append("render.cameras: must list at least one camera")
+    names = [c.name for c in r.cameras]
+    if len(set(names)) != len(names):
+        errors.append(f"render.cameras: names must be unique, got {names}")
+    for i, c in enumerate(r.cameras):
+        if not 1.0 <= c.fov_deg <= 170.0:
+            errors.append(f"render.cameras[{i}].fov_deg: must lie in [1, 170], got {c.fov_deg}")
+    if cfg.eval.frames is not None:
+        bad = [f for f in cfg.eval.frames if not 0 <= f <= s.frames]
+        if bad:
+            errors.append(f"eval.frames: must lie in [0, sim.frames={s.frames}], got {bad}")
+
+
+def config_from_dict(data: dict | None, source: str = "<dict>") -> Config:
+    """Build and validate a ``Config``; raises ``ConfigError`` listing every problem."""
+    errors: list[str] = []
+    cfg = _build(Config, data or {}, "", errors)
+    if not errors:
+        _validate(cfg, errors)
+    if errors:
+        raise ConfigError(f"invalid config {source}:\n  " + "\n  ".join(errors))
+    return cfg
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """A plain dict (lists for tuples) suitable for YAML."""
+
+    def plain(v):
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        if isinstance(v, list):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v
+
+    return plain(dataclasses.asdict(cfg))
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``key.path=value`` overrides (values parsed as YAML) to a raw config dict, in place."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: must look like key.path=value")
+        path, raw = item.split("=", 1)
+        value = yaml.safe_load(raw)
+        keys = path.strip().split(".")
+        node: Any = data
+        for i, k in enumerate(keys[:-1]):
+            nxt = keys[i + 1]
+            if isinstance(node, list):
+                if not k.isdigit() or int(k) >= len(node):
+                    raise ConfigError(f"--set {path}: {k!r} is not an index of a list of {len(node)}")
+                node = node[int(k)]
+                continue
+            if k not in node or node[k] is None:
+                node[k] = [] if nxt.isdigit() else {}
+            node = node[k]
+        last = keys[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ConfigError(f"--set {path}: {last!r} is not an index of a list of {len(node)}")
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return data
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load a YAML config (None = ``configs/default.yaml``), apply ``--set`` overrides, validate."""
+    path = Path(path) if path is not None else Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    with open(path) as f:
+        try:
+            data = yaml.safe_load(f) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file {path} is not valid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping at the top level")
+    apply_overrides(data, overrides or [])
+    cfg = config_from_dict(data, str(path))
+    if cfg.name is None:
+        cfg.name = path.stem
+    return cfg

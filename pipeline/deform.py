@@ -1,0 +1,91 @@
+"""Stage 5: simulation state -> deformed Gaussians (means, covariances, colours) per frame.
+
+Each Gaussian follows its particle: ``mean = x_p``, ``Sigma = M Sigma_0 M^T``. With the basic
+method ``F`` already holds the commanded motion, so ``M = F``. With the decoupled method ``F`` is
+only the elastic (physical) part, so the limb's rotation is composed in: ``M = F R_lbs`` where
+``R_lbs`` is the polar rotation of the blended linear part of the recovered bone transforms.
+Higher SH bands are evaluated with the view direction rotated into the Gaussian's rest frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from sim import MPMSolver
+from sim import _kernels as K
+
+from .scene import RenderGroup, Scene
+
+__all__ = ["DeformedGaussians", "GaussianDeformer"]
+
+
+@dataclass
+class DeformedGaussians:
+    """Gaussians of one frame, ready for ``render.rasterize``.
+
+    means (G, 3) [m] and sh (G, K, 3) and opacities (G,) on the host; covariances (G,) wp.mat33
+    [m^2] and rotations (G,) wp.mat33 (rest frame -> world) on the solver's device.
+    """
+
+    means: np.ndarray
+    covariances: wp.array
+    rotations: wp.array
+    sh: np.ndarray
+    opacities: np.ndarray
+
+    def rotations_host(self) -> np.ndarray:
+        return self.rotations.numpy().reshape(-1, 3, 3)
+
+
+class GaussianDeformer:
+    """Device buffers that turn the solver's ``x`` and ``F`` into deformed Gaussians."""
+
+    def __init__(self, scene: Scene, solver: MPMSolver) -> None:
+        self.solver = solver
+        dev = solver.device
+        groups: list[RenderGroup] = scene.render_groups
+        self.index = np.concatenate([g.particle_index for g in groups]).astype(np.int32)
+        self.sh = np.concatenate([self._pad_sh(g.sh, max(g.sh.shape[1] for g in groups)) for g in groups])
+        self.opacities = np.concatenate([g.opacities for g in groups]).astype(np.float32)
+        self.use_rotation = solver.options.method == "decoupled" and solver.driver is not None
+        self._groups = []
+        start = 0
+        for g in groups:
+            n = len(g.particle_index)
+            skinned = self.use_rotation and g.rig >= 0 and g.skin_indices is not None
+            if skinned:
+                offset = int(solver.driver.joint_offsets[g.rig])
+                idx = wp.array((g.skin_indices + offset).astype(np.int32), dtype=int, device=dev)
+                w = wp.array(g.skin_weights.astype(np.float32), dtype=float, device=dev)
+            else:
+                idx = wp.zeros((n, 1), dtype=int, device=dev)
+                w = wp.zeros((n, 1), dtype=float, device=dev)
+            self._groups.append(dict(
+                start=start, n=n, skinned=int(skinned), skin_indices=idx, skin_weights=w,
+                particle=wp.array(g.particle_index.astype(np.int32), dtype=int, device=dev),
+                rest=wp.array(g.rest_covariances.astype(np.float32), dtype=wp.mat33, device=dev)))
+            start += n
+        total = start
+        self.covariances = wp.zeros(total, dtype=wp.mat33, device=dev)
+        self.rotations = wp.zeros(total, dtype=wp.mat33, device=dev)
+        self._dummy_transforms = wp.array(np.eye(4, dtype=np.float32)[None], dtype=wp.mat44, device=dev)
+
+    @staticmethod
+    def _pad_sh(sh: np.ndarray, k: int) -> np.ndarray:
+        return np.concatenate([sh, np.zeros((len(sh), k - sh.shape[1], 3), np.float32)], 1).astype(np.float32)
+
+    def __call__(self, positions: np.ndarray | None = None) -> DeformedGaussians:
+        """Deformed Gaussians for the solver's current state (``positions``: a host copy of x, if at hand)."""
+        s = self.solver
+        transforms = s.driver.current if s.driver is not None else self._dummy_transforms
+        for g in self._groups:
+            cov = self.covariances[g["start"]: g["start"] + g["n"]]
+            rot = self.rotations[g["start"]: g["start"] + g["n"]]
+            wp.launch(K.deformed_covariances, g["n"], device=s.device, inputs=[
+                s.state.F, g["particle"], g["rest"], transforms, g["skin_indices"], g["skin_weights"], g["skinned"],
+                cov, rot])
+        x = positions if positions is not None else s.positions()
+        return DeformedGaussians(x[self.index], self.covariances, self.rotations, self.sh, self.opacities)

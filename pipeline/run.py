@@ -1,0 +1,202 @@
+"""The whole pipeline: config -> scene -> simulation per frame -> deformed Gaussians -> frames -> video, metrics.
+
+``run(cfg, out_dir)`` writes into ``out_dir``:
+
+* ``video.mp4`` (first camera; further cameras as ``<name>.mp4``): H.264, yuv420p, one frame per
+  simulated frame, at ``1 / sim.frame_dt_s`` fps;
+* ``metrics.json``: per evaluated frame the avatar's mean distance, RMSE and PCK@1/2/3 cm against
+  its LBS target, the objects' centre of mass and speed per frame, and where the time went;
+* ``config.resolved.yaml``: the full config actually used.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .config import Config, config_to_dict
+from .metrics import tracking_metrics
+
+__all__ = ["RunResult", "resolve_device", "run", "write_atomic"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    metrics: dict
+    videos: list[Path] = field(default_factory=list)
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` -> ``cuda`` when Warp sees a CUDA device, else ``cpu``; other names pass through."""
+    import warp as wp
+
+    if name == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    if name.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
+    return name
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _cameras(cfg: Config, scene):
+    from render import Camera, frame_points
+
+    r = cfg.render
+    cams = []
+    for c in r.cameras:
+        if c.eye_m is None:
+            cam = frame_points(scene.camera_points, fov_deg=c.fov_deg, width=r.width, height=r.height,
+                               direction=(0.9, 0.35, 1.0), margin=1.05, up=c.up)
+            if c.target_m is not None:
+                cam = Camera.look_at(cam.position, c.target_m, up=c.up, fov_deg=c.fov_deg, width=r.width, height=r.height)
+        else:
+            target = c.target_m if c.target_m is not None else scene.camera_points.mean(0)
+            cam = Camera.look_at(c.eye_m, target, up=c.up, fov_deg=c.fov_deg, width=r.width, height=r.height)
+        cams.append((c.name, cam))
+    return cams
+
+
+def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True) -> RunResult:
+    """Run the configured scene end to end and write the outputs (see the module docstring)."""
+    import warp as wp
+    from tqdm import tqdm
+
+    from sim import MPMSolver, SolverOptions
+
+    from .deform import GaussianDeformer
+    from .scene import prepare_scene
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(cfg.sim.device)
+    cfg.sim.device = device
+    do_render = cfg.render.enabled if render is None else render
+    cfg.render.enabled = do_render
+    write_atomic(out / "config.resolved.yaml", yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+
+    t_start = time.perf_counter()
+    scene = prepare_scene(cfg)
+    t_scene = time.perf_counter() - t_start
+
+    s = cfg.sim
+    options = SolverOptions(
+        method=s.method, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
+        gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
+        pose_recovery_alpha=s.pose_recovery_alpha, exact_kinematics=s.exact_kinematics)
+    solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
+    deformer = GaussianDeformer(scene, solver)
+    eval_frames = set(cfg.eval_frames())
+
+    writers = []
+    cameras = []
+    if do_render:
+        from render import VideoWriter
+
+        cameras = _cameras(cfg, scene)
+        fps = 1.0 / s.frame_dt_s
+        for i, (name, _) in enumerate(cameras):
+            writers.append(VideoWriter(out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps))
+
+    per_frame: list[dict] = []
+    objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
+    masses = scene.particles.masses
+    t_render = 0.0
+    t_first_frame = None
+
+    def record(frame: int, x: np.ndarray, v: np.ndarray) -> None:
+        for o, track in zip(scene.objects, objects):
+            sl = slice(o.start, o.start + o.count)
+            m = masses[sl, None]
+            track["com_m"].append(((x[sl] * m).sum(0) / m.sum()).tolist())
+            track["speed_mps"].append(float(np.linalg.norm((v[sl] * m).sum(0) / m.sum())))
+        if frame in eval_frames:
+            for a_index, a in enumerate(scene.avatars):
+                rig = scene.rigs[a.rig]
+                sim_x = x[rig.driven_particles[: a.num_surface]]
+                per_frame.append({"frame": frame, **tracking_metrics(sim_x, scene.target_positions(a_index, frame))})
+
+    try:
+        bar = tqdm(total=s.frames, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
+        for frame in range(s.frames):
+            t0 = time.perf_counter()
+            solver.begin_frame()
+            x = solver.positions()
+            record(frame, x, solver.velocities())
+            if do_render:
+                from render import colors_from_sh, rasterize, to_uint8
+
+                tr = time.perf_counter()
+                g = deformer(x)
+                rot = g.rotations_host() if g.sh.shape[1] > 1 else None
+                for (name, cam), writer in zip(cameras, writers):
+                    colors = colors_from_sh(g.sh, g.means, cam.position, rot)
+                    img = rasterize(g.means, g.covariances, colors, g.opacities, cam, cfg.render.background, device=device)
+                    writer.append(to_uint8(img.rgb))
+                t_render += time.perf_counter() - tr
+            n = solver.finish_frame()
+            if t_first_frame is None:
+                t_first_frame = time.perf_counter() - t0
+            bar.set_postfix(substeps=n)
+            bar.update(1)
+        bar.close()
+        record(s.frames, solver.positions(), solver.velocities())
+        for w in writers:
+            w.close()
+    except BaseException:
+        for w in writers:
+            w.abort()
+        raise
+    wp.synchronize_device(device)
+    t_total = time.perf_counter() - t_start
+    timing = solver.timing
+    metrics = {
+        "method": s.method,
+        "device": device,
+        "per_frame": per_frame,
+        "objects": objects,
+        "timing": {
+            "substeps": timing.substeps,
+            "sim_s": timing.substep_s + timing.kinematic_s,
+            "render_s": t_render,
+            "ms_per_substep": 1000.0 * timing.substep_s / max(timing.substeps, 1),
+            "kinematic_ms_per_frame": 1000.0 * timing.kinematic_s / max(timing.frames, 1),
+            "scene_s": t_scene,
+            "first_frame_s": t_first_frame or 0.0,
+            "total_s": t_total,
+            "dt_s": {"min": min(timing.dt_history, default=0.0), "max": max(timing.dt_history, default=0.0)},
+        },
+        "scene": {
+            "particles": len(scene.particles),
+            "surface_gaussians": [a.num_surface for a in scene.avatars],
+            "bone_particles": [len(r.bone_particles) for r in scene.rigs],
+            "grid_shape": list(scene.grid.shape),
+            "dx_m": scene.grid.dx,
+            "escaped_particle_updates": solver.escaped_count,
+        },
+    }
+    write_atomic(out / "metrics.json", json.dumps(metrics, indent=2))
+    videos = [w.path for w in writers]
+    return RunResult(out, metrics, videos)

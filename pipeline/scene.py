@@ -1,0 +1,288 @@
+"""Stage 1-3: config -> scene assets (avatar particles, bone particles, motion targets, objects).
+
+A ``Scene`` holds only NumPy arrays and small dataclasses, so it can be saved to one ``.npz``
+and simulated without the asset libraries (anny, trimesh, plyfile) installed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sim import GridSpec, KinematicRig, ParticleSet
+
+from .config import Config, ObjectConfig
+
+__all__ = ["RenderGroup", "AvatarTrack", "ObjectTrack", "Scene", "prepare_scene", "save_scene", "load_scene"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RenderGroup:
+    """Gaussians rendered from simulated particles.
+
+    Attributes:
+        particle_index: Global particle carrying each Gaussian, shape (G,), int32.
+        rest_covariances: Canonical covariances [m^2], shape (G, 3, 3), float32.
+        sh: SH coefficients, shape (G, K, 3), float32.
+        opacities: Opacity in (0, 1), shape (G,), float32.
+        rig: Index of the driving rig (avatar) or -1 for objects.
+        skin_indices: Rig-local joint indices for the limb rotation, shape (G, k), int32, or None.
+        skin_weights: Matching weights, shape (G, k), float32, or None.
+    """
+
+    particle_index: np.ndarray
+    rest_covariances: np.ndarray
+    sh: np.ndarray
+    opacities: np.ndarray
+    rig: int = -1
+    skin_indices: np.ndarray | None = None
+    skin_weights: np.ndarray | None = None
+
+
+@dataclass
+class AvatarTrack:
+    """How to evaluate one avatar: its surface Gaussians are rows ``0..num_surface-1`` of its rig."""
+
+    name: str
+    rig: int
+    num_surface: int
+    root_joint: int = 0
+
+
+@dataclass
+class ObjectTrack:
+    """An object's particles: global indices ``start .. start + count - 1``."""
+
+    name: str
+    start: int
+    count: int
+
+
+@dataclass
+class Scene:
+    """Everything the simulation and rendering need, as plain arrays."""
+
+    particles: ParticleSet
+    grid: GridSpec
+    rigs: list[KinematicRig]
+    render_groups: list[RenderGroup]
+    avatars: list[AvatarTrack]
+    objects: list[ObjectTrack]
+    frame_dt: float
+    frames: int
+    camera_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    """Points the automatic camera frames [m], shape (M, 3)."""
+
+    def target_positions(self, avatar: int, frame: int) -> np.ndarray:
+        """LBS of the avatar's canonical surface Gaussians under the target pose of ``frame``, (N, 3)."""
+        from gaussians.skinning import lbs_numpy
+
+        a = self.avatars[avatar]
+        r = self.rigs[a.rig]
+        n = a.num_surface
+        return lbs_numpy(r.canonical[:n], r.skin_indices[:n], r.skin_weights[:n], r.targets[frame])
+
+
+# ------------------------------------------------------------------------------------ building
+
+
+def _yaw_transform(position_m, yaw_deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    W = np.eye(4)
+    W[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    W[:3, 3] = position_m
+    return W
+
+
+def _build_avatar(cfg: Config):
+    import gaussians
+
+    a = cfg.avatar
+    if a.path is not None:
+        path = Path(a.path)
+        if not path.is_dir():
+            raise ValueError(f"avatar.path: {path} is not a folder holding gaussians.ply and rig.npz")
+        return gaussians.load_avatar(path)
+    return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
+
+
+def _build_motion(cfg: Config, rig):
+    import gaussians
+
+    m = cfg.motion
+    if m.type == "procedural":
+        return gaussians.procedural_motion(m.name, rig, **m.params)
+    raise ValueError(f"motion.type: {m.type!r} is not supported yet; allowed: procedural")
+
+
+def _object_particles(o: ObjectConfig, index: int, center: np.ndarray, spacing: float):
+    import gaussians
+
+    if o.type == "sphere":
+        cloud, positions, volumes, is_surface = gaussians.make_sphere(
+            radius_m=o.radius_m, center_m=center, color_rgb=o.color, num_surface_gaussians=o.num_gaussians,
+            fill_spacing_m=spacing)
+    elif o.type == "box":
+        cloud, positions, volumes, is_surface = gaussians.make_box(
+            size_m=o.size_m, center_m=center, color_rgb=o.color, num_surface_gaussians=o.num_gaussians,
+            fill_spacing_m=spacing)
+    else:  # pragma: no cover - rejected by the config schema
+        raise ValueError(f"objects[{index}].type: {o.type!r} is not supported")
+    return cloud, positions, volumes, is_surface
+
+
+def prepare_scene(cfg: Config) -> Scene:
+    """Build the avatar, its particles and bones, its motion targets per frame, and the objects."""
+    import gaussians
+    from gaussians.skinning import lbs_numpy
+
+    s = cfg.sim
+    spacing = s.fill_spacing_m or s.dx_m / 2.0
+    avatar = _build_avatar(cfg)
+    particles = gaussians.fill_avatar(avatar, spacing_m=spacing)
+    motion = _build_motion(cfg, avatar.rig)
+
+    # Motion targets per frame, placed in the world: S'(t) = W S(t).
+    W = _yaw_transform(cfg.avatar.position_m, cfg.avatar.yaw_deg)
+    times = np.arange(s.frames + 1) * s.frame_dt_s
+    targets = np.einsum("ij,tnjk->tnik", W, motion.sample(times).astype(np.float64)).astype(np.float32)
+
+    n_av = len(particles)
+    x0 = lbs_numpy(particles.positions, particles.skin_indices, particles.skin_weights, targets[0])
+    is_bone = particles.kinds == gaussians.ParticleKind.BONE
+    m = cfg.material
+    E = np.full(n_av, m.youngs_modulus_pa, np.float32)
+    if m.bone_youngs_modulus_pa is not None:
+        E[is_bone] = m.bone_youngs_modulus_pa
+    avatar_set = ParticleSet(
+        positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,
+        densities=np.full(n_av, m.density_kgpm3, np.float32), youngs_modulus=E,
+        poisson_ratio=np.full(n_av, m.poisson_ratio, np.float32),
+        gravity_scale=np.full(n_av, 1.0 if s.avatar_gravity else 0.0, np.float32),
+        kinematic_field=np.zeros(n_av, np.int32))
+    bone_rows = np.flatnonzero(is_bone).astype(np.int32)
+    rig = KinematicRig(
+        driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
+        skin_indices=particles.skin_indices, skin_weights=particles.skin_weights,
+        parents=avatar.rig.parents, bone_particles=bone_rows, bone_joints=particles.bone_ids[bone_rows],
+        targets=targets)
+    n_surface = len(avatar.cloud)
+    cloud = avatar.cloud
+    groups = [RenderGroup(np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities, rig=0,
+                          skin_indices=avatar.skin_indices, skin_weights=avatar.skin_weights)]
+
+    # Path of the motion (for the domain and the camera): skinned surface samples at every frame.
+    sample = x0[:n_surface][:: max(1, n_surface // 2000)]
+    sample_idx = np.arange(0, n_surface, max(1, n_surface // 2000))
+    swept = np.concatenate([lbs_numpy(particles.positions[sample_idx], particles.skin_indices[sample_idx],
+                                      particles.skin_weights[sample_idx], targets[f])
+                            for f in range(0, s.frames + 1, max(1, s.frames // 20))] + [sample])
+
+    parts = [avatar_set]
+    objects: list[ObjectTrack] = []
+    start = n_av
+    object_points = []
+    for i, o in enumerate(cfg.objects):
+        if o.position_m is None:
+            contact = np.asarray(gaussians.kick_contact_point(avatar.rig, motion), np.float64)
+            contact_world = W[:3, :3] @ contact + W[:3, 3]
+            forward = W[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            center = np.array([contact_world[0], o.radius_m, contact_world[2]]) + 0.6 * o.radius_m * forward
+        else:
+            center = np.asarray(o.position_m, np.float64)
+        ocloud, pos, vol, is_surface = _object_particles(o, i, center, spacing)
+        mass_volume = float(vol.sum())
+        k = len(pos)
+        parts.append(ParticleSet(
+            positions=pos.astype(np.float32), velocities=np.tile(np.asarray(o.velocity_mps, np.float32), (k, 1)),
+            volumes=vol.astype(np.float32), densities=np.full(k, o.mass_kg / mass_volume, np.float32),
+            youngs_modulus=np.full(k, o.youngs_modulus_pa, np.float32),
+            poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
+            kinematic_field=np.full(k, -1, np.int32)))
+        surf = np.flatnonzero(is_surface).astype(np.int32)
+        groups.append(RenderGroup(start + surf, ocloud.covariances(), ocloud.sh, ocloud.opacities))
+        objects.append(ObjectTrack(o.name or f"{o.type}{i}", start, k))
+        object_points.append(pos)
+        start += k
+    all_particles = ParticleSet.concatenate(parts)
+
+    pts = np.concatenate([swept, all_particles.positions])
+    lo, hi = pts.min(0), pts.max(0)
+    margin = s.domain_margin_m
+    lower = np.array([lo[0] - margin, 0.0, lo[2] - margin])
+    upper = np.array([hi[0] + margin, hi[1] + margin, hi[2] + margin])
+    grid = GridSpec.from_bounds(lower, upper, s.dx_m)
+    log.info("scene: %d avatar particles (%d surface, %d bone), %d object particles, grid %s",
+             n_av, n_surface, len(bone_rows), len(all_particles) - n_av, grid.shape)
+    camera_points = np.concatenate([swept] + object_points).astype(np.float32)
+    return Scene(all_particles, grid, [rig], groups, [AvatarTrack(avatar.name, 0, n_surface)], objects,
+                 s.frame_dt_s, s.frames, camera_points)
+
+
+# ------------------------------------------------------------------------------------ npz I/O
+
+_SCENE_FORMAT = 1
+
+
+def save_scene(path: str | os.PathLike, scene: Scene) -> Path:
+    """Write the scene to one ``.npz`` (atomically)."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    for f in ParticleSet.__dataclass_fields__:
+        arrays[f"particles.{f}"] = getattr(scene.particles, f)
+    for i, r in enumerate(scene.rigs):
+        for f in KinematicRig.__dataclass_fields__:
+            arrays[f"rig{i}.{f}"] = getattr(r, f)
+    for i, g in enumerate(scene.render_groups):
+        for f in ("particle_index", "rest_covariances", "sh", "opacities", "skin_indices", "skin_weights"):
+            if getattr(g, f) is not None:
+                arrays[f"group{i}.{f}"] = getattr(g, f)
+    arrays["camera_points"] = scene.camera_points
+    meta = {
+        "format": _SCENE_FORMAT, "frame_dt": scene.frame_dt, "frames": scene.frames,
+        "grid": {"origin": list(scene.grid.origin), "dx": scene.grid.dx, "shape": list(scene.grid.shape),
+                 "wall_cells": scene.grid.wall_cells},
+        "num_rigs": len(scene.rigs), "groups": [{"rig": g.rig} for g in scene.render_groups],
+        "avatars": [a.__dict__ for a in scene.avatars], "objects": [o.__dict__ for o in scene.objects],
+    }
+    arrays["meta"] = np.array(json.dumps(meta))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Read a scene written by ``save_scene`` (NumPy only: no asset libraries needed)."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    meta = json.loads(str(data["meta"]))
+    if meta.get("format") != _SCENE_FORMAT:
+        raise ValueError(f"{path}: scene format must be {_SCENE_FORMAT}, got {meta.get('format')}")
+    particles = ParticleSet(*[data[f"particles.{f}"] for f in ParticleSet.__dataclass_fields__])
+    rigs = [KinematicRig(*[data[f"rig{i}.{f}"] for f in KinematicRig.__dataclass_fields__]) for i in range(meta["num_rigs"])]
+    groups = []
+    for i, g in enumerate(meta["groups"]):
+        get = lambda f: data.get(f"group{i}.{f}")  # noqa: E731
+        groups.append(RenderGroup(get("particle_index"), get("rest_covariances"), get("sh"), get("opacities"), g["rig"],
+                                  get("skin_indices"), get("skin_weights")))
+    gm = meta["grid"]
+    grid = GridSpec(tuple(gm["origin"]), gm["dx"], tuple(gm["shape"]), gm["wall_cells"])
+    return Scene(particles, grid, rigs, groups, [AvatarTrack(**a) for a in meta["avatars"]],
+                 [ObjectTrack(**o) for o in meta["objects"]], meta["frame_dt"], meta["frames"], data["camera_points"])

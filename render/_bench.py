@@ -1,0 +1,85 @@
+"""CPU/GPU timing of ``render.rasterize`` on a synthetic avatar-like cloud.
+
+Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+import warp as wp
+
+from .camera import frame_points
+from .rasterize import rasterize
+
+logger = logging.getLogger(__name__)
+
+# Body parts as axis-aligned ellipsoids: centre [m], semi-axes [m]; a 1.8 m figure facing +z.
+_PARTS = np.array(
+    [
+        [0.0, 1.65, 0.0, 0.10, 0.12, 0.11],  # head
+        [0.0, 1.25, 0.0, 0.20, 0.28, 0.12],  # torso
+        [0.0, 0.92, 0.0, 0.18, 0.12, 0.11],  # hips
+        [-0.32, 1.20, 0.0, 0.05, 0.28, 0.05],  # arms
+        [0.32, 1.20, 0.0, 0.05, 0.28, 0.05],
+        [-0.10, 0.45, 0.0, 0.07, 0.42, 0.07],  # legs
+        [0.10, 0.45, 0.0, 0.07, 0.42, 0.07],
+    ]
+)
+
+
+def avatar_like_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """Flat Gaussians on the surface of a few ellipsoids: means (N,3), covariances (N,3,3), colours (N,3), opacities (N,)."""
+    rng = np.random.default_rng(seed)
+    area = _PARTS[:, 3] * _PARTS[:, 4] + _PARTS[:, 4] * _PARTS[:, 5] + _PARTS[:, 3] * _PARTS[:, 5]
+    part = rng.choice(len(_PARTS), size=n, p=area / area.sum())
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    semi = _PARTS[part, 3:]
+    means = _PARTS[part, :3] + d * semi
+    normal = d / semi
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    tangent = np.cross(normal, rng.normal(size=(n, 3)))
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    frame = np.stack([tangent, np.cross(normal, tangent), normal], axis=2)  # columns
+    spacing = np.sqrt(2.0 * area.sum() * 4.0 * np.pi / 3.0 / n)  # rough mean spacing on the surface [m]
+    scales = np.stack([rng.uniform(0.6, 1.2, n) * spacing, rng.uniform(0.4, 0.8, n) * spacing, np.full(n, 1e-3)], 1)
+    covariances = np.einsum("nij,nj,nkj->nik", frame, scales**2, frame)
+    colors = np.clip(0.5 + 0.3 * rng.normal(size=(n, 3)), 0.0, 1.0)
+    opacities = rng.uniform(0.5, 1.0, n)
+    return tuple(a.astype(np.float32) for a in (means, covariances, colors, opacities))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--gaussians", type=int, default=25000)
+    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--frames", type=int, default=10)
+    parser.add_argument("--device", default=None)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    wp.config.quiet = True
+    device = wp.get_device(args.device)
+    means, covariances, colors, opacities = avatar_like_cloud(args.gaussians)
+    camera = frame_points(means, width=args.size, height=args.size)
+    inputs = [wp.array(means, dtype=wp.vec3, device=device), wp.array(covariances, dtype=wp.mat33, device=device),
+              wp.array(colors, dtype=wp.vec3, device=device), wp.array(opacities, dtype=float, device=device)]
+    out = rasterize(*inputs, camera, device=device)  # compile / load
+    times = []
+    for _ in range(args.frames):
+        t0 = time.perf_counter()
+        out = rasterize(*inputs, camera, device=device)
+        times.append(time.perf_counter() - t0)
+    logger.info(
+        "%s: %d Gaussians (%d rendered, %d tile intersections), %dx%d, coverage %.0f%%: "
+        "median %.1f ms/frame, min %.1f ms over %d frames",
+        device, args.gaussians, out.num_rendered, out.num_intersections, args.size, args.size,
+        100.0 * float((out.alpha > 0.5).mean()), 1e3 * np.median(times), 1e3 * min(times), args.frames,
+    )
+
+
+if __name__ == "__main__":
+    main()

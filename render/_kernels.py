@@ -1,0 +1,262 @@
+"""Warp kernels of the tile rasterizer (one module, compiled once per device on first launch).
+
+Pipeline, one kernel per step (see ``render.rasterize``):
+
+1. ``project_gaussians``   per Gaussian: camera depth, pixel centre, inverse 2D covariance, tile rectangle.
+2. (host) ``radix_sort_pairs`` of the depths -> Gaussians in front-to-back order.
+3. ``gather_tile_counts``  tile counts in depth order (+ number of visible Gaussians).
+4. (host) ``array_scan``   exclusive offsets; one host read of the intersection total.
+5. ``write_intersections`` one (tile id, Gaussian id) pair per overlapped tile, in depth order.
+6. (host) stable ``radix_sort_pairs`` by tile id: depth order is kept inside every tile.
+7. ``find_tile_ranges``    [start, end) of every tile's list.
+8. ``pack_splats``         per intersection: the compositing inputs of its Gaussian, contiguous.
+9. ``composite_pixels``    one thread per pixel, front-to-back alpha compositing.
+
+Cutoffs shared with the NumPy twin ``render.reference`` (keep them in sync):
+near plane, low-pass, 3-sigma extent, alpha clamp, alpha floor, transmittance floor.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+#: Side of a square screen tile [px].
+TILE_SIZE = wp.constant(16)
+#: Gaussians with camera depth below this are culled [m].
+NEAR_PLANE = wp.constant(0.01)
+#: Added to the diagonal of every projected covariance (anti-aliasing low-pass) [px^2].
+LOW_PASS = wp.constant(0.3)
+#: A pixel sees a Gaussian only inside its 3-sigma ellipse: squared Mahalanobis distance <= 9.
+EXTENT_SIGMA = wp.constant(3.0)
+#: Per-Gaussian alpha is clamped to this.
+ALPHA_MAX = wp.constant(0.99)
+#: Contributions with alpha below this are skipped.
+ALPHA_MIN = wp.constant(1.0 / 255.0)
+#: Compositing stops before the transmittance would drop below this.
+TRANSMITTANCE_MIN = wp.constant(1.0e-4)
+#: Depth-sort key of culled Gaussians (sorts them last).
+CULLED_DEPTH = wp.constant(3.0e38)
+
+
+@wp.kernel
+def project_gaussians(
+    means: wp.array(dtype=wp.vec3),
+    covariances: wp.array(dtype=wp.mat33),
+    rotation: wp.mat33,
+    translation: wp.vec3,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    lim_x: float,
+    lim_y: float,
+    width: int,
+    height: int,
+    depths: wp.array(dtype=float),
+    depth_keys: wp.array(dtype=float),
+    order: wp.array(dtype=int),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    tile_rects: wp.array(dtype=wp.vec4i),
+    tile_counts: wp.array(dtype=int),
+):
+    """EWA-project Gaussian i; write its depth, pixel centre, conic, tile rectangle and tile count."""
+    i = wp.tid()
+    p = rotation * means[i] + translation
+    z = p[2]
+    depths[i] = z
+    depth_keys[i] = CULLED_DEPTH
+    order[i] = i
+    means2d[i] = wp.vec2(0.0, 0.0)
+    conics[i] = wp.vec3(0.0, 0.0, 0.0)
+    tile_rects[i] = wp.vec4i(0, 0, -1, -1)
+    tile_counts[i] = 0
+    if not (z >= NEAR_PLANE):  # also rejects NaN
+        return
+
+    # Jacobian of the perspective projection at the (3DGS-clamped) camera-space point.
+    tx = wp.clamp(p[0] / z, -lim_x, lim_x) * z
+    ty = wp.clamp(p[1] / z, -lim_y, lim_y) * z
+    j0 = wp.vec3(fx / z, 0.0, -fx * tx / (z * z))
+    j1 = wp.vec3(0.0, fy / z, -fy * ty / (z * z))
+    cov_cam = rotation * covariances[i] * wp.transpose(rotation)
+    a = wp.dot(j0, cov_cam * j0) + LOW_PASS
+    b = wp.dot(j0, cov_cam * j1)
+    c = wp.dot(j1, cov_cam * j1) + LOW_PASS
+    det = a * c - b * b
+    if not (det > 0.0):
+        return
+    # Bounding box of the 3-sigma ellipse (half-extents 3 sqrt(a), 3 sqrt(c), rounded up to whole
+    # pixels); the compositing cutoff is that ellipse, so the box misses no pixel it reaches.
+    extent_x = wp.ceil(EXTENT_SIGMA * wp.sqrt(a))
+    extent_y = wp.ceil(EXTENT_SIGMA * wp.sqrt(c))
+
+    # Pixel (ix, iy) has its centre at (ix + 0.5, iy + 0.5); keep pixels whose centre is in the box.
+    u = fx * p[0] / z + cx
+    v = fy * p[1] / z + cy
+    x0 = wp.max(wp.ceil(u - extent_x - 0.5), 0.0)
+    x1 = wp.min(wp.floor(u + extent_x - 0.5), float(width - 1))
+    y0 = wp.max(wp.ceil(v - extent_y - 0.5), 0.0)
+    y1 = wp.min(wp.floor(v + extent_y - 0.5), float(height - 1))
+    if not (x0 <= x1 and y0 <= y1):
+        return
+    t0x = int(x0) // TILE_SIZE
+    t1x = int(x1) // TILE_SIZE
+    t0y = int(y0) // TILE_SIZE
+    t1y = int(y1) // TILE_SIZE
+
+    depth_keys[i] = z
+    means2d[i] = wp.vec2(u, v)
+    conics[i] = wp.vec3(c / det, -b / det, a / det)
+    tile_rects[i] = wp.vec4i(t0x, t0y, t1x, t1y)
+    tile_counts[i] = (t1x - t0x + 1) * (t1y - t0y + 1)
+
+
+@wp.kernel
+def gather_tile_counts(
+    order: wp.array(dtype=int),
+    tile_counts: wp.array(dtype=int),
+    sorted_counts: wp.array(dtype=int),
+    num_visible: wp.array(dtype=int),
+):
+    """sorted_counts[r] = tile count of the r-th nearest Gaussian; count the visible ones."""
+    r = wp.tid()
+    n = tile_counts[order[r]]
+    sorted_counts[r] = n
+    if n > 0:
+        wp.atomic_add(num_visible, 0, 1)
+
+
+@wp.kernel
+def write_intersections(
+    order: wp.array(dtype=int),
+    offsets: wp.array(dtype=int),
+    tile_rects: wp.array(dtype=wp.vec4i),
+    tiles_x: int,
+    tile_keys: wp.array(dtype=int),
+    gaussian_ids: wp.array(dtype=int),
+):
+    """Write (tile id, Gaussian id) for every tile the r-th nearest Gaussian overlaps."""
+    r = wp.tid()
+    g = order[r]
+    rect = tile_rects[g]
+    k = offsets[r]
+    for ty in range(rect[1], rect[3] + 1):
+        for tx in range(rect[0], rect[2] + 1):
+            tile_keys[k] = ty * tiles_x + tx
+            gaussian_ids[k] = g
+            k += 1
+
+
+@wp.kernel
+def find_tile_ranges(
+    tile_keys: wp.array(dtype=int),
+    count: int,
+    tile_starts: wp.array(dtype=int),
+    tile_ends: wp.array(dtype=int),
+):
+    """Mark [start, end) of every tile's run in the tile-sorted intersection list."""
+    i = wp.tid()
+    t = tile_keys[i]
+    if i == 0:
+        tile_starts[t] = 0
+    elif tile_keys[i - 1] != t:
+        tile_starts[t] = i
+    if i == count - 1:
+        tile_ends[t] = count
+    elif tile_keys[i + 1] != t:
+        tile_ends[t] = i + 1
+
+
+@wp.kernel
+def pack_splats(
+    gaussian_ids: wp.array(dtype=int),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),
+    colors: wp.array(dtype=wp.vec3),
+    depths: wp.array(dtype=float),
+    splat_geometry: wp.array(dtype=wp.vec4),
+    splat_conic_opacity: wp.array(dtype=wp.vec2),
+    splat_color_depth: wp.array(dtype=wp.vec4),
+):
+    """Copy what compositing needs of intersection j's Gaussian into contiguous per-intersection rows.
+
+    Rows: (u, v, conic_xx, 2 conic_xy), (conic_yy, opacity), (r, g, b, depth). Each tile then
+    reads its list as one sequential run instead of scattered gathers (~1.4x faster on CPU).
+    """
+    j = wp.tid()
+    g = gaussian_ids[j]
+    m = means2d[g]
+    q = conics[g]
+    c = colors[g]
+    splat_geometry[j] = wp.vec4(m[0], m[1], q[0], 2.0 * q[1])
+    splat_conic_opacity[j] = wp.vec2(q[2], opacities[g])
+    splat_color_depth[j] = wp.vec4(c[0], c[1], c[2], depths[g])
+
+
+@wp.kernel
+def composite_pixels(
+    tile_offset: int,
+    tile_starts: wp.array(dtype=int),
+    tile_ends: wp.array(dtype=int),
+    splat_geometry: wp.array(dtype=wp.vec4),
+    splat_conic_opacity: wp.array(dtype=wp.vec2),
+    splat_color_depth: wp.array(dtype=wp.vec4),
+    background: wp.vec3,
+    width: int,
+    height: int,
+    tiles_x: int,
+    rgb: wp.array2d(dtype=wp.vec3),
+    alpha: wp.array2d(dtype=float),
+    depth: wp.array2d(dtype=float),
+):
+    """Front-to-back alpha compositing of one pixel over its tile's depth-sorted splat list.
+
+    Threads are tile-major (256 consecutive threads = one 16x16 tile), so a CUDA block and a CPU
+    chunk walk one list together. ``tile_offset`` shifts the launch to a range of tiles.
+    """
+    tid = wp.tid()
+    tile = tile_offset + tid // (TILE_SIZE * TILE_SIZE)
+    local = tid % (TILE_SIZE * TILE_SIZE)
+    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
+    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
+    if px >= width or py >= height:
+        return
+    pxf = float(px) + 0.5
+    pyf = float(py) + 0.5
+    max_mahalanobis = EXTENT_SIGMA * EXTENT_SIGMA
+
+    transmittance = float(1.0)
+    color = wp.vec3(0.0, 0.0, 0.0)
+    weight_sum = float(0.0)
+    depth_sum = float(0.0)
+    for j in range(tile_starts[tile], tile_ends[tile]):
+        geometry = splat_geometry[j]
+        dx = pxf - geometry[0]
+        dy = pyf - geometry[1]
+        conic_opacity = splat_conic_opacity[j]
+        mahalanobis = geometry[2] * dx * dx + geometry[3] * dx * dy + conic_opacity[0] * dy * dy
+        if mahalanobis > max_mahalanobis:
+            continue
+        a = wp.min(ALPHA_MAX, conic_opacity[1] * wp.exp(-0.5 * mahalanobis))
+        if a < ALPHA_MIN:
+            continue
+        next_transmittance = transmittance * (1.0 - a)
+        if next_transmittance < TRANSMITTANCE_MIN:
+            break
+        w = a * transmittance
+        color_depth = splat_color_depth[j]
+        color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
+        weight_sum += w
+        depth_sum += w * color_depth[3]
+        transmittance = next_transmittance
+
+    rgb[py, px] = color + transmittance * background
+    alpha[py, px] = 1.0 - transmittance
+    if weight_sum > 0.0:
+        depth[py, px] = depth_sum / weight_sum
+    else:
+        depth[py, px] = 0.0

@@ -1,0 +1,255 @@
+"""Tile-based 3D Gaussian splat rasterizer in Warp (forward only), same code on CPU and CUDA.
+
+The algorithm is the one of the INRIA 3DGS rasterizer: EWA projection with a 0.3 px low-pass,
+16x16 screen tiles, per-tile depth-sorted lists and per-pixel front-to-back compositing. Two
+deliberate differences make the image independent of the tiling (so ``render.reference`` matches
+it without tiles) and cut the work: a pixel only sees a Gaussian inside the Gaussian's 3-sigma
+ellipse (squared Mahalanobis distance <= 9), where 3DGS lets it reach every pixel of every tile
+touched; and Gaussians are binned by that ellipse's bounding box (half-extents
+``ceil(3 sqrt(cov2d_xx))``, ``ceil(3 sqrt(cov2d_yy))``) instead of the square of side
+``2 ceil(3 sqrt(lambda_max))``, which is never smaller and much larger for thin Gaussians.
+
+On CPU, Warp runs a launch on one thread; the compositing launch is therefore split into tile
+ranges launched from a small thread pool (the launches release the GIL and write disjoint pixels).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import _kernels as k
+from .camera import Camera
+from .sh import colors_from_sh
+
+__all__ = ["RenderOutput", "rasterize", "render_cloud", "TILE_SIZE"]
+
+logger = logging.getLogger(__name__)
+
+#: Side of a screen tile [px].
+TILE_SIZE = 16
+_PIXELS_PER_TILE = TILE_SIZE * TILE_SIZE
+
+_TAILS = {wp.vec3: (3,), wp.mat33: (3, 3), wp.float32: ()}
+_SHAPE_TEXT = {wp.vec3: "(N, 3)", wp.mat33: "(N, 3, 3)", wp.float32: "(N,)"}
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+@dataclass(frozen=True, eq=False)
+class RenderOutput:
+    """One rendered frame, on the host.
+
+    Attributes:
+        rgb: Composited colour over the background, shape (H, W, 3), float32.
+        alpha: Accumulated opacity ``1 - T_final``, shape (H, W), float32, in [0, 1).
+        depth: Expected camera depth ``sum(w_i z_i) / sum(w_i)`` [m], shape (H, W), float32;
+            0 where nothing was composited.
+        num_rendered: Gaussians that survived culling (in front of the near plane, bounding box
+            of the 3-sigma ellipse overlapping a pixel centre of the image).
+        num_intersections: (tile, Gaussian) pairs composited.
+    """
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+    num_rendered: int
+    num_intersections: int
+
+
+def _resolve_device(device, arrays) -> wp.context.Device:
+    if device is not None:
+        return wp.get_device(device)
+    for a in arrays:
+        if isinstance(a, wp.array):
+            return a.device
+    return wp.get_preferred_device()
+
+
+def _to_warp(name: str, value, dtype, n: int | None, device) -> wp.array:
+    """``value`` as a 1-D Warp array of ``dtype`` on ``device``; no copy for matching Warp arrays."""
+    tail = _TAILS[dtype]
+    expected = _SHAPE_TEXT[dtype] + ("" if n is None else f" with N = {n} (as means)")
+    if isinstance(value, wp.array):
+        if value.device != device:
+            raise ValueError(f"{name} is on device {value.device}, expected {device}")
+        if value.dtype == dtype and value.ndim == 1:
+            array = value
+        elif value.dtype == wp.float32 and value.ndim == 1 + len(tail) and tuple(value.shape[1:]) == tail:
+            if not value.is_contiguous:
+                raise ValueError(f"{name} must be a contiguous Warp array")
+            array = value.view(dtype) if tail else value
+        else:
+            raise ValueError(
+                f"{name} must be a Warp array of {dtype.__name__} (shape (N,)) or float32 of shape "
+                f"{_SHAPE_TEXT[dtype]}, got dtype {value.dtype.__name__} with shape {value.shape}"
+            )
+        if n is not None and array.shape[0] != n:
+            raise ValueError(f"{name} must have shape {expected}, got {array.shape[0]} elements")
+        return array
+    host = np.asarray(value, dtype=np.float32)
+    if host.ndim != 1 + len(tail) or tuple(host.shape[1:]) != tail or (n is not None and host.shape[0] != n):
+        raise ValueError(f"{name} must have shape {expected}, got {host.shape}")
+    return wp.array(np.ascontiguousarray(host), dtype=dtype, device=device)
+
+
+def _cpu_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=_cpu_workers(), thread_name_prefix="render-composite")
+        return _pool
+
+
+def _launch_composite(device, num_tiles: int, inputs: list, outputs: list) -> None:
+    """Launch ``composite_pixels`` over all tiles; on CPU as tile ranges on a thread pool."""
+    workers = _cpu_workers() if device.is_cpu else 1
+    if workers == 1 or num_tiles < 2:
+        wp.launch(k.composite_pixels, dim=num_tiles * _PIXELS_PER_TILE, inputs=[0, *inputs],
+                  outputs=outputs, device=device, block_dim=_PIXELS_PER_TILE)
+        return
+    # More chunks than workers balances tiles of very different list lengths.
+    bounds = np.linspace(0, num_tiles, min(num_tiles, 8 * workers) + 1).astype(int)
+
+    def launch(begin: int, end: int) -> None:
+        wp.launch(k.composite_pixels, dim=(end - begin) * _PIXELS_PER_TILE, inputs=[begin, *inputs],
+                  outputs=outputs, device=device)
+
+    futures = [_thread_pool().submit(launch, int(b), int(e)) for b, e in zip(bounds[:-1], bounds[1:]) if e > b]
+    for f in futures:
+        f.result()
+
+
+def rasterize(
+    means,
+    covariances,
+    colors,
+    opacities,
+    camera: Camera,
+    background=(1.0, 1.0, 1.0),
+    device=None,
+) -> RenderOutput:
+    """Render 3D Gaussians with the tile rasterizer.
+
+    Array arguments are NumPy-like (converted to float32 and uploaded) or Warp arrays already on
+    ``device`` (used in place, no host copy): ``wp.vec3`` / ``wp.mat33`` / ``float32`` of shape (N,),
+    or float32 arrays of the NumPy shapes below.
+
+    Args:
+        means: Gaussian centres in the world [m], shape (N, 3), float32.
+        covariances: World covariances [m^2], shape (N, 3, 3), float32, symmetric positive semi-definite.
+        colors: Linear RGB (already evaluated, e.g. by ``render.sh.colors_from_sh``), shape (N, 3),
+            float32, in [0, 1].
+        opacities: Opacity, shape (N,), float32, in [0, 1].
+        camera: The camera (image size, intrinsics, pose).
+        background: RGB behind the Gaussians, shape (3,).
+        device: Warp device; ``None`` = the device of the Warp inputs, else ``wp.get_preferred_device()``.
+
+    Returns:
+        The frame on the host (``RenderOutput``).
+    """
+    if not isinstance(camera, Camera):
+        raise TypeError(f"camera must be a render.Camera, got {type(camera).__name__}")
+    bg = np.asarray(background, dtype=np.float32)
+    if bg.shape != (3,):
+        raise ValueError(f"background must have shape (3,), got {bg.shape}")
+    device = _resolve_device(device, (means, covariances, colors, opacities))
+
+    means_wp = _to_warp("means", means, wp.vec3, None, device)
+    n = means_wp.shape[0]
+    covariances_wp = _to_warp("covariances", covariances, wp.mat33, n, device)
+    colors_wp = _to_warp("colors", colors, wp.vec3, n, device)
+    opacities_wp = _to_warp("opacities", opacities, wp.float32, n, device)
+
+    width, height = camera.width, camera.height
+    tiles_x = (width + TILE_SIZE - 1) // TILE_SIZE
+    tiles_y = (height + TILE_SIZE - 1) // TILE_SIZE
+    num_tiles = tiles_x * tiles_y
+    tan_x, tan_y = camera.tan_half_fov
+    rotation = wp.mat33(camera.rotation.astype(np.float32))
+    translation = wp.vec3(camera.world_to_camera[:3, 3].astype(np.float32))
+
+    with wp.ScopedDevice(device):
+        # 1. Project. Depth keys / order are 2N long: radix_sort_pairs needs the scratch half.
+        depths = wp.empty(n, dtype=float)
+        depth_keys = wp.empty(2 * n, dtype=float)
+        order = wp.empty(2 * n, dtype=int)
+        means2d = wp.empty(n, dtype=wp.vec2)
+        conics = wp.empty(n, dtype=wp.vec3)
+        tile_rects = wp.empty(n, dtype=wp.vec4i)
+        tile_counts = wp.empty(n, dtype=int)
+        wp.launch(
+            k.project_gaussians, dim=n,
+            inputs=[means_wp, covariances_wp, rotation, translation, camera.fx, camera.fy, camera.cx, camera.cy,
+                    1.3 * tan_x, 1.3 * tan_y, width, height],
+            outputs=[depths, depth_keys, order, means2d, conics, tile_rects, tile_counts],
+        )
+        # 2. Front-to-back order of all Gaussians (stable: equal depths keep index order).
+        wp.utils.radix_sort_pairs(depth_keys, order, n)
+
+        # 3.-4. Tile counts in depth order -> exclusive offsets; offsets[n] is the total.
+        sorted_counts = wp.zeros(n + 1, dtype=int)
+        stats = wp.zeros(2, dtype=int)  # [visible Gaussians, intersections]
+        wp.launch(k.gather_tile_counts, dim=n, inputs=[order, tile_counts], outputs=[sorted_counts, stats])
+        offsets = wp.empty(n + 1, dtype=int)
+        wp.utils.array_scan(sorted_counts, offsets, inclusive=False)
+        wp.copy(stats, offsets, dest_offset=1, src_offset=n, count=1)
+        num_visible, total = (int(x) for x in stats.numpy())  # the one host sync before compositing
+
+        # 5.-8. (tile, Gaussian) pairs, stable-sorted by tile -> per-tile [start, end) -> packed rows.
+        tile_starts = wp.zeros(num_tiles, dtype=int)
+        tile_ends = wp.zeros(num_tiles, dtype=int)
+        splat_geometry = wp.empty(total, dtype=wp.vec4)
+        splat_conic_opacity = wp.empty(total, dtype=wp.vec2)
+        splat_color_depth = wp.empty(total, dtype=wp.vec4)
+        if total > 0:
+            tile_keys = wp.empty(2 * total, dtype=int)
+            gaussian_ids = wp.empty(2 * total, dtype=int)
+            wp.launch(k.write_intersections, dim=n, inputs=[order, offsets, tile_rects, tiles_x],
+                      outputs=[tile_keys, gaussian_ids])
+            wp.utils.radix_sort_pairs(tile_keys, gaussian_ids, total, 0, max(1, (num_tiles - 1).bit_length()))
+            wp.launch(k.find_tile_ranges, dim=total, inputs=[tile_keys, total], outputs=[tile_starts, tile_ends])
+            wp.launch(k.pack_splats, dim=total, inputs=[gaussian_ids, means2d, conics, opacities_wp, colors_wp, depths],
+                      outputs=[splat_geometry, splat_conic_opacity, splat_color_depth])
+
+        # 9. Composite.
+        rgb = wp.empty((height, width), dtype=wp.vec3)
+        alpha = wp.empty((height, width), dtype=float)
+        depth = wp.empty((height, width), dtype=float)
+        _launch_composite(
+            device, num_tiles,
+            inputs=[tile_starts, tile_ends, splat_geometry, splat_conic_opacity, splat_color_depth, wp.vec3(bg),
+                    width, height, tiles_x],
+            outputs=[rgb, alpha, depth],
+        )
+        out = RenderOutput(rgb.numpy(), alpha.numpy(), depth.numpy(), num_visible, total)
+    logger.debug("rasterized %d/%d Gaussians, %d tile intersections, %dx%d", num_visible, n, total, width, height)
+    return out
+
+
+def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None) -> RenderOutput:
+    """Render a ``gaussians.GaussianCloud`` (stored form) with view-dependent SH colours.
+
+    Args:
+        cloud: Anything with ``means`` (N, 3), ``sh`` (N, K, 3), ``opacities`` (N,) and
+            ``covariances()`` (N, 3, 3), as ``GaussianCloud``.
+        camera: The camera.
+        background: RGB behind the Gaussians, shape (3,).
+        device: Warp device, as in ``rasterize``.
+    """
+    colors = colors_from_sh(cloud.sh, cloud.means, camera.position)
+    return rasterize(cloud.means, cloud.covariances(), colors, cloud.opacities, camera, background, device)

@@ -1,0 +1,22 @@
+#!/usr/bin/env python
+"""Simulate a configured scene with the decoupled (or basic) MPM and render it to MP4 + metrics.
+
+    python scripts/simulate_and_render.py [CONFIG] [--out DIR] [--set key.path=value ...]
+                                          [--device auto|cpu|cuda] [--no-render]
+
+CONFIG defaults to configs/default.yaml; DIR to outputs/<config name>/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.cli import main_simulate  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main_simulate())

@@ -1,0 +1,482 @@
+"""Warp kernels of the MPM solver and of the kinematic driver (no state lives here).
+
+All kernels are defined at import, in this one module, with backward code generation off.
+Units: metres, seconds, kilograms, pascals. Grids are node-centred: node ``(i, j, k)`` sits at
+``origin + dx * (i, j, k)``. Transfers use quadratic B-splines (MLS-MPM / APIC).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+# Ground / wall behaviour codes.
+BOUNDARY_SLIP = 0  # remove the inward normal velocity, keep the tangential one (Coulomb friction)
+BOUNDARY_STICKY = 1  # zero the whole velocity on contact
+
+# Particle-material codes (dispatch integer per particle).
+MATERIAL_FIXED_COROTATED = 0
+
+
+@wp.func
+def quadratic_weights(fx: wp.vec3) -> wp.mat33:
+    """Quadratic B-spline weights: row ``a`` holds the weights of stencil offset ``a`` per axis.
+
+    ``fx`` is the particle position relative to the stencil's base node, in cells, in [0.5, 1.5).
+    """
+    w0 = wp.vec3(0.5 * (1.5 - fx[0]) * (1.5 - fx[0]), 0.5 * (1.5 - fx[1]) * (1.5 - fx[1]), 0.5 * (1.5 - fx[2]) * (1.5 - fx[2]))
+    w1 = wp.vec3(0.75 - (fx[0] - 1.0) * (fx[0] - 1.0), 0.75 - (fx[1] - 1.0) * (fx[1] - 1.0), 0.75 - (fx[2] - 1.0) * (fx[2] - 1.0))
+    w2 = wp.vec3(0.5 * (fx[0] - 0.5) * (fx[0] - 0.5), 0.5 * (fx[1] - 0.5) * (fx[1] - 0.5), 0.5 * (fx[2] - 0.5) * (fx[2] - 0.5))
+    return wp.mat33(w0[0], w0[1], w0[2], w1[0], w1[1], w1[2], w2[0], w2[1], w2[2])
+
+
+@wp.func
+def fixed_corotated_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
+    """Kirchhoff stress ``tau = P F^T`` of the fixed-corotated model [Pa].
+
+    ``tau = 2 mu (F - R) F^T + lam (J - 1) J I``, computed from the SVD as
+    ``2 mu U (S^2 - S) U^T + lam (J - 1) J I`` so it is exactly symmetric. Warp's ``svd3`` keeps
+    ``det U = det V = +1`` and lets the smallest singular value go negative for inverted ``F``;
+    the formula stays finite there (it pushes the element back out of inversion).
+    """
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(F, U, s, V)
+    J = s[0] * s[1] * s[2]
+    d = wp.mat33(s[0] * s[0] - s[0], 0.0, 0.0, 0.0, s[1] * s[1] - s[1], 0.0, 0.0, 0.0, s[2] * s[2] - s[2])
+    return 2.0 * mu * (U * d * wp.transpose(U)) + wp.identity(n=3, dtype=float) * (lam * (J - 1.0) * J)
+
+
+@wp.func
+def stencil_base(xg: wp.vec3) -> wp.vec3i:
+    return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
+
+
+@wp.kernel
+def p2g(
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    C: wp.array(dtype=wp.mat33),
+    F: wp.array(dtype=wp.mat33),
+    mass: wp.array(dtype=float),
+    volume: wp.array(dtype=float),
+    mu: wp.array(dtype=float),
+    lam: wp.array(dtype=float),
+    gravity_scale: wp.array(dtype=float),
+    kinematic_field: wp.array(dtype=int),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+    kinematic_C: wp.array(dtype=wp.mat33),
+    origin: wp.vec3,
+    inv_dx: float,
+    dt: float,
+    gravity: wp.vec3,
+    grid_mass: wp.array3d(dtype=float),
+    grid_momentum: wp.array3d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+):
+    """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
+
+    ``kinematic_field[p]`` is the index of the kinematic grid particle ``p`` feeds, or -1.
+    Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
+    """
+    p = wp.tid()
+    dx = 1.0 / inv_dx
+    xg = (x[p] - origin) * inv_dx
+    base = stencil_base(xg)
+    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    w = quadratic_weights(fx)
+
+    m = mass[p]
+    tau = fixed_corotated_kirchhoff(F[p], mu[p], lam[p])
+    affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau + m * C[p]
+    mv = m * (v[p] + (dt * gravity_scale[p]) * gravity)
+
+    field = kinematic_field[p]
+    vk = wp.vec3()
+    Ck = wp.mat33()
+    if field >= 0:
+        vk = kinematic_velocity[p]
+        Ck = kinematic_C[p]
+
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                weight = w[a, 0] * w[b, 1] * w[c, 2]
+                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
+                i = base[0] + a
+                j = base[1] + b
+                k = base[2] + c
+                wp.atomic_add(grid_momentum, i, j, k, weight * (mv + affine * dpos))
+                wp.atomic_add(grid_mass, i, j, k, weight * m)
+                if field >= 0:
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, (weight * m) * (vk + Ck * dpos))
+                    wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+
+
+@wp.func
+def ground_contact(v: wp.vec3, normal: wp.vec3, friction: float, mode: int) -> wp.vec3:
+    """Velocity after contact with a static plane of outward ``normal`` (Coulomb friction)."""
+    vn = wp.dot(v, normal)
+    if vn >= 0.0:
+        return v
+    if mode == BOUNDARY_STICKY:
+        return wp.vec3()
+    vt = v - vn * normal
+    vt_len = wp.length(vt)
+    if vt_len <= -friction * vn:
+        return wp.vec3()
+    return vt * ((vt_len + friction * vn) / vt_len)
+
+
+@wp.kernel
+def grid_update(
+    grid_mass: wp.array3d(dtype=float),
+    grid_momentum: wp.array3d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    num_kinematic_fields: int,
+    origin: wp.vec3,
+    dx: float,
+    ground_y: float,
+    ground_friction: float,
+    ground_mode: int,
+    wall_cells: int,
+):
+    """Turn grid momentum into velocity in place (both grids); apply ground and domain walls.
+
+    The kinematic grids get no boundary conditions: they carry the commanded motion only.
+    """
+    i, j, k = wp.tid()
+    m = grid_mass[i, j, k]
+    if m > 0.0:
+        vel = grid_momentum[i, j, k] / m
+        y = origin[1] + dx * float(j)
+        if y <= ground_y:
+            vel = ground_contact(vel, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
+        nx = grid_mass.shape[0]
+        ny = grid_mass.shape[1]
+        nz = grid_mass.shape[2]
+        if i < wall_cells and vel[0] < 0.0:
+            vel = wp.vec3(0.0, vel[1], vel[2])
+        if i >= nx - wall_cells and vel[0] > 0.0:
+            vel = wp.vec3(0.0, vel[1], vel[2])
+        if j < wall_cells and vel[1] < 0.0:
+            vel = wp.vec3(vel[0], 0.0, vel[2])
+        if j >= ny - wall_cells and vel[1] > 0.0:
+            vel = wp.vec3(vel[0], 0.0, vel[2])
+        if k < wall_cells and vel[2] < 0.0:
+            vel = wp.vec3(vel[0], vel[1], 0.0)
+        if k >= nz - wall_cells and vel[2] > 0.0:
+            vel = wp.vec3(vel[0], vel[1], 0.0)
+        grid_momentum[i, j, k] = vel
+    for f in range(num_kinematic_fields):
+        mk = kinematic_mass[f, i, j, k]
+        if mk > 0.0:
+            kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk
+
+
+@wp.kernel
+def g2p(
+    grid_velocity: wp.array3d(dtype=wp.vec3),
+    kinematic_grid_velocity: wp.array4d(dtype=wp.vec3),
+    kinematic_field: wp.array(dtype=int),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+    decoupled: int,
+    exact_kinematics: int,
+    origin: wp.vec3,
+    inv_dx: float,
+    dt: float,
+    lower: wp.vec3,
+    upper: wp.vec3,
+    ground_y: float,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    C: wp.array(dtype=wp.mat33),
+    F: wp.array(dtype=wp.mat33),
+    kinematic_C: wp.array(dtype=wp.mat33),
+    escaped: wp.array(dtype=int),
+):
+    """Gather velocity and its affine part; update F (decoupled or basic) and advect.
+
+    Decoupled: ``F <- (I + dt grad v)(I + dt grad v_k)^-1 F`` for particles on a kinematic field;
+    basic: ``F <- (I + dt grad v) F``. With ``exact_kinematics`` a driven particle's velocity is
+    its own commanded velocity plus the physical response, the difference of the two grid fields:
+    ``v_p = v_k,p + sum_i w_ip (v_i - v_i^k)`` (instead of ``sum_i w_ip v_i``), so commanded
+    motion is not smoothed by the grid while contact, stress and gravity act as usual. Particles that would leave ``[lower, upper]`` are stopped at
+    the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
+    """
+    p = wp.tid()
+    dx = 1.0 / inv_dx
+    xg = (x[p] - origin) * inv_dx
+    base = stencil_base(xg)
+    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    w = quadratic_weights(fx)
+    field = kinematic_field[p]
+    use_kinematic = field >= 0 and decoupled != 0
+
+    new_v = wp.vec3()
+    B = wp.mat33()
+    Bk = wp.mat33()
+    vk_grid = wp.vec3()
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                weight = w[a, 0] * w[b, 1] * w[c, 2]
+                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
+                i = base[0] + a
+                j = base[1] + b
+                k = base[2] + c
+                gv = grid_velocity[i, j, k]
+                new_v += weight * gv
+                B += weight * wp.outer(gv, dpos)
+                if use_kinematic:
+                    gvk = kinematic_grid_velocity[field, i, j, k]
+                    vk_grid += weight * gvk
+                    Bk += weight * wp.outer(gvk, dpos)
+
+    new_C = (4.0 * inv_dx * inv_dx) * B
+    identity = wp.identity(n=3, dtype=float)
+    if use_kinematic:
+        Ck = (4.0 * inv_dx * inv_dx) * Bk
+        F[p] = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * F[p]
+        kinematic_C[p] = Ck
+        if exact_kinematics != 0:
+            new_v = new_v - vk_grid + kinematic_velocity[p]
+    else:
+        F[p] = (identity + dt * new_C) * F[p]
+
+    new_x = x[p] + dt * new_v
+    outside = False
+    for d in range(3):
+        if new_x[d] < lower[d] or new_x[d] > upper[d]:
+            outside = True
+    if outside:
+        wp.atomic_add(escaped, 0, 1)
+    clamped = wp.vec3(
+        wp.clamp(new_x[0], lower[0], upper[0]),
+        wp.clamp(new_x[1], wp.max(lower[1], ground_y), upper[1]),
+        wp.clamp(new_x[2], lower[2], upper[2]),
+    )
+    for d in range(3):
+        if clamped[d] != new_x[d] and new_v[d] * (new_x[d] - clamped[d]) > 0.0:
+            new_v[d] = 0.0
+    x[p] = clamped
+    v[p] = new_v
+    C[p] = new_C
+
+
+@wp.kernel
+def max_speed(v: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+    p = wp.tid()
+    wp.atomic_max(out, 0, wp.length(v[p]))
+
+
+@wp.kernel
+def find_nonfinite(
+    x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.mat33), first_bad: wp.array(dtype=int)
+):
+    """``first_bad[0]`` <- the smallest index whose x, v or F is NaN/Inf (left as is when none)."""
+    p = wp.tid()
+    ok = wp.isfinite(x[p]) and wp.isfinite(v[p]) and wp.isfinite(F[p])
+    if not ok:
+        wp.atomic_min(first_bad, 0, p)
+
+
+# --------------------------------------------------------------------------------------------
+# Kinematic driver: per-bone Kabsch, incremental target pose, linear blend skinning.
+# Joint indices are global over all avatars (each avatar's joints offset by its first joint).
+
+
+@wp.kernel
+def bone_sums(
+    x: wp.array(dtype=wp.vec3),
+    bone_particle: wp.array(dtype=int),
+    bone_joint: wp.array(dtype=int),
+    sums: wp.array(dtype=wp.vec3),
+):
+    """Sum current positions of bone particles per joint (for the centroids)."""
+    b = wp.tid()
+    wp.atomic_add(sums, bone_joint[b], x[bone_particle[b]])
+
+
+@wp.kernel
+def bone_covariance(
+    x: wp.array(dtype=wp.vec3),
+    bone_particle: wp.array(dtype=int),
+    bone_joint: wp.array(dtype=int),
+    bone_canonical: wp.array(dtype=wp.vec3),
+    canonical_centroid: wp.array(dtype=wp.vec3),
+    sums: wp.array(dtype=wp.vec3),
+    counts: wp.array(dtype=int),
+    covariance: wp.array(dtype=wp.mat33),
+):
+    """Cross-covariance ``H_j = sum (a - a_mean)(b - b_mean)^T`` of canonical ``a``, current ``b``."""
+    bi = wp.tid()
+    j = bone_joint[bi]
+    b_mean = sums[j] / float(counts[j])
+    a = bone_canonical[bi] - canonical_centroid[j]
+    b = x[bone_particle[bi]] - b_mean
+    wp.atomic_add(covariance, j, wp.outer(a, b))
+
+
+@wp.func
+def rigid(R: wp.mat33, t: wp.vec3) -> wp.mat44:
+    return wp.mat44(
+        R[0, 0], R[0, 1], R[0, 2], t[0],
+        R[1, 0], R[1, 1], R[1, 2], t[1],
+        R[2, 0], R[2, 1], R[2, 2], t[2],
+        0.0, 0.0, 0.0, 1.0,
+    )
+
+
+@wp.func
+def rigid_inverse(T: wp.mat44) -> wp.mat44:
+    R = wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+    Rt = wp.transpose(R)
+    t = wp.vec3(T[0, 3], T[1, 3], T[2, 3])
+    return rigid(Rt, -(Rt * t))
+
+
+@wp.kernel
+def kabsch_solve(
+    covariance: wp.array(dtype=wp.mat33),
+    sums: wp.array(dtype=wp.vec3),
+    counts: wp.array(dtype=int),
+    canonical_centroid: wp.array(dtype=wp.vec3),
+    estimated: wp.array(dtype=wp.mat44),
+):
+    """Per joint with >= 3 bone particles: the rotation minimising ``sum |R a - b|^2`` and its translation.
+
+    With Warp's SVD (``det U = det V = +1``, sign carried by the last singular value) the
+    reflection-corrected Kabsch rotation is ``V U^T``.
+    """
+    j = wp.tid()
+    if counts[j] >= 3:
+        U = wp.mat33()
+        s = wp.vec3()
+        V = wp.mat33()
+        wp.svd3(covariance[j], U, s, V)
+        R = V * wp.transpose(U)
+        b_mean = sums[j] / float(counts[j])
+        estimated[j] = rigid(R, b_mean - R * canonical_centroid[j])
+
+
+@wp.kernel
+def next_pose(
+    estimated: wp.array(dtype=wp.mat44),
+    counts: wp.array(dtype=int),
+    parents: wp.array(dtype=int),
+    target: wp.array2d(dtype=wp.mat44),
+    frame: int,
+    num_joints: int,
+    current: wp.array(dtype=wp.mat44),
+    following: wp.array(dtype=wp.mat44),
+):
+    """One thread walks the joints in topological order.
+
+    ``current[j]``: the Kabsch estimate of joint ``j``, or for a joint without bone particles its
+    target pose relative to its parent's estimate. ``following[j] = current[j] @ target_t[j]^-1
+    @ target_t+1[j]``: the target's incremental transform applied in the joint's canonical frame.
+    """
+    for j in range(num_joints):
+        cur = estimated[j]
+        if counts[j] < 3:
+            parent = parents[j]
+            if parent < 0:
+                cur = target[frame, j]
+            else:
+                cur = current[parent] * rigid_inverse(target[frame, parent]) * target[frame, j]
+        current[j] = cur
+        following[j] = cur * rigid_inverse(target[frame, j]) * target[frame + 1, j]
+
+
+@wp.func
+def blend(
+    transforms: wp.array(dtype=wp.mat44),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    p: int,
+    point: wp.vec3,
+) -> wp.vec3:
+    out = wp.vec3()
+    for k in range(skin_indices.shape[1]):
+        out += skin_weights[p, k] * wp.transform_point(transforms[skin_indices[p, k]], point)
+    return out
+
+
+@wp.kernel
+def lbs(
+    transforms: wp.array(dtype=wp.mat44),
+    canonical: wp.array(dtype=wp.vec3),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    out: wp.array(dtype=wp.vec3),
+):
+    """Linear blend skinning: ``out[p] = sum_k w_pk transforms[idx_pk] @ canonical[p]``."""
+    p = wp.tid()
+    out[p] = blend(transforms, skin_indices, skin_weights, p, canonical[p])
+
+
+@wp.kernel
+def kinematic_velocity_update(
+    current: wp.array(dtype=wp.mat44),
+    following: wp.array(dtype=wp.mat44),
+    driven_particle: wp.array(dtype=int),
+    canonical: wp.array(dtype=wp.vec3),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    pose_recovery_alpha: float,
+    inv_frame_dt: float,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+):
+    """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``."""
+    d = wp.tid()
+    p = driven_particle[d]
+    x_now = blend(current, skin_indices, skin_weights, d, canonical[d])
+    x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
+    vk = (x_next - (1.0 - pose_recovery_alpha) * x_now - pose_recovery_alpha * x[p]) * inv_frame_dt
+    v[p] = v[p] + vk - kinematic_velocity[p]
+    kinematic_velocity[p] = vk
+
+
+@wp.func
+def polar_rotation(A: wp.mat33) -> wp.mat33:
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(A, U, s, V)
+    return U * wp.transpose(V)
+
+
+@wp.kernel
+def deformed_covariances(
+    F: wp.array(dtype=wp.mat33),
+    particle: wp.array(dtype=int),
+    rest_covariance: wp.array(dtype=wp.mat33),
+    transforms: wp.array(dtype=wp.mat44),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    use_skinning_rotation: int,
+    covariance: wp.array(dtype=wp.mat33),
+    rotation: wp.array(dtype=wp.mat33),
+):
+    """``Sigma = M Sigma_0 M^T`` with ``M = F`` or ``M = F R_lbs`` (decoupled: F excludes the pose).
+
+    ``R_lbs`` is the rotation (polar factor) of the blended linear part of the skinning transforms.
+    ``rotation`` receives the rotation of ``M`` (for rotating SH view directions).
+    """
+    g = wp.tid()
+    M = F[particle[g]]
+    if use_skinning_rotation != 0:
+        A = wp.mat33()
+        for k in range(skin_indices.shape[1]):
+            T = transforms[skin_indices[g, k]]
+            A += skin_weights[g, k] * wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+        M = M * polar_rotation(A)
+    covariance[g] = M * rest_covariance[g] * wp.transpose(M)
+    rotation[g] = polar_rotation(M)

@@ -1,0 +1,172 @@
+"""Kinematic driving of avatars: per-bone Kabsch, incremental target pose, LBS, kinematic velocity.
+
+Once per frame ``f`` (all bones of all avatars in a handful of launches, no host round trip):
+
+1. Kabsch per joint on its bone particles: the rigid transform ``T_j`` mapping the canonical
+   bone particles to their current simulated positions.
+2. Joints without bone particles take their target pose relative to their parent's estimate.
+3. The target motion's incremental transform is applied in each joint's canonical frame:
+   ``T_j' = T_j @ S_j(f)^-1 @ S_j(f + 1)``.
+4. LBS of the driven particles under ``T`` and ``T'``; ``v_k = (x' - (1 - a) x_kin - a x_sim) / frame_dt``;
+   the particle velocity gets ``v += v_k,new - v_k,old`` so the physical response so far is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import _kernels as K
+
+__all__ = ["KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy"]
+
+
+@dataclass
+class KinematicRig:
+    """What the driver needs of one avatar (host arrays; joint indices local to the avatar).
+
+    Attributes:
+        driven_particles: Global indices of the avatar's particles, shape (D,), int32.
+        canonical: Their canonical positions [m], shape (D, 3), float32.
+        skin_indices: Top-k joint indices, shape (D, k), int32.
+        skin_weights: Weights, shape (D, k), float32.
+        parents: Parent joint per joint (-1 root), topological order, shape (J,), int32.
+        bone_particles: Rows of ``driven_particles`` (0..D-1) that are bone particles, shape (B,), int32.
+        bone_joints: Joint of each bone particle, shape (B,), int32.
+        targets: Target skinning transforms per frame, shape (T + 1, J, 4, 4), float32; frame ``f``
+            is simulated from ``targets[f]`` toward ``targets[f + 1]``.
+    """
+
+    driven_particles: np.ndarray
+    canonical: np.ndarray
+    skin_indices: np.ndarray
+    skin_weights: np.ndarray
+    parents: np.ndarray
+    bone_particles: np.ndarray
+    bone_joints: np.ndarray
+    targets: np.ndarray
+
+    def __post_init__(self) -> None:
+        d = len(self.driven_particles)
+        j = len(self.parents)
+        if self.canonical.shape != (d, 3):
+            raise ValueError(f"canonical must have shape ({d}, 3), got {self.canonical.shape}")
+        if self.skin_indices.shape[0] != d or self.skin_weights.shape != self.skin_indices.shape:
+            raise ValueError(f"skin_indices/weights must have shape ({d}, k), got {self.skin_indices.shape} / {self.skin_weights.shape}")
+        if self.targets.ndim != 4 or self.targets.shape[1:] != (j, 4, 4) or len(self.targets) < 2:
+            raise ValueError(f"targets must have shape (T + 1 >= 2, {j}, 4, 4), got {self.targets.shape}")
+        if len(self.bone_particles) != len(self.bone_joints):
+            raise ValueError("bone_particles and bone_joints must have the same length")
+        if np.any((self.skin_indices < 0) | (self.skin_indices >= j)):
+            raise ValueError(f"skin_indices must lie in [0, {j - 1}]")
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.parents)
+
+    @property
+    def num_frames(self) -> int:
+        """Frames that can be simulated (targets has one more entry)."""
+        return len(self.targets) - 1
+
+
+class KinematicDriver:
+    """Device-side Kabsch + LBS for any number of avatars at once (joints concatenated)."""
+
+    def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device) -> None:
+        self.device = device
+        self.frame_dt = float(frame_dt)
+        self.alpha = float(pose_recovery_alpha)
+        self.num_frames = min(r.num_frames for r in rigs)
+        offsets = np.cumsum([0] + [r.num_joints for r in rigs])
+        self.joint_offsets = offsets
+        self.num_joints = int(offsets[-1])
+        p_off = np.cumsum([0] + [len(r.driven_particles) for r in rigs])
+
+        parents = np.concatenate([np.where(r.parents >= 0, r.parents + o, -1) for r, o in zip(rigs, offsets)])
+        skin_idx = np.concatenate([r.skin_indices + o for r, o in zip(rigs, offsets)]).astype(np.int32)
+        skin_w = np.concatenate([r.skin_weights for r in rigs]).astype(np.float32)
+        canonical = np.concatenate([r.canonical for r in rigs]).astype(np.float32)
+        driven = np.concatenate([r.driven_particles for r in rigs]).astype(np.int32)
+        bone_rows = np.concatenate([r.bone_particles + po for r, po in zip(rigs, p_off)]).astype(np.int64)
+        bone_joint = np.concatenate([r.bone_joints + o for r, o in zip(rigs, offsets)]).astype(np.int32)
+        targets = np.concatenate([r.targets[: self.num_frames + 1] for r in rigs], axis=1).astype(np.float32)
+
+        counts = np.bincount(bone_joint, minlength=self.num_joints).astype(np.int32)
+        bone_canonical = canonical[bone_rows]
+        centroid = np.zeros((self.num_joints, 3), np.float64)
+        np.add.at(centroid, bone_joint, bone_canonical)
+        centroid /= np.maximum(counts, 1)[:, None]
+
+        dev = device
+        self.parents = wp.array(parents.astype(np.int32), dtype=int, device=dev)
+        self.skin_indices = wp.array(skin_idx, dtype=int, device=dev)
+        self.skin_weights = wp.array(skin_w, dtype=float, device=dev)
+        self.canonical = wp.array(canonical, dtype=wp.vec3, device=dev)
+        self.driven = wp.array(driven, dtype=int, device=dev)
+        self.bone_particle = wp.array(driven[bone_rows], dtype=int, device=dev)
+        self.bone_joint = wp.array(bone_joint, dtype=int, device=dev)
+        self.bone_canonical = wp.array(bone_canonical, dtype=wp.vec3, device=dev)
+        self.counts = wp.array(counts, dtype=int, device=dev)
+        self.canonical_centroid = wp.array(centroid.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.targets = wp.array(targets, dtype=wp.mat44, device=dev)
+        self.targets_host = targets
+        self.sums = wp.zeros(self.num_joints, dtype=wp.vec3, device=dev)
+        self.covariance = wp.zeros(self.num_joints, dtype=wp.mat33, device=dev)
+        self.estimated = wp.array(targets[0], dtype=wp.mat44, device=dev)
+        #: Per-joint transforms recovered at the start of the latest frame, shape (J_total,) mat44.
+        self.current = wp.array(targets[0], dtype=wp.mat44, device=dev)
+        #: Per-joint transforms the latest frame drives toward.
+        self.following = wp.array(targets[0], dtype=wp.mat44, device=dev)
+
+    def estimate_bones(self, x: wp.array) -> None:
+        """Kabsch per joint into ``self.estimated`` (joints with < 3 bone particles are left as they are)."""
+        nb = self.bone_particle.shape[0]
+        dev = self.device
+        self.sums.zero_()
+        self.covariance.zero_()
+        if nb == 0:
+            return
+        wp.launch(K.bone_sums, nb, inputs=[x, self.bone_particle, self.bone_joint, self.sums], device=dev)
+        wp.launch(K.bone_covariance, nb, inputs=[x, self.bone_particle, self.bone_joint, self.bone_canonical,
+                                                  self.canonical_centroid, self.sums, self.counts, self.covariance], device=dev)
+        wp.launch(K.kabsch_solve, self.num_joints, inputs=[self.covariance, self.sums, self.counts,
+                                                            self.canonical_centroid, self.estimated], device=dev)
+
+    def update(self, frame: int, state) -> None:
+        """The once-per-frame kinematic update for frame ``frame`` (see the module docstring)."""
+        if not 0 <= frame < self.num_frames:
+            raise ValueError(f"frame must lie in [0, {self.num_frames - 1}] (the motion's sampled frames), got {frame}")
+        dev = self.device
+        self.estimate_bones(state.x)
+        wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.targets, frame,
+                                          self.num_joints, self.current, self.following], device=dev)
+        wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
+            self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
+            self.alpha, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity], device=dev)
+
+
+# ------------------------------------------------------------------------------ NumPy references
+
+
+def kabsch_numpy(canonical: np.ndarray, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference Kabsch: the proper rotation R (3, 3) and translation t (3,) minimising
+    ``sum |R a + t - b|^2`` for canonical ``a`` (n, 3) and current ``b`` (n, 3), in float64."""
+    a = np.asarray(canonical, np.float64)
+    b = np.asarray(current, np.float64)
+    ca, cb = a.mean(0), b.mean(0)
+    H = (a - ca).T @ (b - cb)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cb - R @ ca
+
+
+def lbs_numpy(points: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
+    """Reference LBS: ``sum_k w_k T[idx_k] @ [p, 1]`` for points (n, 3), transforms (J, 4, 4)."""
+    T = np.asarray(transforms, np.float64)[skin_indices]  # (n, k, 4, 4)
+    ph = np.concatenate([points, np.ones((len(points), 1))], 1).astype(np.float64)
+    moved = np.einsum("nkij,nj->nki", T, ph)[..., :3]
+    return np.einsum("nk,nki->ni", skin_weights.astype(np.float64), moved).astype(np.float32)

@@ -1,0 +1,391 @@
+"""The MPM solver: one state object, kernels launched in a substep that reads top to bottom.
+
+Units: metres, seconds, kilograms, pascals. The substep is
+
+    clear grids -> P2G (physics grid + kinematic grids) -> grid update (ground, walls) -> G2P
+
+and once per frame, before the substeps, the kinematic driver (``sim.kinematics``) recovers each
+avatar's bone transforms by Kabsch, applies the target's incremental transform, skins the next
+pose and injects the kinematic velocity.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from . import _kernels as K
+from .kinematics import KinematicRig, KinematicDriver
+
+__all__ = ["GridSpec", "ParticleSet", "SolverOptions", "MPMSolver", "SimulationError", "lame_parameters"]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("decoupled", "basic")
+
+
+class SimulationError(RuntimeError):
+    """The simulation produced NaN/Inf or left its valid state; the message says where."""
+
+
+def lame_parameters(youngs_modulus: np.ndarray, poisson_ratio: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lamé parameters ``(mu, lambda)`` [Pa] from Young's modulus [Pa] and Poisson's ratio."""
+    E = np.asarray(youngs_modulus, np.float64)
+    nu = np.asarray(poisson_ratio, np.float64)
+    mu = E / (2.0 * (1.0 + nu))
+    lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    return mu.astype(np.float32), lam.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A dense node grid: node ``(i, j, k)`` at ``origin + dx * (i, j, k)``.
+
+    Attributes:
+        origin: World position of node (0, 0, 0) [m], shape (3,).
+        dx: Node spacing [m].
+        shape: Node counts (nx, ny, nz).
+        wall_cells: Boundary layer thickness in cells; particles are kept inside it.
+    """
+
+    origin: tuple[float, float, float]
+    dx: float
+    shape: tuple[int, int, int]
+    wall_cells: int = 3
+
+    @staticmethod
+    def from_bounds(lower, upper, dx: float, wall_cells: int = 3) -> "GridSpec":
+        """The smallest grid whose particle-admissible box contains ``[lower, upper]`` [m]."""
+        lower = np.asarray(lower, np.float64)
+        upper = np.asarray(upper, np.float64)
+        if dx <= 0:
+            raise ValueError(f"dx must be > 0, got {dx}")
+        if np.any(upper <= lower):
+            raise ValueError(f"upper must exceed lower on every axis, got lower={lower}, upper={upper}")
+        origin = lower - wall_cells * dx
+        shape = np.ceil((upper - origin) / dx).astype(int) + wall_cells + 1
+        return GridSpec(tuple(float(o) for o in origin), float(dx), tuple(int(s) for s in shape), wall_cells)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lowest position a particle may take [m] (inside the wall layer)."""
+        return np.asarray(self.origin) + self.wall_cells * self.dx
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Highest position a particle may take [m]."""
+        return np.asarray(self.origin) + (np.asarray(self.shape) - 1 - self.wall_cells) * self.dx
+
+    @property
+    def num_nodes(self) -> int:
+        return int(np.prod(self.shape))
+
+
+@dataclass
+class ParticleSet:
+    """Host-side description of every simulated particle (all avatars and objects).
+
+    Attributes:
+        positions: Initial positions [m], shape (P, 3), float32.
+        velocities: Initial velocities [m/s], shape (P, 3), float32.
+        volumes: Rest volumes [m^3], shape (P,), float32.
+        densities: Densities [kg/m^3], shape (P,), float32 (mass = density * volume).
+        youngs_modulus: Young's modulus [Pa], shape (P,), float32 (0 = no elastic stress).
+        poisson_ratio: Poisson's ratio, shape (P,), float32, in [0, 0.5).
+        gravity_scale: Multiplier of gravity per particle, shape (P,), float32 (0 = no gravity).
+        kinematic_field: Index of the avatar (kinematic grid) driving the particle, -1 for none,
+            shape (P,), int32.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    volumes: np.ndarray
+    densities: np.ndarray
+    youngs_modulus: np.ndarray
+    poisson_ratio: np.ndarray
+    gravity_scale: np.ndarray
+    kinematic_field: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.positions)
+        for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
+                            ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
+                            ("kinematic_field", (n,))]:
+            a = getattr(self, name)
+            if a.shape != shape:
+                raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {a.shape}")
+        if np.any(self.volumes <= 0) or np.any(self.densities <= 0):
+            raise ValueError("ParticleSet volumes and densities must be > 0")
+        if np.any((self.poisson_ratio < 0) | (self.poisson_ratio >= 0.5)):
+            raise ValueError("ParticleSet poisson_ratio must lie in [0, 0.5)")
+        if np.any(self.youngs_modulus < 0):
+            raise ValueError("ParticleSet youngs_modulus must be >= 0")
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Particle masses [kg], shape (P,)."""
+        return (self.densities * self.volumes).astype(np.float32)
+
+    @staticmethod
+    def concatenate(parts: list["ParticleSet"]) -> "ParticleSet":
+        return ParticleSet(*[np.concatenate([getattr(p, f) for p in parts]) for f in ParticleSet.__dataclass_fields__])
+
+
+@dataclass
+class SolverOptions:
+    """Options of ``MPMSolver``.
+
+    Attributes:
+        method: ``"decoupled"`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F) or ``"basic"`` (F <- (I + dt grad v) F).
+        frame_dt: Frame duration [s].
+        substeps: Substeps per frame, or None to choose them per frame from the CFL condition and
+            the elastic wave speed.
+        gravity: Gravity [m/s^2], shape (3,).
+        cfl: Fraction of a cell a particle may travel per substep (auto substeps).
+        wave_safety: Fraction of ``dx / c`` used as the time step, ``c = sqrt((lam + 2 mu) / rho)``.
+        max_substeps: Upper bound on automatic substeps per frame.
+        ground_y: Height of the ground plane [m]; use -inf for none.
+        ground_friction: Coulomb friction coefficient of the ground.
+        ground_sticky: Zero the whole velocity on ground contact instead of Coulomb friction.
+        pose_recovery_alpha: Blend of the kinematic velocity toward the simulated positions (0..1).
+        exact_kinematics: (decoupled only) a driven particle moves with its own commanded velocity
+            plus the physical response (physics grid minus kinematic grid) instead of the
+            grid-smoothed total; False reproduces the reference implementation's G2P.
+    """
+
+    method: str = "decoupled"
+    frame_dt: float = 1.0 / 30.0
+    substeps: int | None = None
+    gravity: tuple[float, float, float] = (0.0, -9.81, 0.0)
+    cfl: float = 0.5
+    wave_safety: float = 0.4
+    max_substeps: int = 2000
+    ground_y: float = 0.0
+    ground_friction: float = 0.5
+    ground_sticky: bool = False
+    pose_recovery_alpha: float = 0.0
+    exact_kinematics: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if not self.frame_dt > 0:
+            raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
+        if self.substeps is not None and int(self.substeps) < 1:
+            raise ValueError(f"substeps must be >= 1 or None (auto), got {self.substeps}")
+        if not 0.0 <= self.pose_recovery_alpha <= 1.0:
+            raise ValueError(f"pose_recovery_alpha must lie in [0, 1], got {self.pose_recovery_alpha}")
+
+
+@dataclass
+class MPMState:
+    """Device arrays updated in place (so a captured CUDA graph stays valid).
+
+    x [m], v [m/s], C (affine velocity, 1/s), F (deformation gradient), kinematic_velocity [m/s]
+    (the current commanded velocity, 0 for undriven particles), kinematic_C (1/s).
+    """
+
+    x: wp.array
+    v: wp.array
+    C: wp.array
+    F: wp.array
+    kinematic_velocity: wp.array
+    kinematic_C: wp.array
+
+
+@dataclass
+class SolverTiming:
+    substeps: int = 0
+    frames: int = 0
+    substep_s: float = 0.0
+    kinematic_s: float = 0.0
+    dt_history: list = field(default_factory=list)
+
+
+class MPMSolver:
+    """Explicit MLS-MPM (APIC, quadratic B-splines, fixed corotated) with decoupled kinematic driving.
+
+    Args:
+        particles: All particles of the scene.
+        grid: The background grid; every particle must start inside ``[grid.lower, grid.upper]``.
+        options: See ``SolverOptions``.
+        rigs: One ``KinematicRig`` per driven avatar; rig ``a`` drives the particles whose
+            ``kinematic_field == a``.
+        device: Warp device; None picks Warp's preferred device.
+    """
+
+    def __init__(self, particles: ParticleSet, grid: GridSpec, options: SolverOptions,
+                 rigs: list[KinematicRig] | None = None, device=None) -> None:
+        self.device = wp.get_device(device)
+        self.grid = grid
+        self.options = options
+        self.num_particles = len(particles)
+        rigs = rigs or []
+        lo, hi = grid.lower, grid.upper
+        outside = np.any((particles.positions < lo) | (particles.positions > hi), axis=1)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"particle {i} at {particles.positions[i]} lies outside the grid's box [{lo}, {hi}]")
+        fields = particles.kinematic_field
+        if np.any(fields >= len(rigs)) or np.any(fields < -1):
+            raise ValueError(f"kinematic_field values must lie in [-1, {len(rigs) - 1}] (one per rig), got {np.unique(fields)}")
+
+        mu, lam = lame_parameters(particles.youngs_modulus, particles.poisson_ratio)
+        masses = particles.masses
+        stiff = particles.youngs_modulus > 0
+        rho = particles.densities
+        self.wave_speed = float(np.sqrt(((lam + 2 * mu)[stiff] / rho[stiff]).max())) if stiff.any() else 0.0
+
+        dev = self.device
+        n = self.num_particles
+        identity = np.tile(np.eye(3, dtype=np.float32), (n, 1, 1))
+        self.state = MPMState(
+            x=wp.array(particles.positions, dtype=wp.vec3, device=dev),
+            v=wp.array(particles.velocities, dtype=wp.vec3, device=dev),
+            C=wp.zeros(n, dtype=wp.mat33, device=dev),
+            F=wp.array(identity, dtype=wp.mat33, device=dev),
+            kinematic_velocity=wp.zeros(n, dtype=wp.vec3, device=dev),
+            kinematic_C=wp.zeros(n, dtype=wp.mat33, device=dev),
+        )
+        self.mass = wp.array(masses, dtype=float, device=dev)
+        self.volume = wp.array(particles.volumes, dtype=float, device=dev)
+        self.mu = wp.array(mu, dtype=float, device=dev)
+        self.lam = wp.array(lam, dtype=float, device=dev)
+        self.gravity_scale = wp.array(particles.gravity_scale, dtype=float, device=dev)
+
+        decoupled = options.method == "decoupled"
+        self.num_fields = len(rigs) if decoupled else 0
+        grid_field = fields if decoupled else np.full(n, -1, np.int32)
+        self.kinematic_field = wp.array(grid_field.astype(np.int32), dtype=int, device=dev)
+
+        shape = grid.shape
+        self.grid_mass = wp.zeros(shape, dtype=float, device=dev)
+        self.grid_momentum = wp.zeros(shape, dtype=wp.vec3, device=dev)
+        kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
+        self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
+        self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
+
+        self.escaped = wp.zeros(1, dtype=int, device=dev)
+        self._speed = wp.zeros(1, dtype=float, device=dev)
+        self._first_bad = wp.zeros(1, dtype=int, device=dev)
+        self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev) if rigs else None
+        self.timing = SolverTiming()
+        self.frame = 0
+        self._origin = wp.vec3(*grid.origin)
+        self._lower = wp.vec3(*lo.astype(np.float32))
+        self._upper = wp.vec3(*hi.astype(np.float32))
+        self._gravity = wp.vec3(*options.gravity)
+        log.info("MPM: %d particles, grid %s at dx=%.4f m, %d kinematic field(s), method %s, wave speed %.2f m/s",
+                 n, shape, grid.dx, self.num_fields, options.method, self.wave_speed)
+
+    # ---------------------------------------------------------------- one substep
+    def substep(self, dt: float) -> None:
+        """Advance by ``dt`` seconds: clear grids, P2G, grid update, G2P. No host synchronisation."""
+        s, g, dev = self.state, self.grid, self.device
+        inv_dx = 1.0 / g.dx
+        self.grid_mass.zero_()
+        self.grid_momentum.zero_()
+        if self.num_fields:
+            self.kinematic_mass.zero_()
+            self.kinematic_momentum.zero_()
+        wp.launch(K.p2g, self.num_particles, device=dev, inputs=[
+            s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
+            self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
+            self._origin, inv_dx, dt, self._gravity,
+            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum])
+        o = self.options
+        wp.launch(K.grid_update, g.shape, device=dev, inputs=[
+            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
+            self._origin, g.dx, o.ground_y, o.ground_friction,
+            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells])
+        wp.launch(K.g2p, self.num_particles, device=dev, inputs=[
+            self.grid_momentum, self.kinematic_momentum, self.kinematic_field, s.kinematic_velocity,
+            int(o.method == "decoupled"), int(o.exact_kinematics),
+            self._origin, inv_dx, dt, self._lower, self._upper, o.ground_y,
+            s.x, s.v, s.C, s.F, s.kinematic_C, self.escaped])
+
+    # ---------------------------------------------------------------- one frame
+    def choose_substeps(self) -> int:
+        """Substeps for the coming frame: fixed, or from CFL (max speed) and the elastic wave speed."""
+        o = self.options
+        if o.substeps is not None:
+            return int(o.substeps)
+        self._speed.zero_()
+        wp.launch(K.max_speed, self.num_particles, inputs=[self.state.v, self._speed], device=self.device)
+        vmax = float(self._speed.numpy()[0])
+        limits = [o.frame_dt]
+        if vmax > 0:
+            limits.append(o.cfl * self.grid.dx / vmax)
+        if self.wave_speed > 0:
+            limits.append(o.wave_safety * self.grid.dx / self.wave_speed)
+        n = int(math.ceil(o.frame_dt / min(limits) - 1e-9))
+        if n > o.max_substeps:
+            raise SimulationError(
+                f"frame {self.frame}: {n} substeps needed (max speed {vmax:.3g} m/s, wave speed "
+                f"{self.wave_speed:.3g} m/s, dx {self.grid.dx} m) exceeds max_substeps={o.max_substeps}")
+        return max(n, 1)
+
+    def begin_frame(self) -> None:
+        """The once-per-frame kinematic update (Kabsch, next pose, LBS, kinematic velocity), if driven.
+
+        After it, ``driver.current`` holds the bone transforms recovered for the state at the start
+        of the frame (what a renderer needs for the limbs' rotation).
+        """
+        t0 = time.perf_counter()
+        if self.driver is not None:
+            self.driver.update(self.frame, self.state)
+            wp.synchronize_device(self.device)
+        self.timing.kinematic_s += time.perf_counter() - t0
+
+    def finish_frame(self) -> int:
+        """Run the frame's substeps; returns their number. Raises ``SimulationError`` on NaN/Inf."""
+        t1 = time.perf_counter()
+        n = self.choose_substeps()
+        dt = self.options.frame_dt / n
+        for _ in range(n):
+            self.substep(dt)
+        self.check_finite()
+        self.timing.substep_s += time.perf_counter() - t1
+        self.timing.substeps += n
+        self.timing.frames += 1
+        self.timing.dt_history.append(dt)
+        log.debug("frame %d: %d substeps of %.3g s", self.frame, n, dt)
+        self.frame += 1
+        return n
+
+    def advance_frame(self) -> int:
+        """``begin_frame()`` then ``finish_frame()``: simulate one frame, return its substep count."""
+        self.begin_frame()
+        return self.finish_frame()
+
+    def check_finite(self) -> None:
+        """Raise ``SimulationError`` naming the frame and first particle whose x, v or F is not finite."""
+        self._first_bad.fill_(self.num_particles)
+        s = self.state
+        wp.launch(K.find_nonfinite, self.num_particles, inputs=[s.x, s.v, s.F, self._first_bad], device=self.device)
+        bad = int(self._first_bad.numpy()[0])
+        if bad < self.num_particles:
+            raise SimulationError(f"frame {self.frame}: particle {bad} has a non-finite position, velocity or F")
+
+    # ---------------------------------------------------------------- read back
+    @property
+    def escaped_count(self) -> int:
+        """How many particle updates were stopped at the domain walls so far."""
+        return int(self.escaped.numpy()[0])
+
+    def positions(self) -> np.ndarray:
+        return self.state.x.numpy()
+
+    def velocities(self) -> np.ndarray:
+        return self.state.v.numpy()
+
+    def deformation_gradients(self) -> np.ndarray:
+        return self.state.F.numpy()

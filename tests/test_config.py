@@ -1,0 +1,72 @@
+"""Config schema: strict loading, every error reported, dotted overrides, resolved output."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.config import (ConfigError, apply_overrides, config_from_dict, config_to_dict, load_config)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_default_config_loads_and_has_a_ball_and_a_kick():
+    cfg = load_config()
+    assert cfg.name == "default"
+    assert cfg.motion.name == "kick" and cfg.objects[0].mass_kg == 0.5
+    assert cfg.sim.frames * cfg.sim.frame_dt_s >= 2.0 and 1 / cfg.sim.frame_dt_s >= 30 - 1e-6
+    assert (cfg.render.width, cfg.render.height) == (512, 512)
+
+
+def test_every_config_in_configs_loads():
+    for path in sorted((REPO / "configs").glob("*.yaml")):
+        load_config(path)
+
+
+def test_unknown_key_and_wrong_types_are_all_reported():
+    with pytest.raises(ConfigError) as e:
+        config_from_dict({"sim": {"dx_m": "coarse", "bogus": 1}, "render": {"width": 1.5},
+                          "objects": [{"type": "cone"}]})
+    msg = str(e.value)
+    assert "sim.dx_m: must be a number, got 'coarse'" in msg
+    assert "sim.bogus: unknown key" in msg
+    assert "render.width: must be an integer" in msg
+    assert "objects[0].type: must be one of 'sphere', 'box', got 'cone'" in msg
+
+
+def test_value_ranges_are_checked():
+    with pytest.raises(ConfigError, match=r"material.poisson_ratio: must lie in \[0, 0.5\), got 0.5"):
+        config_from_dict({"material": {"poisson_ratio": 0.5}})
+    with pytest.raises(ConfigError, match=r"sim.frames: must be > 0"):
+        config_from_dict({"sim": {"frames": 0}})
+    with pytest.raises(ConfigError, match=r"eval.frames: must lie in \[0, sim.frames=5\]"):
+        config_from_dict({"sim": {"frames": 5}, "eval": {"frames": [3, 9]}})
+    with pytest.raises(ConfigError, match=r"sim.device: must be auto, cpu, cuda"):
+        config_from_dict({"sim": {"device": "tpu"}})
+
+
+def test_overrides_use_dotted_paths_and_list_indices():
+    data = yaml.safe_load((REPO / "configs" / "default.yaml").read_text())
+    apply_overrides(data, ["sim.frames=3", "objects.0.mass_kg=8", "material.youngs_modulus_pa=2e5",
+                           "render.cameras.0.fov_deg=30"])
+    cfg = config_from_dict(data)
+    assert cfg.sim.frames == 3 and cfg.objects[0].mass_kg == 8.0
+    assert cfg.material.youngs_modulus_pa == 2e5 and cfg.render.cameras[0].fov_deg == 30.0
+    with pytest.raises(ConfigError, match="not an index"):
+        apply_overrides(data, ["objects.5.mass_kg=1"])
+    with pytest.raises(ConfigError, match="key.path=value"):
+        apply_overrides(data, ["sim.frames"])
+
+
+def test_resolved_config_round_trips():
+    cfg = load_config(overrides=["sim.frames=12"])
+    again = config_from_dict(yaml.safe_load(yaml.safe_dump(config_to_dict(cfg))))
+    assert again == cfg
+    assert cfg.eval_frames() == [10, 12]
+
+
+def test_missing_config_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "nope.yaml")

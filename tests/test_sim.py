@@ -1,0 +1,140 @@
+"""Physics tests of the MPM solver and its kinematic driver (CPU, small scenes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim import (GridSpec, KinematicRig, MPMSolver, ParticleSet, SimulationError, SolverOptions, kabsch_numpy,
+                 lbs_numpy)
+
+
+def block(lower, size, spacing, density=1000.0, E=1e4, nu=0.3, gravity=1.0, field=-1) -> ParticleSet:
+    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
+    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
+    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
+    n = len(x)
+    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
+                       np.full(n, density, np.float32), np.full(n, E, np.float32), np.full(n, nu, np.float32),
+                       np.full(n, gravity, np.float32), np.full(n, field, np.int32))
+
+
+def rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rotation_about(center, R) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = center - R @ center
+    return T
+
+
+def test_free_fall_follows_half_g_t_squared():
+    ps = block([0.0, 1.0, 0.0], [0.2, 0.2, 0.2], 0.025)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.5, 1.4, 0.5], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=10), device="cpu")
+    y0 = solver.positions()[:, 1].mean()
+    for _ in range(30):
+        solver.advance_frame()
+    drop = y0 - solver.positions()[:, 1].mean()
+    expected = 0.5 * 9.81 * 0.3**2
+    assert abs(drop - expected) / expected < 0.01
+    assert solver.positions()[:, 1].min() > 0.2  # still in the air
+
+
+def test_stiff_block_rests_on_ground():
+    ps = block([-0.1, 0.0, -0.1], [0.2, 0.2, 0.2], 0.025, E=2e5, nu=0.3)
+    grid = GridSpec.from_bounds([-0.4, 0.0, -0.4], [0.4, 0.5, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=1 / 30, substeps=None, ground_friction=0.5), device="cpu")
+    com0 = solver.positions().mean(0)
+    for _ in range(30):
+        solver.advance_frame()
+    x = solver.positions()
+    assert np.linalg.norm(x.mean(0) - com0) < 0.002
+    assert x[:, 1].min() >= 0.0
+    assert solver.escaped_count == 0
+
+
+def test_kabsch_recovers_random_rigid_transforms_and_reflections():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(40, 3))
+    for _ in range(5):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w, x, y, z = q
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        t = rng.normal(size=3)
+        R_est, t_est = kabsch_numpy(a, a @ R.T + t)
+        angle = np.arccos(np.clip((np.trace(R_est.T @ R) - 1) / 2, -1, 1))
+        assert angle < 1e-4 and np.allclose(t_est, t, atol=1e-6)
+    # a reflected target: the result is still a proper rotation
+    R_est, _ = kabsch_numpy(a, a * np.array([-1.0, 1.0, 1.0]))
+    assert np.isclose(np.linalg.det(R_est), 1.0)
+
+
+def test_lbs_identity_returns_rest_positions():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(50, 3)).astype(np.float32)
+    idx = rng.integers(0, 5, size=(50, 4)).astype(np.int32)
+    w = rng.random((50, 4)).astype(np.float32)
+    w /= w.sum(1, keepdims=True)
+    out = lbs_numpy(pts, idx, w, np.tile(np.eye(4), (5, 1, 1)))
+    assert np.allclose(out, pts, atol=1e-6)
+
+
+def spinning_block_solver(method: str, frames: int = 10, device="cpu", with_bones: bool = True) -> MPMSolver:
+    """A block driven kinematically through a rigid rotation of 90 degrees about its centre (no gravity)."""
+    ps = block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.025, E=1e5, nu=0.3, gravity=0.0, field=0)
+    center = np.array([0.0, 0.4, 0.0])
+    frame_dt = 0.02
+    angles = np.linspace(0, np.pi / 2, frames + 1)
+    targets = np.stack([rotation_about(center, rotation_y(a))[None] for a in angles]).astype(np.float32)
+    n = len(ps)
+    bones = np.arange(n, dtype=np.int32) if with_bones else np.zeros(0, np.int32)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), ps.positions.copy(), np.zeros((n, 1), np.int32),
+                       np.ones((n, 1), np.float32), np.array([-1], np.int32), bones, np.zeros(len(bones), np.int32),
+                       targets)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.3, 0.7, 0.3], 0.025)
+    opts = SolverOptions(method=method, frame_dt=frame_dt, substeps=20, gravity=(0.0, 0.0, 0.0))
+    return MPMSolver(ps, grid, opts, [rig], device=device)
+
+
+@pytest.mark.parametrize("method", ["decoupled", "basic"])
+def test_kinematic_rigid_rotation(method):
+    solver = spinning_block_solver(method)
+    for _ in range(10):
+        solver.advance_frame()
+    F = solver.deformation_gradients()
+    deviation = np.abs(F - np.eye(3)).max()
+    x = solver.positions()
+    x_cano = solver.driver.canonical.numpy()
+    target = lbs_numpy(x_cano, np.zeros((len(x), 1), np.int32), np.ones((len(x), 1), np.float32),
+                       solver.driver.targets_host[10])
+    err = np.linalg.norm(x - target, axis=1).mean()
+    if method == "decoupled":
+        assert deviation < 1e-3
+        assert err < 0.005
+    else:
+        assert deviation > 0.1  # the commanded rotation went into F and became stress
+
+
+def test_nonfinite_state_raises_with_frame_and_particle():
+    ps = block([0.0, 0.5, 0.0], [0.1, 0.1, 0.1], 0.025)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.4, 0.8, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=2), device="cpu")
+    v = solver.velocities()
+    v[7] = np.nan
+    solver.state.v.assign(v)
+    with pytest.raises(SimulationError, match=r"frame 0: particle \d+"):
+        solver.advance_frame()
+
+
+def test_particles_outside_the_grid_are_rejected():
+    ps = block([0.0, 0.5, 0.0], [0.1, 0.1, 0.1], 0.025)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.05, 0.8, 0.4], 0.05)
+    with pytest.raises(ValueError, match="outside the grid"):
+        MPMSolver(ps, grid, SolverOptions(), device="cpu")
