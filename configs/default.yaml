@@ -15,7 +15,7 @@ objects:
     name: ball
     radius_m: 0.11
     mass_kg: 0.5
-    youngs_modulus_pa: 3.0e4
+    youngs_modulus_pa: 1.0e4
     poisson_ratio: 0.3
     position_m: null          # null: on the ground, in the kicking foot's path
     velocity_mps: [0.0, 0.0, 0.0]

@@ -109,8 +109,8 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
     return np.asarray(q, dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-def quat_slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Spherical linear interpolation ``a (a^-1 b)^u`` along the shorter arc.
+def quat_slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray, shortest: bool = True) -> np.ndarray:
+    """Spherical linear interpolation ``a (a^-1 b)^u``.
 
     ``u`` outside [0, 1] extrapolates along the same great circle (used by the Catmull-Rom
     pyramid). Exact at ``u = 0`` (returns ``a``) and ``u = 1`` (returns ``b`` or ``-b``).
@@ -118,6 +118,8 @@ def quat_slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
     Args:
         a, b: Unit quaternions, shape (..., 4).
         u: Interpolation parameters, shape (...) broadcastable.
+        shortest: Take the shorter arc (flip ``b`` when ``a . b < 0``). Pass False inside spline
+            pyramids, where inputs are already sign-consistent and a flip would be a jump.
 
     Returns:
         Unit quaternions, shape (..., 4), float64.
@@ -125,13 +127,12 @@ def quat_slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)[..., None]
-    dot = np.sum(a * b, axis=-1, keepdims=True)
-    b = np.where(dot < 0, -b, b)
-    dot = np.abs(dot)
-    rel = quat_multiply(quat_conjugate(a), b)  # a^-1 b, w >= 0
+    if shortest:
+        b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    rel = quat_multiply(quat_conjugate(a), b)  # a^-1 b
     vec = rel[..., 1:]
     s = np.linalg.norm(vec, axis=-1, keepdims=True)
-    theta = np.arctan2(s, np.clip(rel[..., :1], -1.0, 1.0))  # half angle of rel
+    theta = np.arctan2(s, rel[..., :1])  # half angle of rel, in [0, pi]
     axis = np.divide(vec, s, out=np.zeros_like(vec), where=s > 1e-15)
     powered = np.concatenate([np.cos(u * theta), np.sin(u * theta) * axis], axis=-1)
     out = quat_multiply(a, powered)

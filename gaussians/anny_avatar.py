@@ -12,6 +12,7 @@ downloaded: only the assets shipped in the package are used.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from pathlib import Path
@@ -24,7 +25,7 @@ from ._types import Avatar, Rig
 from .sampling import sample_surface, surface_gaussians
 from .skinning import dense_weights, topk_weights
 
-__all__ = ["build_anny_avatar", "ANNY_TO_WORLD"]
+__all__ = ["build_anny_avatar", "cached_anny_avatar", "ANNY_TO_WORLD"]
 
 logger = logging.getLogger(__name__)
 
@@ -164,3 +165,10 @@ def build_anny_avatar(
         float(verts[:, 1].max()), mesh_volume(verts, faces), time.perf_counter() - t0,
     )
     return avatar
+
+
+@functools.lru_cache(maxsize=2)
+def cached_anny_avatar(num_gaussians: int = 15000, seed: int = 0) -> Avatar:
+    """``build_anny_avatar(num_gaussians, seed=seed)`` with the default phenotype and rig, built
+    once per process (tests, scripts). The same object is returned every time: do not modify it."""
+    return build_anny_avatar(num_gaussians=num_gaussians, seed=seed)

@@ -71,7 +71,7 @@ def sample_surface(
     num_samples: int,
     seed: int = 0,
     face_mask: np.ndarray | None = None,
-    oversample: int = 8,
+    oversample: int = 12,
     iterations: int = 8,
 ) -> SurfaceSamples:
     """Evenly spread, area-weighted points on a triangle mesh.

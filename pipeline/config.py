@@ -50,6 +50,10 @@ class AvatarConfig:
     """Anny phenotype parameters (e.g. ``{gender: 0.5, weight: 0.7}``), values in [0, 1]."""
     seed: int = 0
     """Random seed of the Gaussian sampling."""
+    bone_spacing_m: Optional[float] = None
+    """Lattice step of the bone particles [m]; None = the interior fill spacing."""
+    bone_radius_cap_m: float = 0.03
+    """Largest radius of a bone's particle capsule [m] (also bounded by half the distance to the skin)."""
 
 
 @dataclass
@@ -80,7 +84,7 @@ class ObjectConfig:
     """Box edge lengths [m]."""
     mass_kg: float = 0.5
     """Total mass [kg]; sets the density."""
-    youngs_modulus_pa: float = 3.0e4
+    youngs_modulus_pa: float = 1.0e4
     """Young's modulus [Pa]."""
     poisson_ratio: float = 0.3
     """Poisson's ratio, in [0, 0.5)."""
@@ -319,6 +323,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     if not 0.0 <= m.poisson_ratio < 0.5:
         errors.append(f"material.poisson_ratio: must lie in [0, 0.5), got {m.poisson_ratio}")
     positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
+    positive("avatar.bone_spacing_m", cfg.avatar.bone_spacing_m)
+    positive("avatar.bone_radius_cap_m", cfg.avatar.bone_radius_cap_m)
     for i, o in enumerate(cfg.objects):
         positive(f"objects[{i}].mass_kg", o.mass_kg)
         positive(f"objects[{i}].radius_m", o.radius_m)

@@ -147,7 +147,8 @@ def prepare_scene(cfg: Config) -> Scene:
     s = cfg.sim
     spacing = s.fill_spacing_m or s.dx_m / 2.0
     avatar = _build_avatar(cfg)
-    particles = gaussians.fill_avatar(avatar, spacing_m=spacing)
+    particles = gaussians.fill_avatar(avatar, spacing_m=spacing, bone_spacing_m=cfg.avatar.bone_spacing_m or spacing,
+                                      bone_radius_cap_m=cfg.avatar.bone_radius_cap_m)
     motion = _build_motion(cfg, avatar.rig)
 
     # Motion targets per frame, placed in the world: S'(t) = W S(t).

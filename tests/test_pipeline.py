@@ -1,0 +1,67 @@
+"""End-to-end: config -> scene -> decoupled MPM -> Gaussians -> MP4 + metrics (CPU, reduced sizes)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.run import run
+from pipeline.scene import load_scene, prepare_scene, save_scene
+from render import read_video_frame_count
+from render.video import probe_video
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = ["avatar.num_gaussians=3000", "sim.dx_m=0.04", "render.width=96", "render.height=96"]
+
+
+def test_scene_npz_round_trip(tmp_path):
+    cfg = load_config(overrides=SMALL + ["sim.frames=3"])
+    scene = prepare_scene(cfg)
+    path = save_scene(tmp_path / "scene.npz", scene)
+    again = load_scene(path)
+    assert again.grid == scene.grid and again.frames == 3 and again.objects == scene.objects
+    for f in scene.particles.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(again.particles, f), getattr(scene.particles, f))
+    np.testing.assert_array_equal(again.rigs[0].targets, scene.rigs[0].targets)
+    np.testing.assert_array_equal(again.render_groups[1].sh, scene.render_groups[1].sh)
+    # the avatar starts exactly at its target pose
+    x0 = scene.particles.positions[: scene.avatars[0].num_surface]
+    np.testing.assert_allclose(x0, scene.target_positions(0, 0), atol=1e-6)
+
+
+def test_default_command_writes_video_and_metrics(tmp_path):
+    out = tmp_path / "default"
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "simulate_and_render.py"), "--set", "sim.frames=4",
+                           "--device", "cpu", "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    video = out / "video.mp4"
+    assert read_video_frame_count(video) == 4
+    meta = probe_video(video)
+    assert meta["codec"] == "h264" and meta["pix_fmt"] == "yuv420p"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["method"] == "decoupled"
+    assert [m["frame"] for m in metrics["per_frame"]] == [4]
+    values = [v for m in metrics["per_frame"] for v in m.values()] + list(metrics["timing"].values())[:4]
+    assert all(np.isfinite(v) for v in values)
+    assert metrics["timing"]["substeps"] >= 4 and metrics["timing"]["ms_per_substep"] > 0
+    assert (out / "config.resolved.yaml").is_file()
+    resolved = load_config(out / "config.resolved.yaml")
+    assert resolved.sim.frames == 4 and resolved.objects[0].mass_kg == 0.5
+
+
+def test_decoupled_follows_the_pose_better_than_basic_without_contact(tmp_path):
+    means = {}
+    for method in ("decoupled", "basic"):
+        cfg = load_config(overrides=SMALL + ["sim.frames=24", f"sim.method={method}", "objects=[]",
+                                             "eval.frames=[8,16,24]", "sim.device=cpu"])
+        result = run(cfg, tmp_path / method, render=False, progress=False)
+        means[method] = [m["mean_m"] for m in result.metrics["per_frame"]]
+    assert all(d < b for d, b in zip(means["decoupled"], means["basic"])), means
+    assert means["decoupled"][-1] < 0.02, means
