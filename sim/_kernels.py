@@ -249,8 +249,9 @@ def g2p(
         F[p] = (identity + dt * new_C) * F[p]
 
     new_x = x[p] + dt * new_v
-    outside = False
-    for d in range(3):
+    # Leaving the grid's box is an escape; going below a ground plane inside the box is a contact.
+    outside = new_x[1] > upper[1] or (new_x[1] < lower[1] and ground_y < lower[1])
+    for d in range(0, 3, 2):
         if new_x[d] < lower[d] or new_x[d] > upper[d]:
             outside = True
     if outside:

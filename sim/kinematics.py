@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from gaussians.skinning import lbs_numpy  # the NumPy LBS reference, shared with asset preparation
+
 from . import _kernels as K
 
 __all__ = ["KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy"]
@@ -162,11 +164,3 @@ def kabsch_numpy(canonical: np.ndarray, current: np.ndarray) -> tuple[np.ndarray
     d = np.sign(np.linalg.det(Vt.T @ U.T))
     R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
     return R, cb - R @ ca
-
-
-def lbs_numpy(points: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray, transforms: np.ndarray) -> np.ndarray:
-    """Reference LBS: ``sum_k w_k T[idx_k] @ [p, 1]`` for points (n, 3), transforms (J, 4, 4)."""
-    T = np.asarray(transforms, np.float64)[skin_indices]  # (n, k, 4, 4)
-    ph = np.concatenate([points, np.ones((len(points), 1))], 1).astype(np.float64)
-    moved = np.einsum("nkij,nj->nki", T, ph)[..., :3]
-    return np.einsum("nk,nki->ni", skin_weights.astype(np.float64), moved).astype(np.float32)

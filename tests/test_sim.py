@@ -138,3 +138,62 @@ def test_particles_outside_the_grid_are_rejected():
     grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.05, 0.8, 0.4], 0.05)
     with pytest.raises(ValueError, match="outside the grid"):
         MPMSolver(ps, grid, SolverOptions(), device="cpu")
+
+
+def random_rotation(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q * np.linalg.det(q)
+
+
+def test_device_kabsch_matches_random_rigid_transforms_for_all_bones_at_once():
+    import warp as wp
+
+    from sim import KinematicDriver
+
+    rng = np.random.default_rng(3)
+    joints, per_bone = 6, 25
+    canonical = rng.normal(scale=0.05, size=(joints * per_bone, 3)).astype(np.float32)
+    bone_joints = np.repeat(np.arange(joints), per_bone).astype(np.int32)
+    truth = [(random_rotation(rng), rng.normal(size=3)) for _ in range(joints)]
+    current = np.stack([truth[j][0] @ canonical[i] + truth[j][1] for i, j in enumerate(bone_joints)])
+    # joint 5: a mirrored point set; the answer must still be a proper rotation (the reference's)
+    mirrored = canonical[bone_joints == 5] * np.array([-1.0, 1.0, 1.0])
+    current[bone_joints == 5] = mirrored
+    n = len(canonical)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), canonical, np.zeros((n, 1), np.int32) + bone_joints[:, None],
+                       np.ones((n, 1), np.float32), np.array([-1, 0, 0, 1, 2, 3], np.int32),
+                       np.arange(n, dtype=np.int32), bone_joints, np.tile(np.eye(4, dtype=np.float32), (2, joints, 1, 1)))
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"))
+    driver.estimate_bones(wp.array(current.astype(np.float32), dtype=wp.vec3, device="cpu"))
+    estimated = driver.estimated.numpy().reshape(joints, 4, 4)
+    for j in range(5):
+        R, t = truth[j]
+        M = estimated[j, :3, :3].astype(np.float64).T @ R
+        angle = np.arcsin(min(1.0, np.linalg.norm([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]]) / 2))
+        assert angle < 1e-4 and np.trace(M) > 2.9, (j, angle)
+        np.testing.assert_allclose(estimated[j, :3, 3], t, atol=1e-5)
+    R_ref, t_ref = kabsch_numpy(canonical[bone_joints == 5], mirrored)
+    assert np.isclose(np.linalg.det(estimated[5, :3, :3]), 1.0, atol=1e-5)
+    np.testing.assert_allclose(estimated[5, :3, :3], R_ref, atol=1e-4)
+
+
+def test_particles_thrown_at_a_wall_stop_inside_the_grid_and_are_counted():
+    ps = block([0.0, 0.5, 0.0], [0.1, 0.1, 0.1], 0.025, gravity=0.0)
+    ps.velocities[:] = (30.0, 0.0, 0.0)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.4, 0.8, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=10), device="cpu")
+    for _ in range(5):
+        solver.advance_frame()
+    x = solver.positions()
+    assert solver.escaped_count > 0
+    assert np.all(x <= grid.upper + 1e-6) and np.all(x >= grid.lower - 1e-6)
+
+
+def test_resting_on_the_ground_is_not_an_escape():
+    ps = block([-0.1, 0.0, -0.1], [0.2, 0.1, 0.2], 0.025)
+    grid = GridSpec.from_bounds([-0.4, 0.0, -0.4], [0.4, 0.5, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=10), device="cpu")
+    for _ in range(10):
+        solver.advance_frame()
+    assert solver.escaped_count == 0 and solver.positions()[:, 1].min() >= 0.0
