@@ -61,3 +61,50 @@ def main_simulate(argv: list[str] | None = None) -> int:
         print(f"frame {last['frame']}: mean {last['mean_m']:.4f} m, rmse {last['rmse_m']:.4f} m, "
               f"PCK@1/2/3cm {last['pck_1cm']:.3f}/{last['pck_2cm']:.3f}/{last['pck_3cm']:.3f}")
     return 0
+
+
+def main_benchmark(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="benchmark.py", description="Time the MPM solver on a scene.")
+    parser.add_argument("scene", nargs="?", default=None, help="config YAML or prepared scene .npz (default: configs/default.yaml)")
+    parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    parser.add_argument("--method", choices=["decoupled", "basic"], default=None, help="default: the config's / decoupled")
+    parser.add_argument("--frames", type=int, default=5, help="timed frames")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed frames first")
+    parser.add_argument("--substeps", type=int, default=None, help="fixed substeps per frame (default: automatic)")
+    parser.add_argument("--save-scene", default=None, help="write the prepared scene .npz here")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    parser.add_argument("--out", default=None, help="also write the result JSON here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    _setup_warp()
+    import warp as wp
+
+    from .benchmark import benchmark_simulation
+    from .scene import load_scene, save_scene
+
+    device = args.device
+    if device == "auto":
+        device = "cuda" if wp.is_cuda_available() else "cpu"
+    method = args.method
+    if args.scene is not None and args.scene.endswith(".npz"):
+        scene = load_scene(args.scene)
+        method = method or "decoupled"
+    else:
+        from .config import load_config
+        from .scene import prepare_scene
+
+        overrides = list(args.overrides) + [f"sim.frames={args.frames + args.warmup}"]
+        cfg = load_config(args.scene, overrides)
+        scene = prepare_scene(cfg)
+        method = method or cfg.sim.method
+    if args.save_scene:
+        save_scene(args.save_scene, scene)
+    result = benchmark_simulation(scene, method=method, device=device, frames=args.frames,
+                                  warmup_frames=args.warmup, substeps=args.substeps)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        from ._io import write_atomic
+
+        write_atomic(Path(args.out), text)
+    return 0

@@ -124,6 +124,11 @@ class SimConfig:
     """Coulomb friction coefficient of the ground plane."""
     pose_recovery_alpha: float = 0.0
     """Blend of the kinematic velocity toward the simulated pose, in [0, 1]."""
+    contact: Literal["shared", "multi_field"] = "shared"
+    """Body contact: ``shared`` (one physics grid, sticky) or ``multi_field`` (a field per avatar and
+    object; bodies meet without tension and can separate)."""
+    contact_friction: float = 0.0
+    """Coulomb friction coefficient between bodies with ``multi_field`` contact (0 = free slip)."""
     exact_kinematics: bool = True
     """Decoupled only: driven particles follow their own commanded velocity plus the physical response."""
     domain_margin_m: float = 0.5
@@ -309,6 +314,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("sim.cfl", s.cfl)
     positive("sim.wave_safety", s.wave_safety)
     positive("sim.ground_friction", s.ground_friction, strict=False)
+    positive("sim.contact_friction", s.contact_friction, strict=False)
     positive("sim.domain_margin_m", s.domain_margin_m)
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,10 +21,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ._io import write_atomic
 from .config import Config, config_to_dict
 from .metrics import tracking_metrics
 
-__all__ = ["RunResult", "resolve_device", "run", "write_atomic"]
+__all__ = ["RunResult", "resolve_device", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -46,19 +46,6 @@ def resolve_device(name: str) -> str:
     if name.startswith("cuda") and not wp.is_cuda_available():
         raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
     return name
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _cameras(cfg: Config, scene):
@@ -105,7 +92,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     options = SolverOptions(
         method=s.method, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
         gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
-        pose_recovery_alpha=s.pose_recovery_alpha, exact_kinematics=s.exact_kinematics)
+        pose_recovery_alpha=s.pose_recovery_alpha, contact_friction=s.contact_friction,
+        exact_kinematics=s.exact_kinematics)
     solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
     deformer = GaussianDeformer(scene, solver)
     eval_frames = set(cfg.eval_frames())

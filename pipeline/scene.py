@@ -9,15 +9,19 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim import GridSpec, KinematicRig, ParticleSet
 
-from .config import Config, ObjectConfig
+from ._io import atomic_open
+
+
+if TYPE_CHECKING:  # the config (and its YAML dependency) is not needed to load and simulate a saved scene
+    from .config import Config, ObjectConfig
 
 __all__ = ["RenderGroup", "AvatarTrack", "ObjectTrack", "Scene", "prepare_scene", "save_scene", "load_scene"]
 
@@ -102,7 +106,7 @@ def _yaw_transform(position_m, yaw_deg: float) -> np.ndarray:
     return W
 
 
-def _build_avatar(cfg: Config):
+def _build_avatar(cfg: "Config"):
     import gaussians
 
     a = cfg.avatar
@@ -114,7 +118,7 @@ def _build_avatar(cfg: Config):
     return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
 
 
-def _build_motion(cfg: Config, rig):
+def _build_motion(cfg: "Config", rig):
     import gaussians
 
     m = cfg.motion
@@ -123,7 +127,7 @@ def _build_motion(cfg: Config, rig):
     raise ValueError(f"motion.type: {m.type!r} is not supported yet; allowed: procedural")
 
 
-def _object_particles(o: ObjectConfig, index: int, center: np.ndarray, spacing: float):
+def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing: float):
     import gaussians
 
     if o.type == "sphere":
@@ -139,7 +143,7 @@ def _object_particles(o: ObjectConfig, index: int, center: np.ndarray, spacing: 
     return cloud, positions, volumes, is_surface
 
 
-def prepare_scene(cfg: Config) -> Scene:
+def prepare_scene(cfg: "Config") -> Scene:
     """Build the avatar, its particles and bones, its motion targets per frame, and the objects."""
     import gaussians
     from gaussians.skinning import lbs_numpy
@@ -207,7 +211,8 @@ def prepare_scene(cfg: Config) -> Scene:
             volumes=vol.astype(np.float32), densities=np.full(k, o.mass_kg / mass_volume, np.float32),
             youngs_modulus=np.full(k, o.youngs_modulus_pa, np.float32),
             poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
-            kinematic_field=np.full(k, -1, np.int32)))
+            kinematic_field=np.full(k, -1, np.int32),
+            contact_field=np.full(k, i + 1 if s.contact == "multi_field" else 0, np.int32)))
         surf = np.flatnonzero(is_surface).astype(np.int32)
         groups.append(RenderGroup(start + surf, ocloud.covariances(), ocloud.sh, ocloud.opacities))
         objects.append(ObjectTrack(o.name or f"{o.type}{i}", start, k))
@@ -255,16 +260,8 @@ def save_scene(path: str | os.PathLike, scene: Scene) -> Path:
         "avatars": [a.__dict__ for a in scene.avatars], "objects": [o.__dict__ for o in scene.objects],
     }
     arrays["meta"] = np.array(json.dumps(meta))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
     return path
 
 

@@ -65,6 +65,7 @@ def p2g(
     mu: wp.array(dtype=float),
     lam: wp.array(dtype=float),
     gravity_scale: wp.array(dtype=float),
+    contact_field: wp.array(dtype=int),
     kinematic_field: wp.array(dtype=int),
     kinematic_velocity: wp.array(dtype=wp.vec3),
     kinematic_C: wp.array(dtype=wp.mat33),
@@ -72,14 +73,16 @@ def p2g(
     inv_dx: float,
     dt: float,
     gravity: wp.vec3,
-    grid_mass: wp.array3d(dtype=float),
-    grid_momentum: wp.array3d(dtype=wp.vec3),
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
     kinematic_mass: wp.array4d(dtype=float),
     kinematic_momentum: wp.array4d(dtype=wp.vec3),
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
 
-    ``kinematic_field[p]`` is the index of the kinematic grid particle ``p`` feeds, or -1.
+    ``contact_field[p]`` is the physics-grid field particle ``p`` belongs to (one field for the
+    shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
+    of the kinematic grid particle ``p`` feeds, or -1.
     Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
     """
     p = wp.tid()
@@ -94,6 +97,7 @@ def p2g(
     affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau + m * C[p]
     mv = m * (v[p] + (dt * gravity_scale[p]) * gravity)
 
+    body = contact_field[p]
     field = kinematic_field[p]
     vk = wp.vec3()
     Ck = wp.mat33()
@@ -109,8 +113,8 @@ def p2g(
                 i = base[0] + a
                 j = base[1] + b
                 k = base[2] + c
-                wp.atomic_add(grid_momentum, i, j, k, weight * (mv + affine * dpos))
-                wp.atomic_add(grid_mass, i, j, k, weight * m)
+                wp.atomic_add(grid_momentum, body, i, j, k, weight * (mv + affine * dpos))
+                wp.atomic_add(grid_mass, body, i, j, k, weight * m)
                 if field >= 0:
                     wp.atomic_add(kinematic_momentum, field, i, j, k, (weight * m) * (vk + Ck * dpos))
                     wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
@@ -131,10 +135,39 @@ def ground_contact(v: wp.vec3, normal: wp.vec3, friction: float, mode: int) -> w
     return vt * ((vt_len + friction * vn) / vt_len)
 
 
+@wp.func
+def wall_contact(vel: wp.vec3, i: int, j: int, k: int, shape: wp.vec3i, wall_cells: int) -> wp.vec3:
+    """Remove the velocity components that point out of the domain in the wall layers."""
+    v = vel
+    if (i < wall_cells and v[0] < 0.0) or (i >= shape[0] - wall_cells and v[0] > 0.0):
+        v = wp.vec3(0.0, v[1], v[2])
+    if (j < wall_cells and v[1] < 0.0) or (j >= shape[1] - wall_cells and v[1] > 0.0):
+        v = wp.vec3(v[0], 0.0, v[2])
+    if (k < wall_cells and v[2] < 0.0) or (k >= shape[2] - wall_cells and v[2] > 0.0):
+        v = wp.vec3(v[0], v[1], 0.0)
+    return v
+
+
+@wp.func
+def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k: int, shape: wp.vec3i) -> wp.vec3:
+    """Central-difference gradient of field ``f``'s nodal mass (one-sided at the grid's edge)."""
+    i0 = wp.max(i - 1, 0)
+    i1 = wp.min(i + 1, shape[0] - 1)
+    j0 = wp.max(j - 1, 0)
+    j1 = wp.min(j + 1, shape[1] - 1)
+    k0 = wp.max(k - 1, 0)
+    k1 = wp.min(k + 1, shape[2] - 1)
+    return wp.vec3(
+        (grid_mass[f, i1, j, k] - grid_mass[f, i0, j, k]) / float(wp.max(i1 - i0, 1)),
+        (grid_mass[f, i, j1, k] - grid_mass[f, i, j0, k]) / float(wp.max(j1 - j0, 1)),
+        (grid_mass[f, i, j, k1] - grid_mass[f, i, j, k0]) / float(wp.max(k1 - k0, 1)),
+    )
+
+
 @wp.kernel
 def grid_update(
-    grid_mass: wp.array3d(dtype=float),
-    grid_momentum: wp.array3d(dtype=wp.vec3),
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
     kinematic_mass: wp.array4d(dtype=float),
     kinematic_momentum: wp.array4d(dtype=wp.vec3),
     num_kinematic_fields: int,
@@ -144,34 +177,59 @@ def grid_update(
     ground_friction: float,
     ground_mode: int,
     wall_cells: int,
+    contact_friction: float,
 ):
-    """Turn grid momentum into velocity in place (both grids); apply ground and domain walls.
+    """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
 
-    The kinematic grids get no boundary conditions: they carry the commanded motion only.
+    With several physics fields (multi-field contact), a node where two or more bodies have mass
+    resolves each body's velocity against the centre-of-mass velocity along the body's outward
+    normal (from the mass gradients of the body and of the others): approaching bodies lose their relative normal velocity
+    (with Coulomb friction ``contact_friction`` on the tangential part), separating bodies move
+    freely, so there is no tension between bodies. The kinematic grids get no boundary conditions:
+    they carry the commanded motion only.
     """
     i, j, k = wp.tid()
-    m = grid_mass[i, j, k]
-    if m > 0.0:
-        vel = grid_momentum[i, j, k] / m
-        y = origin[1] + dx * float(j)
-        if y <= ground_y:
-            vel = ground_contact(vel, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
-        nx = grid_mass.shape[0]
-        ny = grid_mass.shape[1]
-        nz = grid_mass.shape[2]
-        if i < wall_cells and vel[0] < 0.0:
-            vel = wp.vec3(0.0, vel[1], vel[2])
-        if i >= nx - wall_cells and vel[0] > 0.0:
-            vel = wp.vec3(0.0, vel[1], vel[2])
-        if j < wall_cells and vel[1] < 0.0:
-            vel = wp.vec3(vel[0], 0.0, vel[2])
-        if j >= ny - wall_cells and vel[1] > 0.0:
-            vel = wp.vec3(vel[0], 0.0, vel[2])
-        if k < wall_cells and vel[2] < 0.0:
-            vel = wp.vec3(vel[0], vel[1], 0.0)
-        if k >= nz - wall_cells and vel[2] > 0.0:
-            vel = wp.vec3(vel[0], vel[1], 0.0)
-        grid_momentum[i, j, k] = vel
+    num_bodies = grid_mass.shape[0]
+    shape = wp.vec3i(grid_mass.shape[1], grid_mass.shape[2], grid_mass.shape[3])
+    total_mass = float(0.0)
+    total_momentum = wp.vec3()
+    occupied = int(0)
+    for f in range(num_bodies):
+        m = grid_mass[f, i, j, k]
+        if m > 0.0:
+            total_mass += m
+            total_momentum += grid_momentum[f, i, j, k]
+            occupied += 1
+    on_ground = origin[1] + dx * float(j) <= ground_y
+    total_gradient = wp.vec3()
+    if occupied > 1:
+        for f in range(num_bodies):
+            total_gradient += mass_gradient(grid_mass, f, i, j, k, shape)
+    for f in range(num_bodies):
+        m = grid_mass[f, i, j, k]
+        if m > 0.0:
+            vel = grid_momentum[f, i, j, k] / m
+            if occupied > 1:
+                v_cm = total_momentum / total_mass
+                # Outward normal of body f toward the others: grad(m_others) - grad(m_f). With two
+                # bodies the normals are exactly opposite, so the correction conserves momentum.
+                grad = total_gradient - 2.0 * mass_gradient(grid_mass, f, i, j, k, shape)
+                g = wp.length(grad)
+                if g > 0.0:
+                    normal = grad / g
+                    relative = vel - v_cm
+                    approach = wp.dot(relative, normal)
+                    if approach > 0.0:
+                        tangential = relative - approach * normal
+                        t_len = wp.length(tangential)
+                        if t_len <= contact_friction * approach:
+                            tangential = wp.vec3()
+                        else:
+                            tangential = tangential * ((t_len - contact_friction * approach) / t_len)
+                        vel = v_cm + tangential
+            if on_ground:
+                vel = ground_contact(vel, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
+            grid_momentum[f, i, j, k] = wall_contact(vel, i, j, k, shape, wall_cells)
     for f in range(num_kinematic_fields):
         mk = kinematic_mass[f, i, j, k]
         if mk > 0.0:
@@ -180,8 +238,9 @@ def grid_update(
 
 @wp.kernel
 def g2p(
-    grid_velocity: wp.array3d(dtype=wp.vec3),
+    grid_velocity: wp.array4d(dtype=wp.vec3),
     kinematic_grid_velocity: wp.array4d(dtype=wp.vec3),
+    contact_field: wp.array(dtype=int),
     kinematic_field: wp.array(dtype=int),
     kinematic_velocity: wp.array(dtype=wp.vec3),
     decoupled: int,
@@ -214,6 +273,7 @@ def g2p(
     base = stencil_base(xg)
     fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     w = quadratic_weights(fx)
+    body = contact_field[p]
     field = kinematic_field[p]
     use_kinematic = field >= 0 and decoupled != 0
 
@@ -229,7 +289,7 @@ def g2p(
                 i = base[0] + a
                 j = base[1] + b
                 k = base[2] + c
-                gv = grid_velocity[i, j, k]
+                gv = grid_velocity[body, i, j, k]
                 new_v += weight * gv
                 B += weight * wp.outer(gv, dpos)
                 if use_kinematic:

@@ -100,6 +100,9 @@ class ParticleSet:
         gravity_scale: Multiplier of gravity per particle, shape (P,), float32 (0 = no gravity).
         kinematic_field: Index of the avatar (kinematic grid) driving the particle, -1 for none,
             shape (P,), int32.
+        contact_field: Physics-grid field (body) of the particle, shape (P,), int32, values
+            0..B-1; None = 0 for all (one shared, sticky grid). Particles of different fields meet
+            through multi-field contact (no tension, free slip or Coulomb friction).
     """
 
     positions: np.ndarray
@@ -110,12 +113,15 @@ class ParticleSet:
     poisson_ratio: np.ndarray
     gravity_scale: np.ndarray
     kinematic_field: np.ndarray
+    contact_field: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions)
+        if self.contact_field is None:
+            self.contact_field = np.zeros(n, np.int32)
         for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
                             ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
-                            ("kinematic_field", (n,))]:
+                            ("kinematic_field", (n,)), ("contact_field", (n,))]:
             a = getattr(self, name)
             if a.shape != shape:
                 raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {a.shape}")
@@ -125,6 +131,8 @@ class ParticleSet:
             raise ValueError("ParticleSet poisson_ratio must lie in [0, 0.5)")
         if np.any(self.youngs_modulus < 0):
             raise ValueError("ParticleSet youngs_modulus must be >= 0")
+        if np.any(self.contact_field < 0):
+            raise ValueError("ParticleSet contact_field must be >= 0")
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -156,6 +164,7 @@ class SolverOptions:
         ground_friction: Coulomb friction coefficient of the ground.
         ground_sticky: Zero the whole velocity on ground contact instead of Coulomb friction.
         pose_recovery_alpha: Blend of the kinematic velocity toward the simulated positions (0..1).
+        contact_friction: Coulomb friction coefficient between bodies of different contact fields.
         exact_kinematics: (decoupled only) a driven particle moves with its own commanded velocity
             plus the physical response (physics grid minus kinematic grid) instead of the
             grid-smoothed total; False reproduces the reference implementation's G2P.
@@ -172,6 +181,7 @@ class SolverOptions:
     ground_friction: float = 0.5
     ground_sticky: bool = False
     pose_recovery_alpha: float = 0.0
+    contact_friction: float = 0.0
     exact_kinematics: bool = True
 
     def __post_init__(self) -> None:
@@ -267,8 +277,10 @@ class MPMSolver:
         self.kinematic_field = wp.array(grid_field.astype(np.int32), dtype=int, device=dev)
 
         shape = grid.shape
-        self.grid_mass = wp.zeros(shape, dtype=float, device=dev)
-        self.grid_momentum = wp.zeros(shape, dtype=wp.vec3, device=dev)
+        self.num_bodies = int(particles.contact_field.max()) + 1 if n else 1
+        self.contact_field = wp.array(particles.contact_field.astype(np.int32), dtype=int, device=dev)
+        self.grid_mass = wp.zeros((self.num_bodies, *shape), dtype=float, device=dev)
+        self.grid_momentum = wp.zeros((self.num_bodies, *shape), dtype=wp.vec3, device=dev)
         kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
         self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
         self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
@@ -278,38 +290,57 @@ class MPMSolver:
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev) if rigs else None
         self.timing = SolverTiming()
+        #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
+        self.use_cuda_graphs = True
+        self._graphs: dict[int, object] = {}
         self.frame = 0
         self._origin = wp.vec3(*grid.origin)
         self._lower = wp.vec3(*lo.astype(np.float32))
         self._upper = wp.vec3(*hi.astype(np.float32))
         self._gravity = wp.vec3(*options.gravity)
-        log.info("MPM: %d particles, grid %s at dx=%.4f m, %d kinematic field(s), method %s, wave speed %.2f m/s",
-                 n, shape, grid.dx, self.num_fields, options.method, self.wave_speed)
+        log.info("MPM: %d particles, grid %s at dx=%.4f m, %d contact field(s), %d kinematic field(s), method %s, "
+                 "wave speed %.2f m/s", n, shape, grid.dx, self.num_bodies, self.num_fields, options.method,
+                 self.wave_speed)
 
     # ---------------------------------------------------------------- one substep
     def substep(self, dt: float) -> None:
-        """Advance by ``dt`` seconds: clear grids, P2G, grid update, G2P. No host synchronisation."""
-        s, g, dev = self.state, self.grid, self.device
-        inv_dx = 1.0 / g.dx
+        """Advance by ``dt`` seconds. No host synchronisation."""
+        self.clear_grids()
+        self.particles_to_grid(dt)
+        self.update_grid()
+        self.grid_to_particles(dt)
+
+    def clear_grids(self) -> None:
         self.grid_mass.zero_()
         self.grid_momentum.zero_()
         if self.num_fields:
             self.kinematic_mass.zero_()
             self.kinematic_momentum.zero_()
-        wp.launch(K.p2g, self.num_particles, device=dev, inputs=[
+
+    def particles_to_grid(self, dt: float) -> None:
+        """P2G: mass, momentum and stress into the physics grid; kinematic velocity into the kinematic grids."""
+        s = self.state
+        wp.launch(K.p2g, self.num_particles, device=self.device, inputs=[
             s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
-            self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
-            self._origin, inv_dx, dt, self._gravity,
+            self.contact_field, self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
+            self._origin, 1.0 / self.grid.dx, dt, self._gravity,
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum])
-        o = self.options
-        wp.launch(K.grid_update, g.shape, device=dev, inputs=[
+
+    def update_grid(self) -> None:
+        """Momentum to velocity on both grids; ground and walls on the physics grid."""
+        g, o = self.grid, self.options
+        wp.launch(K.grid_update, g.shape, device=self.device, inputs=[
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
             self._origin, g.dx, o.ground_y, o.ground_friction,
-            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells])
-        wp.launch(K.g2p, self.num_particles, device=dev, inputs=[
-            self.grid_momentum, self.kinematic_momentum, self.kinematic_field, s.kinematic_velocity,
+            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction])
+
+    def grid_to_particles(self, dt: float) -> None:
+        """G2P: velocity, affine velocity, F update (decoupled or basic), advection, wall stop."""
+        s, o = self.state, self.options
+        wp.launch(K.g2p, self.num_particles, device=self.device, inputs=[
+            self.grid_momentum, self.kinematic_momentum, self.contact_field, self.kinematic_field, s.kinematic_velocity,
             int(o.method == "decoupled"), int(o.exact_kinematics),
-            self._origin, inv_dx, dt, self._lower, self._upper, o.ground_y,
+            self._origin, 1.0 / self.grid.dx, dt, self._lower, self._upper, o.ground_y,
             s.x, s.v, s.C, s.F, s.kinematic_C, self.escaped])
 
     # ---------------------------------------------------------------- one frame
@@ -333,6 +364,21 @@ class MPMSolver:
                 f"{self.wave_speed:.3g} m/s, dx {self.grid.dx} m) exceeds max_substeps={o.max_substeps}")
         return max(n, 1)
 
+    def run_substeps(self, n: int, dt: float) -> None:
+        """``n`` substeps of ``dt`` seconds. On CUDA the sequence is captured once per ``n`` as a graph
+        and replayed (the state arrays are updated in place, so the graph stays valid)."""
+        if self.device.is_cuda and self.use_cuda_graphs:
+            graph = self._graphs.get(n)
+            if graph is None:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    for _ in range(n):
+                        self.substep(dt)
+                graph = self._graphs[n] = capture.graph
+            wp.capture_launch(graph)
+        else:
+            for _ in range(n):
+                self.substep(dt)
+
     def begin_frame(self) -> None:
         """The once-per-frame kinematic update (Kabsch, next pose, LBS, kinematic velocity), if driven.
 
@@ -350,8 +396,7 @@ class MPMSolver:
         t1 = time.perf_counter()
         n = self.choose_substeps()
         dt = self.options.frame_dt / n
-        for _ in range(n):
-            self.substep(dt)
+        self.run_substeps(n, dt)
         self.check_finite()
         self.timing.substep_s += time.perf_counter() - t1
         self.timing.substeps += n

@@ -197,3 +197,51 @@ def test_resting_on_the_ground_is_not_an_escape():
     for _ in range(10):
         solver.advance_frame()
     assert solver.escaped_count == 0 and solver.positions()[:, 1].min() >= 0.0
+
+
+def colliding_blocks(multi_field: bool, frames: int = 30):
+    """Two equal elastic blocks meet head-on (no gravity); returns the solver and each block's slice."""
+    a = block([-0.17, 0.4, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e4, gravity=0.0)
+    b = block([0.07, 0.4, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e4, gravity=0.0)
+    a.velocities[:] = (1.5, 0.0, 0.0)
+    b.velocities[:] = (-0.5, 0.0, 0.0)
+    if multi_field:
+        b.contact_field[:] = 1
+    ps = ParticleSet.concatenate([a, b])
+    grid = GridSpec.from_bounds([-0.6, 0.0, -0.3], [0.6, 0.8, 0.3], 0.025)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=None, gravity=(0.0, 0.0, 0.0)), device="cpu")
+    velocities = []
+    for _ in range(frames):
+        solver.advance_frame()
+        v = solver.velocities()
+        velocities.append((v[: len(a)].mean(0)[0], v[len(a):].mean(0)[0]))
+    return solver, len(a), np.array(velocities)
+
+
+def test_multi_field_contact_conserves_momentum_and_lets_bodies_separate():
+    solver, n, vel = colliding_blocks(multi_field=True)
+    momentum = vel.sum(1)  # equal masses: total momentum / m
+    assert np.all(np.abs(momentum - 1.0) < 0.01), momentum
+    assert vel[-1, 0] < vel[-1, 1] - 0.5  # after the collision they move apart
+    x = solver.positions()
+    assert x[:n, 0].max() < x[n:, 0].min()  # and never interpenetrated
+
+
+def pulled_apart(multi_field: bool) -> float:
+    """Block B leaves block A, which it touches, at 1 m/s; returns A's mean speed afterwards."""
+    a = block([-0.1, 0.4, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e4, gravity=0.0)
+    b = block([0.0, 0.4, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e4, gravity=0.0)
+    b.velocities[:] = (1.0, 0.0, 0.0)
+    if multi_field:
+        b.contact_field[:] = 1
+    ps = ParticleSet.concatenate([a, b])
+    grid = GridSpec.from_bounds([-0.4, 0.0, -0.3], [0.6, 0.8, 0.3], 0.025)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=None, gravity=(0.0, 0.0, 0.0)), device="cpu")
+    for _ in range(10):
+        solver.advance_frame()
+    return float(np.linalg.norm(solver.velocities()[: len(a)].mean(0)))
+
+
+def test_shared_grid_is_sticky_and_multi_field_contact_has_no_tension():
+    assert pulled_apart(multi_field=False) > 0.1  # the shared grid drags the resting block along
+    assert pulled_apart(multi_field=True) < 0.01
