@@ -124,6 +124,12 @@ class SimConfig:
     """Coulomb friction coefficient of the ground plane."""
     pose_recovery_alpha: float = 0.0
     """Blend of the kinematic velocity toward the simulated pose, in [0, 1]."""
+    bone_pose_recovery_alpha: Optional[float] = None
+    """The same blend for bone particles (None = pose_recovery_alpha); 1 puts them back onto their
+    bone's rigid fit every frame."""
+    max_bone_deviation_deg: float = 10.0
+    """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
+    just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
     contact: Literal["shared", "multi_field"] = "shared"
     """Body contact: ``shared`` (one physics grid, sticky) or ``multi_field`` (a field per avatar and
     object; bodies meet without tension and can separate)."""
@@ -315,11 +321,14 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("sim.wave_safety", s.wave_safety)
     positive("sim.ground_friction", s.ground_friction, strict=False)
     positive("sim.contact_friction", s.contact_friction, strict=False)
+    positive("sim.max_bone_deviation_deg", s.max_bone_deviation_deg, strict=False)
     positive("sim.domain_margin_m", s.domain_margin_m)
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
     if not 0.0 <= s.pose_recovery_alpha <= 1.0:
         errors.append(f"sim.pose_recovery_alpha: must lie in [0, 1], got {s.pose_recovery_alpha}")
+    if s.bone_pose_recovery_alpha is not None and not 0.0 <= s.bone_pose_recovery_alpha <= 1.0:
+        errors.append(f"sim.bone_pose_recovery_alpha: must lie in [0, 1], got {s.bone_pose_recovery_alpha}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
         errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
     m = cfg.material

@@ -1,10 +1,15 @@
-"""Rendering of 3D Gaussian splats: camera, Warp tile rasterizer, NumPy reference, SH colours, video.
+"""Rendering of 3D Gaussian splats: cameras, Warp tile rasterizer, NumPy reference, SH colours, ground,
+PLY-to-PNG, video and galleries.
 
 Importing this package defines Warp kernels but compiles nothing and does not initialise CUDA;
 kernels compile on the first ``rasterize`` call per device.
 """
 
 from .camera import Camera, frame_points
+from .camera_paths import FollowCamera, orbit_camera
+from .ground import concatenate_gaussians, ground_checkerboard
+from .image import gallery, video_key_frames, write_png
+from .ply_view import PlyRender, default_view, render_ply
 from .rasterize import RenderOutput, rasterize, render_cloud
 from .reference import rasterize_reference
 from .sh import colors_from_sh, eval_sh
@@ -13,12 +18,22 @@ from .video import VideoWriter, read_video_frame_count, to_uint8, write_video
 __all__ = [
     "Camera",
     "frame_points",
+    "orbit_camera",
+    "FollowCamera",
     "RenderOutput",
     "rasterize",
     "render_cloud",
     "rasterize_reference",
     "eval_sh",
     "colors_from_sh",
+    "ground_checkerboard",
+    "concatenate_gaussians",
+    "PlyRender",
+    "default_view",
+    "render_ply",
+    "write_png",
+    "gallery",
+    "video_key_frames",
     "VideoWriter",
     "write_video",
     "read_video_frame_count",

@@ -1,6 +1,8 @@
 """CPU/GPU timing of ``render.rasterize`` on a synthetic avatar-like cloud.
 
-Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``.
+Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``;
+``--width 1920 --height 1080 --ground 5 --antialiased`` for a full-HD frame with a checkerboard ground
+of half-size 5 m (its Gaussians count towards ``--gaussians``). Logs per-stage medians.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import numpy as np
 import warp as wp
 
 from .camera import frame_points
+from .camera_paths import orbit_camera
+from .ground import concatenate_gaussians, ground_checkerboard
 from .rasterize import rasterize
 
 logger = logging.getLogger(__name__)
@@ -55,30 +59,50 @@ def avatar_like_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--gaussians", type=int, default=25000)
-    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--gaussians", type=int, default=25000, help="total, ground included")
+    parser.add_argument("--size", type=int, default=512, help="square image side (unless --width/--height)")
+    parser.add_argument("--width", type=int, default=None)
+    parser.add_argument("--height", type=int, default=None)
+    parser.add_argument("--ground", type=float, default=0.0, help="ground half-size [m]; 0 = no ground")
+    parser.add_argument("--antialiased", action="store_true")
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--device", default=None)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     wp.config.quiet = True
     device = wp.get_device(args.device)
-    means, covariances, colors, opacities = avatar_like_cloud(args.gaussians)
-    camera = frame_points(means, width=args.size, height=args.size)
+    width, height = args.width or args.size, args.height or args.size
+    parts = []
+    if args.ground > 0.0:
+        parts.append(ground_checkerboard(args.ground, 0.5))
+    num_avatar = args.gaussians - sum(len(p[0]) for p in parts)
+    if num_avatar <= 0:
+        raise SystemExit(f"--gaussians must exceed the {args.gaussians - num_avatar} ground Gaussians")
+    parts.insert(0, avatar_like_cloud(num_avatar))
+    means, covariances, colors, opacities = concatenate_gaussians(*parts)
+    if args.ground > 0.0:
+        camera = orbit_camera((0.0, 0.9, 0.0), 3.0, 30.0, 15.0, 45.0, width, height)
+    else:
+        camera = frame_points(parts[0][0], width=width, height=height)
     inputs = [wp.array(means, dtype=wp.vec3, device=device), wp.array(covariances, dtype=wp.mat33, device=device),
               wp.array(colors, dtype=wp.vec3, device=device), wp.array(opacities, dtype=float, device=device)]
-    out = rasterize(*inputs, camera, device=device)  # compile / load
-    times = []
+    out = rasterize(*inputs, camera, device=device, antialiased=args.antialiased)  # compile / load
+    times, stages = [], []
     for _ in range(args.frames):
         t0 = time.perf_counter()
-        out = rasterize(*inputs, camera, device=device)
+        out = rasterize(*inputs, camera, device=device, antialiased=args.antialiased)
         times.append(time.perf_counter() - t0)
+    for _ in range(args.frames):
+        stages.append({})
+        rasterize(*inputs, camera, device=device, antialiased=args.antialiased, stats=stages[-1])
     logger.info(
-        "%s: %d Gaussians (%d rendered, %d tile intersections), %dx%d, coverage %.0f%%: "
+        "%s: %d Gaussians (%d ground; %d rendered, %d tile intersections), %dx%d, coverage %.0f%%: "
         "median %.1f ms/frame, min %.1f ms over %d frames",
-        device, args.gaussians, out.num_rendered, out.num_intersections, args.size, args.size,
+        device, len(means), len(means) - num_avatar, out.num_rendered, out.num_intersections, width, height,
         100.0 * float((out.alpha > 0.5).mean()), 1e3 * np.median(times), 1e3 * min(times), args.frames,
     )
+    logger.info("stage medians [ms] (synchronised): %s",
+                ", ".join(f"{k} {np.median([s[k] for s in stages]):.1f}" for k in stages[0]))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Pipeline, one kernel per step (see ``render.rasterize``):
 
-1. ``project_gaussians``   per Gaussian: camera depth, pixel centre, inverse 2D covariance, tile rectangle.
+1. ``project_gaussians``   per Gaussian: camera depth, pixel centre, inverse 2D covariance, tile rectangle,
+                           effective opacity (times the antialiasing compensation when asked).
 2. (host) ``radix_sort_pairs`` of the depths -> Gaussians in front-to-back order.
 3. ``gather_tile_counts``  tile counts in depth order (+ number of visible Gaussians).
 4. (host) ``array_scan``   exclusive offsets; one host read of the intersection total.
@@ -54,6 +55,8 @@ def project_gaussians(
     lim_y: float,
     width: int,
     height: int,
+    opacities: wp.array(dtype=float),
+    antialiased: int,
     depths: wp.array(dtype=float),
     depth_keys: wp.array(dtype=float),
     order: wp.array(dtype=int),
@@ -61,8 +64,13 @@ def project_gaussians(
     conics: wp.array(dtype=wp.vec3),
     tile_rects: wp.array(dtype=wp.vec4i),
     tile_counts: wp.array(dtype=int),
+    effective_opacities: wp.array(dtype=float),
 ):
-    """EWA-project Gaussian i; write its depth, pixel centre, conic, tile rectangle and tile count."""
+    """EWA-project Gaussian i; write its depth, pixel centre, conic, tile rectangle, tile count, opacity.
+
+    With ``antialiased`` != 0 the opacity is scaled by ``sqrt(det(S) / det(S + LOW_PASS I))`` (S the
+    projected 2D covariance before the low-pass), the "mip" rule of gsplat's antialiased mode.
+    """
     i = wp.tid()
     p = rotation * means[i] + translation
     z = p[2]
@@ -73,6 +81,7 @@ def project_gaussians(
     conics[i] = wp.vec3(0.0, 0.0, 0.0)
     tile_rects[i] = wp.vec4i(0, 0, -1, -1)
     tile_counts[i] = 0
+    effective_opacities[i] = 0.0
     if not (z >= NEAR_PLANE):  # also rejects NaN
         return
 
@@ -82,12 +91,17 @@ def project_gaussians(
     j0 = wp.vec3(fx / z, 0.0, -fx * tx / (z * z))
     j1 = wp.vec3(0.0, fy / z, -fy * ty / (z * z))
     cov_cam = rotation * covariances[i] * wp.transpose(rotation)
-    a = wp.dot(j0, cov_cam * j0) + LOW_PASS
+    a_raw = wp.dot(j0, cov_cam * j0)
     b = wp.dot(j0, cov_cam * j1)
-    c = wp.dot(j1, cov_cam * j1) + LOW_PASS
+    c_raw = wp.dot(j1, cov_cam * j1)
+    a = a_raw + LOW_PASS
+    c = c_raw + LOW_PASS
     det = a * c - b * b
     if not (det > 0.0):
         return
+    opacity = opacities[i]
+    if antialiased != 0:
+        opacity *= wp.sqrt(wp.max(a_raw * c_raw - b * b, 0.0) / det)
     # Bounding box of the 3-sigma ellipse (half-extents 3 sqrt(a), 3 sqrt(c), rounded up to whole
     # pixels); the compositing cutoff is that ellipse, so the box misses no pixel it reaches.
     extent_x = wp.ceil(EXTENT_SIGMA * wp.sqrt(a))
@@ -112,6 +126,7 @@ def project_gaussians(
     conics[i] = wp.vec3(c / det, -b / det, a / det)
     tile_rects[i] = wp.vec4i(t0x, t0y, t1x, t1y)
     tile_counts[i] = (t1x - t0x + 1) * (t1y - t0y + 1)
+    effective_opacities[i] = opacity
 
 
 @wp.kernel

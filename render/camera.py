@@ -112,6 +112,33 @@ class Camera:
         focal = 0.5 * height / math.tan(math.radians(fov_deg) / 2.0)
         return cls(width, height, focal, focal, width / 2.0, height / 2.0, world_to_camera.astype(np.float32))
 
+    @classmethod
+    def from_intrinsics(cls, fx, fy, cx, cy, width: int, height: int, world_to_camera) -> "Camera":
+        """A camera from pinhole intrinsics and a rigid world-to-camera pose (e.g. COLMAP / OpenCV).
+
+        Args:
+            fx, fy: Focal lengths [px], > 0.
+            cx, cy: Principal point [px], in the ``i + 0.5`` pixel-centre convention.
+            width, height: Image size [px].
+            world_to_camera: Rigid transform, shape (4, 4) or (3, 4); its rotation must be
+                orthonormal with determinant +1 (to 1e-4), a 4x4's last row ``(0, 0, 0, 1)``.
+        """
+        t = np.asarray(world_to_camera, dtype=np.float64)
+        if t.shape == (3, 4):
+            t = np.vstack([t, [0.0, 0.0, 0.0, 1.0]])
+        if t.shape != (4, 4):
+            raise ValueError(f"world_to_camera must have shape (4, 4) or (3, 4), got {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("world_to_camera must be finite")
+        r = t[:3, :3]
+        ortho = float(np.abs(r @ r.T - np.eye(3)).max())
+        if ortho > 1e-4 or np.linalg.det(r) < 0.0 or not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+            raise ValueError(
+                f"world_to_camera must be rigid (orthonormal rotation, det +1, last row 0 0 0 1), "
+                f"got |R R^T - I| = {ortho:.2e}, det {np.linalg.det(r):.4f}, last row {t[3].tolist()}"
+            )
+        return cls(width, height, fx, fy, cx, cy, t.astype(np.float32))
+
     @property
     def rotation(self) -> np.ndarray:
         """World-to-camera rotation, shape (3, 3), float32."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -134,6 +135,27 @@ def _launch_composite(device, num_tiles: int, inputs: list, outputs: list) -> No
         f.result()
 
 
+class _StageTimer:
+    """Wall-clock stage times [ms] into ``stats``; a no-op (no device syncs) when ``stats`` is None."""
+
+    def __init__(self, device, stats: dict | None) -> None:
+        self.device = device
+        self.stats = stats
+        self.start = self.last = time.perf_counter() if stats is not None else 0.0
+
+    def lap(self, name: str) -> None:
+        if self.stats is None:
+            return
+        wp.synchronize_device(self.device)
+        now = time.perf_counter()
+        self.stats[name] = 1e3 * (now - self.last)
+        self.last = now
+
+    def finish(self) -> None:
+        if self.stats is not None:
+            self.stats["total_ms"] = 1e3 * (self.last - self.start)
+
+
 def rasterize(
     means,
     covariances,
@@ -142,6 +164,8 @@ def rasterize(
     camera: Camera,
     background=(1.0, 1.0, 1.0),
     device=None,
+    antialiased: bool = False,
+    stats: dict | None = None,
 ) -> RenderOutput:
     """Render 3D Gaussians with the tile rasterizer.
 
@@ -158,6 +182,13 @@ def rasterize(
         camera: The camera (image size, intrinsics, pose).
         background: RGB behind the Gaussians, shape (3,).
         device: Warp device; ``None`` = the device of the Warp inputs, else ``wp.get_preferred_device()``.
+        antialiased: Scale each opacity by ``sqrt(det(S) / det(S + 0.3 I))``, S the projected 2D
+            covariance [px^2] before the 0.3 px^2 low-pass (gsplat's ``rasterize_mode="antialiased"``):
+            sub-pixel Gaussians fade instead of growing to the low-pass size.
+        stats: If a dict, it receives wall times [ms] of the stages: ``upload_ms`` (host inputs to
+            the device), ``projection_ms``, ``binning_sort_ms`` (depth sort, tile counts, scan,
+            intersections, tile sort, ranges, packing), ``composite_ms``, ``download_ms`` (images to
+            the host) and ``total_ms``. The device is synchronised at each stage edge only then.
 
     Returns:
         The frame on the host (``RenderOutput``).
@@ -167,7 +198,10 @@ def rasterize(
     bg = np.asarray(background, dtype=np.float32)
     if bg.shape != (3,):
         raise ValueError(f"background must have shape (3,), got {bg.shape}")
+    if stats is not None and not isinstance(stats, dict):
+        raise TypeError(f"stats must be a dict or None, got {type(stats).__name__}")
     device = _resolve_device(device, (means, covariances, colors, opacities))
+    timer = _StageTimer(device, stats)
 
     means_wp = _to_warp("means", means, wp.vec3, None, device)
     n = means_wp.shape[0]
@@ -182,6 +216,7 @@ def rasterize(
     tan_x, tan_y = camera.tan_half_fov
     rotation = wp.mat33(camera.rotation.astype(np.float32))
     translation = wp.vec3(camera.world_to_camera[:3, 3].astype(np.float32))
+    timer.lap("upload_ms")
 
     with wp.ScopedDevice(device):
         # 1. Project. Depth keys / order are 2N long: radix_sort_pairs needs the scratch half.
@@ -192,23 +227,25 @@ def rasterize(
         conics = wp.empty(n, dtype=wp.vec3)
         tile_rects = wp.empty(n, dtype=wp.vec4i)
         tile_counts = wp.empty(n, dtype=int)
+        effective_opacities = wp.empty(n, dtype=float)
         wp.launch(
             k.project_gaussians, dim=n,
             inputs=[means_wp, covariances_wp, rotation, translation, camera.fx, camera.fy, camera.cx, camera.cy,
-                    1.3 * tan_x, 1.3 * tan_y, width, height],
-            outputs=[depths, depth_keys, order, means2d, conics, tile_rects, tile_counts],
+                    1.3 * tan_x, 1.3 * tan_y, width, height, opacities_wp, int(bool(antialiased))],
+            outputs=[depths, depth_keys, order, means2d, conics, tile_rects, tile_counts, effective_opacities],
         )
+        timer.lap("projection_ms")
         # 2. Front-to-back order of all Gaussians (stable: equal depths keep index order).
         wp.utils.radix_sort_pairs(depth_keys, order, n)
 
         # 3.-4. Tile counts in depth order -> exclusive offsets; offsets[n] is the total.
         sorted_counts = wp.zeros(n + 1, dtype=int)
-        stats = wp.zeros(2, dtype=int)  # [visible Gaussians, intersections]
-        wp.launch(k.gather_tile_counts, dim=n, inputs=[order, tile_counts], outputs=[sorted_counts, stats])
+        counters = wp.zeros(2, dtype=int)  # [visible Gaussians, intersections]
+        wp.launch(k.gather_tile_counts, dim=n, inputs=[order, tile_counts], outputs=[sorted_counts, counters])
         offsets = wp.empty(n + 1, dtype=int)
         wp.utils.array_scan(sorted_counts, offsets, inclusive=False)
-        wp.copy(stats, offsets, dest_offset=1, src_offset=n, count=1)
-        num_visible, total = (int(x) for x in stats.numpy())  # the one host sync before compositing
+        wp.copy(counters, offsets, dest_offset=1, src_offset=n, count=1)
+        num_visible, total = (int(x) for x in counters.numpy())  # the one host sync before compositing
 
         # 5.-8. (tile, Gaussian) pairs, stable-sorted by tile -> per-tile [start, end) -> packed rows.
         tile_starts = wp.zeros(num_tiles, dtype=int)
@@ -223,8 +260,10 @@ def rasterize(
                       outputs=[tile_keys, gaussian_ids])
             wp.utils.radix_sort_pairs(tile_keys, gaussian_ids, total, 0, max(1, (num_tiles - 1).bit_length()))
             wp.launch(k.find_tile_ranges, dim=total, inputs=[tile_keys, total], outputs=[tile_starts, tile_ends])
-            wp.launch(k.pack_splats, dim=total, inputs=[gaussian_ids, means2d, conics, opacities_wp, colors_wp, depths],
+            wp.launch(k.pack_splats, dim=total,
+                      inputs=[gaussian_ids, means2d, conics, effective_opacities, colors_wp, depths],
                       outputs=[splat_geometry, splat_conic_opacity, splat_color_depth])
+        timer.lap("binning_sort_ms")
 
         # 9. Composite.
         rgb = wp.empty((height, width), dtype=wp.vec3)
@@ -236,12 +275,16 @@ def rasterize(
                     width, height, tiles_x],
             outputs=[rgb, alpha, depth],
         )
+        timer.lap("composite_ms")
         out = RenderOutput(rgb.numpy(), alpha.numpy(), depth.numpy(), num_visible, total)
+        timer.lap("download_ms")
+        timer.finish()
     logger.debug("rasterized %d/%d Gaussians, %d tile intersections, %dx%d", num_visible, n, total, width, height)
     return out
 
 
-def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None) -> RenderOutput:
+def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None, antialiased: bool = False,
+                 stats: dict | None = None) -> RenderOutput:
     """Render a ``gaussians.GaussianCloud`` (stored form) with view-dependent SH colours.
 
     Args:
@@ -250,6 +293,9 @@ def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None)
         camera: The camera.
         background: RGB behind the Gaussians, shape (3,).
         device: Warp device, as in ``rasterize``.
+        antialiased: As in ``rasterize``.
+        stats: As in ``rasterize``.
     """
     colors = colors_from_sh(cloud.sh, cloud.means, camera.position)
-    return rasterize(cloud.means, cloud.covariances(), colors, cloud.opacities, camera, background, device)
+    return rasterize(cloud.means, cloud.covariances(), colors, cloud.opacities, camera, background, device,
+                     antialiased=antialiased, stats=stats)

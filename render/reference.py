@@ -3,8 +3,8 @@
 Every pixel looks at every Gaussian in one global front-to-back order; no tiles. It applies the
 same rules as the Warp kernels (``render._kernels``): near plane 0.01 m, 3DGS-clamped EWA Jacobian,
 0.3 px low-pass, cull by the 3-sigma ellipse's bounding box, 3-sigma ellipse per pixel, alpha = min(0.99, o g),
-skip alpha < 1/255, stop before the transmittance falls below 1e-4. Float64 throughout.
-Meant for <= a few hundred Gaussians at <= 64x64.
+skip alpha < 1/255, stop before the transmittance falls below 1e-4; optionally gsplat's antialiased
+opacity compensation. Float64 throughout. Meant for <= a few thousand Gaussians at <= 100x100.
 """
 
 from __future__ import annotations
@@ -60,8 +60,14 @@ def project_covariances(means, covariances, camera: Camera, low_pass: float = LO
     return uv, z, cov2d
 
 
-def rasterize_reference(means, covariances, colors, opacities, camera: Camera, background=(1.0, 1.0, 1.0)) -> RenderOutput:
-    """Render like ``render.rasterize`` by brute force; same arguments (NumPy arrays), same output."""
+def rasterize_reference(
+    means, covariances, colors, opacities, camera: Camera, background=(1.0, 1.0, 1.0), antialiased: bool = False
+) -> RenderOutput:
+    """Render like ``render.rasterize`` by brute force; same arguments (NumPy arrays), same output.
+
+    ``antialiased`` scales opacity ``o`` by ``sqrt(det(S) / det(S + 0.3 I))``, S the 2D covariance
+    before the low-pass, as ``rasterize(..., antialiased=True)``.
+    """
     means = np.asarray(means, dtype=np.float64)
     n = means.shape[0]
     covariances = np.asarray(covariances, dtype=np.float64).reshape(n, 3, 3)
@@ -71,6 +77,10 @@ def rasterize_reference(means, covariances, colors, opacities, camera: Camera, b
     h, w = camera.height, camera.width
 
     uv, z, cov2d = project_covariances(means, covariances, camera)
+    if antialiased:
+        raw = cov2d - LOW_PASS * np.eye(2)
+        det = np.linalg.det(cov2d)  # Gaussians with det <= 0 are culled below
+        opacities = opacities * np.sqrt(np.maximum(np.linalg.det(raw), 0.0) / np.where(det > 0.0, det, 1.0))
     px, py = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)  # pixel centres, (H, W)
 
     transmittance = np.ones((h, w))

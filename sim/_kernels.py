@@ -401,18 +401,31 @@ def rigid_inverse(T: wp.mat44) -> wp.mat44:
     return rigid(Rt, -(Rt * t))
 
 
+@wp.func
+def rotation_angle(R: wp.mat33) -> float:
+    """Angle of a rotation matrix [rad], robust near 0 and pi."""
+    c = wp.clamp(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0), -1.0, 1.0)
+    s = 0.5 * wp.length(wp.vec3(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))
+    return wp.atan2(s, c)
+
+
 @wp.kernel
 def kabsch_solve(
     covariance: wp.array(dtype=wp.mat33),
     sums: wp.array(dtype=wp.vec3),
     counts: wp.array(dtype=int),
     canonical_centroid: wp.array(dtype=wp.vec3),
+    commanded: wp.array(dtype=wp.mat44),
+    max_deviation_rad: float,
     estimated: wp.array(dtype=wp.mat44),
 ):
     """Per joint with >= 3 bone particles: the rotation minimising ``sum |R a - b|^2`` and its translation.
 
     With Warp's SVD (``det U = det V = +1``, sign carried by the last singular value) the
-    reflection-corrected Kabsch rotation is ``V U^T``.
+    reflection-corrected Kabsch rotation is ``V U^T``. If ``max_deviation_rad > 0`` the rotation may
+    differ from the one commanded for this frame (``commanded[j]``, the previous frame's target) by at
+    most that angle: a bone whose particles were scattered by an impact cannot flip in one frame.
+    The translation keeps the bone particles' centroid where it is.
     """
     j = wp.tid()
     if counts[j] >= 3:
@@ -421,6 +434,14 @@ def kabsch_solve(
         V = wp.mat33()
         wp.svd3(covariance[j], U, s, V)
         R = V * wp.transpose(U)
+        if max_deviation_rad > 0.0:
+            C = commanded[j]
+            Rc = wp.mat33(C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2])
+            relative = wp.transpose(Rc) * R
+            angle = rotation_angle(relative)
+            if angle > max_deviation_rad:
+                q = wp.quat_from_matrix(relative)
+                R = Rc * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, max_deviation_rad / angle))
         b_mean = sums[j] / float(counts[j])
         estimated[j] = rigid(R, b_mean - R * canonical_centroid[j])
 
@@ -489,18 +510,22 @@ def kinematic_velocity_update(
     canonical: wp.array(dtype=wp.vec3),
     skin_indices: wp.array2d(dtype=int),
     skin_weights: wp.array2d(dtype=float),
-    pose_recovery_alpha: float,
+    pose_recovery_alpha: wp.array(dtype=float),
     inv_frame_dt: float,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     kinematic_velocity: wp.array(dtype=wp.vec3),
 ):
-    """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``."""
+    """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``.
+
+    ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit).
+    """
     d = wp.tid()
     p = driven_particle[d]
     x_now = blend(current, skin_indices, skin_weights, d, canonical[d])
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
-    vk = (x_next - (1.0 - pose_recovery_alpha) * x_now - pose_recovery_alpha * x[p]) * inv_frame_dt
+    a = pose_recovery_alpha[d]
+    vk = (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
     v[p] = v[p] + vk - kinematic_velocity[p]
     kinematic_velocity[p] = vk
 

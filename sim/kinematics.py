@@ -3,7 +3,8 @@
 Once per frame ``f`` (all bones of all avatars in a handful of launches, no host round trip):
 
 1. Kabsch per joint on its bone particles: the rigid transform ``T_j`` mapping the canonical
-   bone particles to their current simulated positions.
+   bone particles to their current simulated positions, its rotation kept within
+   ``max_bone_deviation_deg`` of the rotation commanded for the frame just simulated.
 2. Joints without bone particles take their target pose relative to their parent's estimate.
 3. The target motion's incremental transform is applied in each joint's canonical frame:
    ``T_j' = T_j @ S_j(f)^-1 @ S_j(f + 1)``.
@@ -77,10 +78,13 @@ class KinematicRig:
 class KinematicDriver:
     """Device-side Kabsch + LBS for any number of avatars at once (joints concatenated)."""
 
-    def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device) -> None:
+    def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device,
+                 max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None) -> None:
+        """``pose_recovery_alpha`` applies to every driven particle, ``bone_pose_recovery_alpha``
+        (None = the same) to bone particles."""
         self.device = device
         self.frame_dt = float(frame_dt)
-        self.alpha = float(pose_recovery_alpha)
+        self.max_deviation_rad = float(np.radians(max_bone_deviation_deg)) if max_bone_deviation_deg else 0.0
         self.num_frames = min(r.num_frames for r in rigs)
         offsets = np.cumsum([0] + [r.num_joints for r in rigs])
         self.joint_offsets = offsets
@@ -102,7 +106,14 @@ class KinematicDriver:
         np.add.at(centroid, bone_joint, bone_canonical)
         centroid /= np.maximum(counts, 1)[:, None]
 
+        alpha = np.full(len(driven), pose_recovery_alpha, np.float32)
+        if bone_pose_recovery_alpha is not None:
+            alpha[bone_rows] = bone_pose_recovery_alpha
+        if np.any((alpha < 0) | (alpha > 1)):
+            raise ValueError(f"pose recovery alphas must lie in [0, 1], got {np.unique(alpha)}")
+
         dev = device
+        self.alpha = wp.array(alpha, dtype=float, device=dev)
         self.parents = wp.array(parents.astype(np.int32), dtype=int, device=dev)
         self.skin_indices = wp.array(skin_idx, dtype=int, device=dev)
         self.skin_weights = wp.array(skin_w, dtype=float, device=dev)
@@ -124,7 +135,11 @@ class KinematicDriver:
         self.following = wp.array(targets[0], dtype=wp.mat44, device=dev)
 
     def estimate_bones(self, x: wp.array) -> None:
-        """Kabsch per joint into ``self.estimated`` (joints with < 3 bone particles are left as they are)."""
+        """Kabsch per joint into ``self.estimated`` (joints with < 3 bone particles are left as they are).
+
+        Each rotation is kept within ``max_bone_deviation_deg`` of what the previous frame commanded
+        (``self.following``), so a bone whose few particles an impact scattered cannot flip.
+        """
         nb = self.bone_particle.shape[0]
         dev = self.device
         self.sums.zero_()
@@ -135,7 +150,8 @@ class KinematicDriver:
         wp.launch(K.bone_covariance, nb, inputs=[x, self.bone_particle, self.bone_joint, self.bone_canonical,
                                                   self.canonical_centroid, self.sums, self.counts, self.covariance], device=dev)
         wp.launch(K.kabsch_solve, self.num_joints, inputs=[self.covariance, self.sums, self.counts,
-                                                            self.canonical_centroid, self.estimated], device=dev)
+                                                            self.canonical_centroid, self.following,
+                                                            self.max_deviation_rad, self.estimated], device=dev)
 
     def update(self, frame: int, state) -> None:
         """The once-per-frame kinematic update for frame ``frame`` (see the module docstring)."""

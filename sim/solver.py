@@ -164,6 +164,10 @@ class SolverOptions:
         ground_friction: Coulomb friction coefficient of the ground.
         ground_sticky: Zero the whole velocity on ground contact instead of Coulomb friction.
         pose_recovery_alpha: Blend of the kinematic velocity toward the simulated positions (0..1).
+        bone_pose_recovery_alpha: The same blend for bone particles (None = ``pose_recovery_alpha``);
+            1 returns them onto their bone's rigid fit every frame.
+        max_bone_deviation_deg: Largest rotation [deg] by which a recovered bone may differ from the
+            rotation commanded for the frame just simulated (0 = unlimited).
         contact_friction: Coulomb friction coefficient between bodies of different contact fields.
         exact_kinematics: (decoupled only) a driven particle moves with its own commanded velocity
             plus the physical response (physics grid minus kinematic grid) instead of the
@@ -181,6 +185,8 @@ class SolverOptions:
     ground_friction: float = 0.5
     ground_sticky: bool = False
     pose_recovery_alpha: float = 0.0
+    bone_pose_recovery_alpha: float | None = None
+    max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
     exact_kinematics: bool = True
 
@@ -288,7 +294,8 @@ class MPMSolver:
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
-        self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev) if rigs else None
+        self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
+                                      options.max_bone_deviation_deg, options.bone_pose_recovery_alpha) if rigs else None
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True

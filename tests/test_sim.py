@@ -164,7 +164,7 @@ def test_device_kabsch_matches_random_rigid_transforms_for_all_bones_at_once():
     rig = KinematicRig(np.arange(n, dtype=np.int32), canonical, np.zeros((n, 1), np.int32) + bone_joints[:, None],
                        np.ones((n, 1), np.float32), np.array([-1, 0, 0, 1, 2, 3], np.int32),
                        np.arange(n, dtype=np.int32), bone_joints, np.tile(np.eye(4, dtype=np.float32), (2, joints, 1, 1)))
-    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"))
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), max_bone_deviation_deg=0.0)
     driver.estimate_bones(wp.array(current.astype(np.float32), dtype=wp.vec3, device="cpu"))
     estimated = driver.estimated.numpy().reshape(joints, 4, 4)
     for j in range(5):
@@ -245,3 +245,25 @@ def pulled_apart(multi_field: bool) -> float:
 def test_shared_grid_is_sticky_and_multi_field_contact_has_no_tension():
     assert pulled_apart(multi_field=False) > 0.1  # the shared grid drags the resting block along
     assert pulled_apart(multi_field=True) < 0.01
+
+
+def test_recovered_bone_rotation_is_clamped_to_the_commanded_one():
+    import warp as wp
+
+    from sim import KinematicDriver
+
+    rng = np.random.default_rng(4)
+    canonical = rng.normal(scale=0.05, size=(30, 3)).astype(np.float32)
+    n = len(canonical)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), canonical, np.zeros((n, 1), np.int32), np.ones((n, 1), np.float32),
+                       np.array([-1], np.int32), np.arange(n, dtype=np.int32), np.zeros(n, np.int32),
+                       np.tile(np.eye(4, dtype=np.float32), (2, 1, 1, 1)))
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), max_bone_deviation_deg=10.0)
+    R = rotation_y(np.radians(60.0))  # the bone particles say 60 degrees; the command was 0
+    driver.estimate_bones(wp.array((canonical @ R.T).astype(np.float32), dtype=wp.vec3, device="cpu"))
+    est = driver.estimated.numpy().reshape(4, 4)
+    angle = np.degrees(np.arccos(np.clip((np.trace(est[:3, :3]) - 1) / 2, -1, 1)))
+    assert abs(angle - 10.0) < 0.05
+    axis = np.array([est[0, 2] - est[2, 0], 0.0, 0.0])
+    assert axis[0] > 0  # about +y, the same way as the particles turned
+    np.testing.assert_allclose(est[:3, :3] @ canonical.mean(0) + est[:3, 3], (canonical @ R.T).mean(0), atol=1e-6)

@@ -1,0 +1,135 @@
+"""Camera placements over time: an orbit around a point and a smoothed follow camera.
+
+Both build ``Camera.look_at`` cameras (OpenCV camera axes, world y-up unless ``up`` says otherwise).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .camera import Camera, _vec3
+
+__all__ = ["orbit_camera", "FollowCamera"]
+
+
+def _orbit_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit (up, front, side) for ``up``: front is world +z projected off ``up`` (world +x if parallel)."""
+    n = float(np.linalg.norm(up))
+    if n < 1e-9:
+        raise ValueError(f"up must be non-zero, got {up.tolist()}")
+    up = up / n
+    for hint in ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)):
+        front = np.asarray(hint) - np.dot(hint, up) * up
+        if np.linalg.norm(front) > 1e-3:
+            break
+    front /= np.linalg.norm(front)
+    return up, front, np.cross(up, front)
+
+
+def orbit_camera(
+    center,
+    radius: float,
+    azimuth_deg: float,
+    elevation_deg: float,
+    fov_deg: float = 45.0,
+    width: int = 512,
+    height: int = 512,
+    up=(0.0, 1.0, 0.0),
+) -> Camera:
+    """A camera on a sphere around ``center``, looking at it.
+
+    With the default y-up, azimuth 0 puts the camera on the +z side of ``center`` (in front of a
+    +z-facing avatar) and azimuth 90 on the +x side; elevation 90 is straight above.
+
+    Args:
+        center: Orbit centre and look-at point [m], shape (3,).
+        radius: Distance from ``center`` [m], > 0.
+        azimuth_deg: Angle about ``up`` [deg].
+        elevation_deg: Angle above the plane perpendicular to ``up`` [deg], in (-90, 90).
+        fov_deg: Vertical field of view [deg].
+        width, height: Image size [px].
+        up: World up, shape (3,); the azimuth-0 direction is world +z with its ``up`` part removed
+            (world +x when ``up`` is along z).
+    """
+    center = _vec3("center", center)
+    radius = float(radius)
+    if not (math.isfinite(radius) and radius > 0.0):
+        raise ValueError(f"radius must be a positive finite distance [m], got {radius!r}")
+    if not (-90.0 < float(elevation_deg) < 90.0):
+        raise ValueError(f"elevation_deg must be in (-90, 90), got {elevation_deg!r}")
+    e_up, e_front, e_side = _orbit_basis(_vec3("up", up))
+    az, el = math.radians(float(azimuth_deg)), math.radians(float(elevation_deg))
+    direction = math.cos(el) * (math.cos(az) * e_front + math.sin(az) * e_side) + math.sin(el) * e_up
+    return Camera.look_at(center + radius * direction, center, up=e_up, fov_deg=fov_deg, width=width, height=height)
+
+
+class FollowCamera:
+    """A camera that keeps a fixed world offset from a smoothed copy of a tracked point.
+
+    Each ``update(point)`` moves the tracked point ``s`` towards ``point`` by exponential smoothing,
+    ``s <- s + (1 - smoothing) (point - s)`` (the first update snaps ``s`` to ``point``), and returns
+    a camera at ``s + offset`` looking at ``s + target_offset``. With ``follow_vertical=False``
+    the vertical (``up``) part of ``s`` stays at its first value, so the camera does not bob.
+
+    Args:
+        offset: Camera position relative to the tracked point [m], shape (3,), e.g. ``(0, 0.6, 3)``.
+        fov_deg: Vertical field of view [deg].
+        width, height: Image size [px] (up to 1920x1080 or more).
+        smoothing: Fraction of the old position kept per update, in [0, 1); 0 = no smoothing.
+            The half-life is ``log(0.5) / log(smoothing)`` updates.
+        target_offset: Look-at point relative to the tracked point [m], shape (3,).
+        up: World up, shape (3,).
+        follow_vertical: Whether the tracked point follows ``point`` along ``up``.
+    """
+
+    def __init__(
+        self,
+        offset,
+        fov_deg: float = 45.0,
+        width: int = 1280,
+        height: int = 720,
+        smoothing: float = 0.8,
+        target_offset=(0.0, 0.0, 0.0),
+        up=(0.0, 1.0, 0.0),
+        follow_vertical: bool = True,
+    ) -> None:
+        self.offset = _vec3("offset", offset)
+        self.target_offset = _vec3("target_offset", target_offset)
+        up = _vec3("up", up)
+        if np.linalg.norm(up) < 1e-9:
+            raise ValueError(f"up must be non-zero, got {up.tolist()}")
+        self.up = up / np.linalg.norm(up)
+        smoothing = float(smoothing)
+        if not (0.0 <= smoothing < 1.0):
+            raise ValueError(f"smoothing must be in [0, 1), got {smoothing!r}")
+        if np.linalg.norm(self.offset - self.target_offset) < 1e-9:
+            raise ValueError("offset and target_offset must differ")
+        self.smoothing = smoothing
+        self.follow_vertical = bool(follow_vertical)
+        self.fov_deg, self.width, self.height = fov_deg, width, height
+        self.tracked: np.ndarray | None = None  #: the smoothed point [m], shape (3,), after an update
+        self.camera(np.zeros(3))  # validate fov / size / up against the offset now
+
+    def reset(self) -> None:
+        """Forget the tracked point; the next ``update`` snaps to its argument."""
+        self.tracked = None
+
+    def camera(self, tracked) -> Camera:
+        """The camera for tracked point ``tracked`` [m], shape (3,), without smoothing."""
+        tracked = np.asarray(tracked, dtype=np.float64)
+        return Camera.look_at(tracked + self.offset, tracked + self.target_offset, up=self.up,
+                              fov_deg=self.fov_deg, width=self.width, height=self.height)
+
+    def update(self, point) -> Camera:
+        """Advance one frame towards ``point`` [m], shape (3,) (e.g. the avatar root); return the camera."""
+        point = _vec3("point", point)
+        if self.tracked is None:
+            self.tracked = point.copy()
+        else:
+            new = self.tracked + (1.0 - self.smoothing) * (point - self.tracked)
+            if not self.follow_vertical:
+                new += np.dot(self.tracked - new, self.up) * self.up
+            self.tracked = new
+        return self.camera(self.tracked)
