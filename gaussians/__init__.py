@@ -6,6 +6,8 @@ Importing this package imports only NumPy: ``anny``/``torch`` (avatar building),
 
 from ._types import SH_C0, Avatar, AvatarParticles, GaussianCloud, ParticleKind, Rig
 from .anny_avatar import build_anny_avatar
+from .anny_walk import anny_walk_motion
+from .bvh import BvhClip, read_bvh
 from .motion import (
     KeyframedMotion,
     KickContact,
@@ -19,6 +21,7 @@ from .motion import (
 from .objects import make_box, make_sphere
 from .particles import fill_avatar
 from .ply import read_ply, write_ply
+from .retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, retarget_bvh
 from .rig_io import load_avatar, read_rig, save_avatar, write_rig
 from .skinning import lbs_numpy
 
@@ -48,4 +51,11 @@ __all__ = [
     "KickContact",
     "kick_contact",
     "kick_contact_point",
+    "BvhClip",
+    "read_bvh",
+    "SampledMotion",
+    "retarget_bvh",
+    "bvh_motion",
+    "CMU_TO_ANNY_CMU_MB",
+    "anny_walk_motion",
 ]

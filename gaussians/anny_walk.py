@@ -228,7 +228,8 @@ def load_walk_cycle(path: str | Path | None = None) -> WalkCycle:
             comps = []
             for keys in rows:
                 if not keys:
-                    comps.append(FCurve(np.zeros(1), np.array([0.0 if prop != "scale" else 1.0]), np.zeros((1, 2)), np.zeros((1, 2)), ["BEZIER"]))
+                    rest_value = np.array([1.0 if prop == "scale" else 0.0])
+                    comps.append(FCurve(np.zeros(1), rest_value, np.zeros((1, 2)), np.zeros((1, 2)), ["BEZIER"]))
                     continue
                 last = max(last, keys[-1][0])
                 comps.append(FCurve(
@@ -243,7 +244,9 @@ def load_walk_cycle(path: str | Path | None = None) -> WalkCycle:
     for bone in curves:
         for prop in curves[bone]:
             curves[bone][prop] = [c.closed(last) if len(c.frames) > 1 else c for c in curves[bone][prop]]
-    return WalkCycle(curves, last, float(meta.get("leg_length", 0.0)), float(meta.get("arm_length", 0.0)), str(meta.get("rig", "")), str(path))
+    return WalkCycle(
+        curves, last, float(meta.get("leg_length", 0.0)), float(meta.get("arm_length", 0.0)), str(meta.get("rig", "")), str(path)
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -463,7 +466,8 @@ def anny_walk_motion(
     for bone in ("spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head"):
         chain = chain @ rot(bone)
         glob[bone] = chain
-    for cmu, bone in (("LowerBack", "spine04"), ("Spine", "spine03"), ("Spine1", "spine01"), ("Neck", "neck01"), ("Neck1", "neck03"), ("Head", "head")):
+    torso = {"LowerBack": "spine04", "Spine": "spine03", "Spine1": "spine01", "Neck": "neck01", "Neck1": "neck03", "Head": "head"}
+    for cmu, bone in torso.items():
         q[:, idx[cmu]] = glob[bone]
     for side, s in (("Left", "L"), ("Right", "R")):
         q[:, idx[f"{side}Shoulder"]] = glob["spine01"] @ rot(f"clavicle.{s}")

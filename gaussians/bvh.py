@@ -319,7 +319,9 @@ def read_bvh(path: str | os.PathLike) -> BvhClip:
     tokens = cur.next_tokens("MOTION")
     if [t.upper() for t in tokens] != ["MOTION"]:
         if tokens[0].upper() == "ROOT":
-            raise cur.error("expected MOTION after the hierarchy, got a second ROOT (one skeleton per file is supported)", cur.lineno)
+            raise cur.error(
+                "expected MOTION after the hierarchy, got a second ROOT (one skeleton per file is supported)", cur.lineno
+            )
         raise cur.error(f"expected MOTION, got {' '.join(tokens)!r}", cur.lineno)
 
     cur.next_tokens("'Frames: n'")
@@ -368,7 +370,9 @@ def read_bvh(path: str | os.PathLike) -> BvhClip:
         frame_time_s=frame_time,
         source=str(path),
     )
-    logger.debug("read %s: %d joints, %d channels, %d frames at %.3g fps", path, clip.num_joints, num_channels, num_frames, clip.fps)
+    logger.debug(
+        "read %s: %d joints, %d channels, %d frames at %.3g fps", path, clip.num_joints, num_channels, num_frames, clip.fps
+    )
     return clip
 
 

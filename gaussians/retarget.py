@@ -2,12 +2,12 @@
 
 Method (bone directions, rig bone lengths kept):
 
-1. Reference pose of the BVH: frame ``rest_frame`` of the file (default 0: the T-pose the CMU
-   conversions add as frame 1 of every clip) or, with ``rest_frame=None``, the zero-rotation
-   pose. The rig's reference is its rest pose (Anny: an A-pose). The BVH skeleton is first turned
+1. Reference pose of the BVH: frame ``rest_frame`` of the file (default 0: the T-pose that the
+   CMU conversions add as the first frame of every clip) or, with ``rest_frame=None``, the
+   zero-rotation pose. The rig's reference is its rest pose (Anny: an A-pose). The BVH skeleton is first turned
    about the vertical so that its reference pose faces the rig's rest (best yaw over the mapped
-   joints' horizontal positions, ``W_rest``); for CMU clips this is the identity (both face +z,
-   left at +x).
+   joints' horizontal positions, ``W_rest``); for the CMU clips on Anny it is under half a degree
+   (both face +z, left at +x).
 2. Rest alignment ``A_j`` per rig joint, parents first: the rotation taking the rig's rest bone
    direction (head -> head of the child the bone points to, or head -> tail for leaves, matched to
    the BVH's End Site) to the BVH bone direction in the reference pose, as the shortest arc
@@ -263,9 +263,9 @@ class SampledMotion(Motion):
         rot = rel[..., :3, :3]
         self._residual = rel[..., :3, 3] - (heads - np.einsum("tjab,jb->tja", rot, heads))  # (T, J, 3)
         q = quat_from_matrix(rot)  # (T, J, 4)
-        for t in range(1, len(q)):  # same hemisphere as the previous sample
-            flip = np.sum(q[t] * q[t - 1], axis=-1) < 0
-            q[t][flip] *= -1
+        # Same hemisphere as the previous sample: flip by the running product of the signs.
+        signs = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
+        q[1:] *= np.cumprod(signs, axis=0)[..., None]
         self._quats = q
         self.num_joints = j
         self.duration_s = float(self.times[-1])
@@ -341,7 +341,9 @@ def _is_descendant(parents: np.ndarray, node: int, ancestor: int) -> bool:
     return False
 
 
-def _rest_alignment(rig: Rig, joint_map: Mapping[str, str], clip: BvhClip, p0: np.ndarray, ends0: dict[int, np.ndarray]) -> np.ndarray:
+def _rest_alignment(
+    rig: Rig, joint_map: Mapping[str, str], clip: BvhClip, p0: np.ndarray, ends0: dict[int, np.ndarray]
+) -> np.ndarray:
     """``A_j`` (J, 3, 3): rig rest bone directions -> BVH reference-pose bone directions (see module doc)."""
     inv = {v: clip.index(k) for k, v in joint_map.items()}
     heads = rig.heads.astype(np.float64)
@@ -453,7 +455,8 @@ def retarget_bvh(
 
     Returns:
         A ``SampledMotion`` starting at t = 0 with one sample per used (resampled) frame; its
-        ``meta`` holds the source, the scale, ``k``, the yaw and the heading found.
+        ``meta`` holds the source, the scale, ``k`` (``translation_k``), ``rest_yaw_deg``,
+        ``heading_deg`` / ``facing_deg`` / ``travel_deg`` and the ground lift [m].
     """
     if joint_map is None:
         joint_map = default_joint_map(rig)

@@ -58,16 +58,18 @@ class AvatarConfig:
 
 @dataclass
 class MotionConfig:
-    type: Literal["procedural"] = "procedural"
-    """Motion source: ``procedural`` (keyframed in code; ``bvh``, ``amass``, ``anny_walk`` arrive later)."""
+    type: Literal["procedural", "bvh", "anny_walk"] = "procedural"
+    """Motion source: ``procedural`` (keyframed in code), ``bvh`` (a mocap clip at ``path``, retargeted
+    by ``joint_map``) or ``anny_walk`` (Anny's shipped walk cycle); ``amass`` arrives later."""
     name: str = "kick"
     """Procedural motion name (``kick``, ``idle``, ...)."""
     path: Optional[str] = None
-    """Motion file (BVH / AMASS) for file-based motion types."""
+    """Motion file (BVH) for file-based motion types; a relative path is taken from the config's folder."""
     joint_map: dict = field(default_factory=dict)
-    """Source joint name -> rig joint name, for retargeting file motions."""
+    """Source joint name -> rig joint name, for retargeting file motions (empty = the CMU -> Anny map)."""
     params: dict = field(default_factory=dict)
-    """Parameters of the procedural motion (e.g. ``{side: right, duration_s: 2.5}``)."""
+    """Parameters of the motion: procedural (e.g. ``{side: right, duration_s: 2.5}``), ``bvh``
+    (``start_frame``, ``end_frame``, ``yaw_deg``, ``end``: hold|loop), ``anny_walk`` (``speed``, ``cycles``)."""
 
 
 @dataclass
@@ -181,6 +183,14 @@ class RenderConfig:
     """Cameras; the first one writes ``video.mp4``."""
     background: Vec3 = (1.0, 1.0, 1.0)
     """Background colour (RGB in [0, 1])."""
+    ground: bool = True
+    """Draw the ground plane (y = 0) as a checkerboard of flat Gaussians under the scene."""
+    ground_tile_m: float = 0.25
+    """Checkerboard tile size [m]."""
+    gallery: bool = True
+    """Also write ``gallery.png``: the first, middle and last frame of every camera."""
+    save_frames: bool = False
+    """Also write every frame as ``frames/<camera>/<frame>.png``."""
 
 
 @dataclass
@@ -337,6 +347,10 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("material.bone_youngs_modulus_pa", m.bone_youngs_modulus_pa, strict=False)
     if not 0.0 <= m.poisson_ratio < 0.5:
         errors.append(f"material.poisson_ratio: must lie in [0, 0.5), got {m.poisson_ratio}")
+    if cfg.motion.type == "bvh" and not cfg.motion.path:
+        errors.append("motion.path: required for motion.type 'bvh' (a .bvh file)")
+    if cfg.motion.type == "bvh" and cfg.motion.path and not Path(cfg.motion.path).is_file():
+        errors.append(f"motion.path: {cfg.motion.path} does not exist")
     positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
     positive("avatar.bone_spacing_m", cfg.avatar.bone_spacing_m)
     positive("avatar.bone_radius_cap_m", cfg.avatar.bone_radius_cap_m)
@@ -353,6 +367,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
             errors.append(f"objects[{i}].position_m: required for type {o.type!r} (only spheres are placed automatically)")
     r = cfg.render
     positive("render.width", r.width)
+    positive("render.ground_tile_m", r.ground_tile_m)
     positive("render.height", r.height)
     if r.width * r.height > 1920 * 1080 or max(r.width, r.height) > 1920:
         errors.append(f"render.width/height: at most 1920x1080, got {r.width}x{r.height}")
@@ -438,6 +453,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top level")
     apply_overrides(data, overrides or [])
+    for section in ("motion", "avatar"):  # relative asset paths are taken from the config's folder
+        node = data.get(section)
+        if isinstance(node, dict) and isinstance(node.get("path"), str) and not Path(node["path"]).is_absolute():
+            node["path"] = str((path.parent / node["path"]).resolve())
     cfg = config_from_dict(data, str(path))
     if cfg.name is None:
         cfg.name = path.stem

@@ -102,10 +102,14 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     writers = []
     cameras = []
+    ground = None
     if do_render:
-        from render import VideoWriter
+        from render import VideoWriter, ground_checkerboard
 
         cameras = _cameras(cfg, scene)
+        if cfg.render.ground:
+            lo, hi = scene.grid.lower, scene.grid.upper
+            ground = ground_checkerboard(tile_m=cfg.render.ground_tile_m, box=(lo[0], hi[0], lo[2], hi[2]))
         fps = 1.0 / s.frame_dt_s
         for i, (name, _) in enumerate(cameras):
             writers.append(VideoWriter(out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps))
@@ -136,15 +140,21 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             x = solver.positions()
             record(frame, x, solver.velocities())
             if do_render:
-                from render import colors_from_sh, rasterize, to_uint8
+                from render import colors_from_sh, concatenate_gaussians, rasterize, to_uint8, write_png
 
                 tr = time.perf_counter()
                 g = deformer(x)
                 rot = g.rotations_host() if g.sh.shape[1] > 1 else None
+                covariances = g.covariances.numpy() if ground is not None else g.covariances
                 for (name, cam), writer in zip(cameras, writers):
-                    colors = colors_from_sh(g.sh, g.means, cam.position, rot)
-                    img = rasterize(g.means, g.covariances, colors, g.opacities, cam, cfg.render.background, device=device)
-                    writer.append(to_uint8(img.rgb))
+                    parts = [(g.means, covariances, colors_from_sh(g.sh, g.means, cam.position, rot), g.opacities)]
+                    if ground is not None:
+                        parts.append(ground)
+                    img = rasterize(*concatenate_gaussians(*parts), cam, cfg.render.background, device=device)
+                    frame_rgb = to_uint8(img.rgb)
+                    writer.append(frame_rgb)
+                    if cfg.render.save_frames:
+                        write_png(out / "frames" / name / f"{frame:05d}.png", frame_rgb)
                 t_render += time.perf_counter() - tr
             n = solver.finish_frame()
             if t_first_frame is None:
@@ -155,6 +165,10 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
         record(s.frames, solver.positions(), solver.velocities())
         for w in writers:
             w.close()
+        if writers and cfg.render.gallery:
+            from render import gallery
+
+            gallery({name: w.path for (name, _), w in zip(cameras, writers)}, out / "gallery.png")
     except BaseException:
         for w in writers:
             w.abort()

@@ -122,9 +122,17 @@ def _build_motion(cfg: "Config", rig):
     import gaussians
 
     m = cfg.motion
-    if m.type == "procedural":
-        return gaussians.procedural_motion(m.name, rig, **m.params)
-    raise ValueError(f"motion.type: {m.type!r} is not supported yet; allowed: procedural")
+    try:
+        if m.type == "procedural":
+            return gaussians.procedural_motion(m.name, rig, **m.params)
+        if m.type == "bvh":
+            return gaussians.bvh_motion(m.path, rig, joint_map=m.joint_map or None, fps=1.0 / cfg.sim.frame_dt_s,
+                                        **m.params)
+        if m.type == "anny_walk":
+            return gaussians.anny_walk_motion(rig, fps=1.0 / cfg.sim.frame_dt_s, **m.params)
+    except TypeError as e:  # an unknown entry in motion.params
+        raise ValueError(f"motion.params: {e}") from None
+    raise ValueError(f"motion.type: {m.type!r} is not supported; allowed: procedural, bvh, anny_walk")
 
 
 def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing: float):
@@ -162,6 +170,11 @@ def prepare_scene(cfg: "Config") -> Scene:
 
     n_av = len(particles)
     x0 = lbs_numpy(particles.positions, particles.skin_indices, particles.skin_weights, targets[0])
+    sink = -float(x0[:, 1].min())
+    if sink > 0.0:  # the first pose dips below the ground: lift the whole motion so it starts on it
+        log.info("motion: first pose is %.1f mm below the ground; lifting the motion by that much", 1000 * sink)
+        targets[:, :, 1, 3] += sink
+        x0[:, 1] += sink
     is_bone = particles.kinds == gaussians.ParticleKind.BONE
     m = cfg.material
     E = np.full(n_av, m.youngs_modulus_pa, np.float32)
@@ -178,7 +191,7 @@ def prepare_scene(cfg: "Config") -> Scene:
         driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
         skin_indices=particles.skin_indices, skin_weights=particles.skin_weights,
         parents=avatar.rig.parents, bone_particles=bone_rows, bone_joints=particles.bone_ids[bone_rows],
-        targets=targets)
+        targets=targets, heads=avatar.rig.heads.astype(np.float32))
     n_surface = len(avatar.cloud)
     cloud = avatar.cloud
     groups = [RenderGroup(np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities, rig=0,
@@ -246,7 +259,8 @@ def save_scene(path: str | os.PathLike, scene: Scene) -> Path:
         arrays[f"particles.{f}"] = getattr(scene.particles, f)
     for i, r in enumerate(scene.rigs):
         for f in KinematicRig.__dataclass_fields__:
-            arrays[f"rig{i}.{f}"] = getattr(r, f)
+            if getattr(r, f) is not None:
+                arrays[f"rig{i}.{f}"] = getattr(r, f)
     for i, g in enumerate(scene.render_groups):
         for f in ("particle_index", "rest_covariances", "sh", "opacities", "skin_indices", "skin_weights"):
             if getattr(g, f) is not None:
@@ -274,7 +288,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
     if meta.get("format") != _SCENE_FORMAT:
         raise ValueError(f"{path}: scene format must be {_SCENE_FORMAT}, got {meta.get('format')}")
     particles = ParticleSet(*[data[f"particles.{f}"] for f in ParticleSet.__dataclass_fields__])
-    rigs = [KinematicRig(*[data[f"rig{i}.{f}"] for f in KinematicRig.__dataclass_fields__]) for i in range(meta["num_rigs"])]
+    rigs = [KinematicRig(*[data.get(f"rig{i}.{f}") for f in KinematicRig.__dataclass_fields__]) for i in range(meta["num_rigs"])]
     groups = []
     for i, g in enumerate(meta["groups"]):
         get = lambda f: data.get(f"group{i}.{f}")  # noqa: E731

@@ -451,6 +451,8 @@ def next_pose(
     estimated: wp.array(dtype=wp.mat44),
     counts: wp.array(dtype=int),
     parents: wp.array(dtype=int),
+    heads: wp.array(dtype=wp.vec3),
+    attach_to_parent: int,
     target: wp.array2d(dtype=wp.mat44),
     frame: int,
     num_joints: int,
@@ -460,17 +462,24 @@ def next_pose(
     """One thread walks the joints in topological order.
 
     ``current[j]``: the Kabsch estimate of joint ``j``, or for a joint without bone particles its
-    target pose relative to its parent's estimate. ``following[j] = current[j] @ target_t[j]^-1
-    @ target_t+1[j]``: the target's incremental transform applied in the joint's canonical frame.
+    target pose relative to its parent's estimate. With ``attach_to_parent`` a child joint keeps its
+    recovered rotation but its pivot (canonical head ``heads[j]``) is put where the parent's
+    transform carries it, so the recovered skeleton stays connected. ``following[j] = current[j] @
+    target_t[j]^-1 @ target_t+1[j]``: the target's incremental transform applied in the joint's
+    canonical frame.
     """
     for j in range(num_joints):
         cur = estimated[j]
+        parent = parents[j]
         if counts[j] < 3:
-            parent = parents[j]
             if parent < 0:
                 cur = target[frame, j]
             else:
                 cur = current[parent] * rigid_inverse(target[frame, parent]) * target[frame, j]
+        elif parent >= 0 and attach_to_parent != 0:
+            R = wp.mat33(cur[0, 0], cur[0, 1], cur[0, 2], cur[1, 0], cur[1, 1], cur[1, 2], cur[2, 0], cur[2, 1], cur[2, 2])
+            pivot = wp.transform_point(current[parent], heads[j])
+            cur = rigid(R, pivot - R * heads[j])
         current[j] = cur
         following[j] = cur * rigid_inverse(target[frame, j]) * target[frame + 1, j]
 

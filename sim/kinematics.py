@@ -5,7 +5,9 @@ Once per frame ``f`` (all bones of all avatars in a handful of launches, no host
 1. Kabsch per joint on its bone particles: the rigid transform ``T_j`` mapping the canonical
    bone particles to their current simulated positions, its rotation kept within
    ``max_bone_deviation_deg`` of the rotation commanded for the frame just simulated.
-2. Joints without bone particles take their target pose relative to their parent's estimate.
+2. Joints without bone particles take their target pose relative to their parent's estimate; a
+   child joint with bone particles keeps its recovered rotation but is re-attached at its pivot to
+   its parent (when the rig gives the pivots), so the recovered skeleton stays connected.
 3. The target motion's incremental transform is applied in each joint's canonical frame:
    ``T_j' = T_j @ S_j(f)^-1 @ S_j(f + 1)``.
 4. LBS of the driven particles under ``T`` and ``T'``; ``v_k = (x' - (1 - a) x_kin - a x_sim) / frame_dt``;
@@ -40,6 +42,9 @@ class KinematicRig:
         bone_joints: Joint of each bone particle, shape (B,), int32.
         targets: Target skinning transforms per frame, shape (T + 1, J, 4, 4), float32; frame ``f``
             is simulated from ``targets[f]`` toward ``targets[f + 1]``.
+        heads: Canonical joint pivots [m], shape (J, 3), float32, or None. When given, each child
+            joint's recovered transform is re-attached at its pivot to its parent's, so the skeleton
+            cannot come apart (only the root's translation comes from its bone particles).
     """
 
     driven_particles: np.ndarray
@@ -50,6 +55,7 @@ class KinematicRig:
     bone_particles: np.ndarray
     bone_joints: np.ndarray
     targets: np.ndarray
+    heads: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         d = len(self.driven_particles)
@@ -64,6 +70,8 @@ class KinematicRig:
             raise ValueError("bone_particles and bone_joints must have the same length")
         if np.any((self.skin_indices < 0) | (self.skin_indices >= j)):
             raise ValueError(f"skin_indices must lie in [0, {j - 1}]")
+        if self.heads is not None and self.heads.shape != (j, 3):
+            raise ValueError(f"heads must have shape ({j}, 3) or be None, got {self.heads.shape}")
 
     @property
     def num_joints(self) -> int:
@@ -99,6 +107,8 @@ class KinematicDriver:
         bone_rows = np.concatenate([r.bone_particles + po for r, po in zip(rigs, p_off)]).astype(np.int64)
         bone_joint = np.concatenate([r.bone_joints + o for r, o in zip(rigs, offsets)]).astype(np.int32)
         targets = np.concatenate([r.targets[: self.num_frames + 1] for r in rigs], axis=1).astype(np.float32)
+        self.attach_to_parent = all(r.heads is not None for r in rigs)
+        heads = np.concatenate([r.heads if r.heads is not None else np.zeros((r.num_joints, 3)) for r in rigs])
 
         counts = np.bincount(bone_joint, minlength=self.num_joints).astype(np.int32)
         bone_canonical = canonical[bone_rows]
@@ -115,6 +125,7 @@ class KinematicDriver:
         dev = device
         self.alpha = wp.array(alpha, dtype=float, device=dev)
         self.parents = wp.array(parents.astype(np.int32), dtype=int, device=dev)
+        self.heads = wp.array(heads.astype(np.float32), dtype=wp.vec3, device=dev)
         self.skin_indices = wp.array(skin_idx, dtype=int, device=dev)
         self.skin_weights = wp.array(skin_w, dtype=float, device=dev)
         self.canonical = wp.array(canonical, dtype=wp.vec3, device=dev)
@@ -159,8 +170,9 @@ class KinematicDriver:
             raise ValueError(f"frame must lie in [0, {self.num_frames - 1}] (the motion's sampled frames), got {frame}")
         dev = self.device
         self.estimate_bones(state.x)
-        wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.targets, frame,
-                                          self.num_joints, self.current, self.following], device=dev)
+        wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.heads,
+                                          int(self.attach_to_parent), self.targets, frame, self.num_joints,
+                                          self.current, self.following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
             self.alpha, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity], device=dev)

@@ -24,7 +24,7 @@ from gaussians.bvh import (
     skeleton_height,
     slice_frames,
 )
-from gaussians._geometry import matrix_from_quat, quat_from_matrix
+from gaussians._geometry import quat_from_matrix
 
 # Three joints, channels in unusual orders (6 on the root, 2 on a middle joint), "JOINT x {" on
 # one line, an End Site; written with CRLF line ends. Line numbers matter for the error tests.
@@ -147,11 +147,10 @@ def test_euler_round_trip(order):
     # With a reference the nearest equivalent angles are returned (here 360 degrees away).
     assert np.allclose(euler_from_matrices(r, order, reference_deg=a + 360 + rng.normal(0, 3, a.shape)), a + 360, atol=1e-9)
     # Intrinsic composition: R = R_c1 R_c2 R_c3.
-    axes = {"X": (1, 0, 0), "Y": (0, 1, 0), "Z": (0, 0, 1)}
     manual = np.eye(3)
     for k, c in enumerate(order):
         manual = manual @ euler_matrices([[a[0, k]]], c)[0]
-    assert np.allclose(r[0], manual) and set(axes) == set(order)
+    assert np.allclose(r[0], manual)
     with pytest.raises(ValueError, match="order must name three distinct axes"):
         euler_from_matrices(r, "ZZY")
 

@@ -21,7 +21,10 @@ def test_default_config_loads_and_has_a_ball_and_a_kick():
 
 
 def test_every_config_in_configs_loads():
+    shared = (REPO.parent / "shared" / "data").is_dir()
     for path in sorted((REPO / "configs").glob("*.yaml")):
+        if not shared and "shared/data" in path.read_text():
+            continue  # needs the real data in ../shared/data (tested where it is present)
         load_config(path)
 
 

@@ -51,7 +51,7 @@ def test_default_command_writes_video_and_metrics(tmp_path):
     values = [v for m in metrics["per_frame"] for v in m.values()] + list(metrics["timing"].values())[:4]
     assert all(np.isfinite(v) for v in values)
     assert metrics["timing"]["substeps"] >= 4 and metrics["timing"]["ms_per_substep"] > 0
-    assert (out / "config.resolved.yaml").is_file()
+    assert (out / "config.resolved.yaml").is_file() and (out / "gallery.png").is_file()
     resolved = load_config(out / "config.resolved.yaml")
     assert resolved.sim.frames == 4 and resolved.objects[0].mass_kg == 0.5
 
@@ -65,3 +65,14 @@ def test_decoupled_follows_the_pose_better_than_basic_without_contact(tmp_path):
         means[method] = [m["mean_m"] for m in result.metrics["per_frame"]]
     assert all(d < b for d, b in zip(means["decoupled"], means["basic"])), means
     assert means["decoupled"][-1] < 0.02, means
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (REPO / "configs").glob("*.yaml")))
+def test_every_config_simulates_two_frames(name, tmp_path):
+    path = REPO / "configs" / f"{name}.yaml"
+    if "shared/data" in path.read_text() and not (REPO.parent / "shared" / "data").is_dir():
+        pytest.skip("needs the real data in ../shared/data")
+    cfg = load_config(path, SMALL + ["sim.frames=2", "sim.device=cpu", "eval.frames=[2]"])
+    result = run(cfg, tmp_path, render=False, progress=False)
+    assert result.metrics["per_frame"][0]["frame"] == 2
+    assert np.isfinite(result.metrics["per_frame"][0]["mean_m"])

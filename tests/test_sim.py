@@ -267,3 +267,33 @@ def test_recovered_bone_rotation_is_clamped_to_the_commanded_one():
     axis = np.array([est[0, 2] - est[2, 0], 0.0, 0.0])
     assert axis[0] > 0  # about +y, the same way as the particles turned
     np.testing.assert_allclose(est[:3, :3] @ canonical.mean(0) + est[:3, 3], (canonical @ R.T).mean(0), atol=1e-6)
+
+
+def test_recovered_child_joint_stays_attached_to_its_parent():
+    import warp as wp
+
+    from sim import KinematicDriver
+
+    rng = np.random.default_rng(5)
+    parent_pts = rng.normal(scale=0.03, size=(20, 3)) + [0.0, 0.0, 0.0]
+    child_pts = rng.normal(scale=0.03, size=(20, 3)) + [0.0, -0.3, 0.0]
+    canonical = np.concatenate([parent_pts, child_pts]).astype(np.float32)
+    joints = np.repeat([0, 1], 20).astype(np.int32)
+    n = len(canonical)
+    heads = np.array([[0.0, 0.1, 0.0], [0.0, -0.15, 0.0]], np.float32)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), canonical, joints[:, None], np.ones((n, 1), np.float32),
+                       np.array([-1, 0], np.int32), np.arange(n, dtype=np.int32), joints,
+                       np.tile(np.eye(4, dtype=np.float32), (2, 2, 1, 1)), heads=heads)
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), max_bone_deviation_deg=0.0)
+    R = rotation_y(np.radians(20.0))
+    moved = canonical.copy()
+    moved[20:] = (child_pts - heads[1]) @ R.T + heads[1] + [0.25, 0.0, 0.0]  # rotated and torn 25 cm away
+    state = type("S", (), {})()
+    state.x = wp.array(moved, dtype=wp.vec3, device="cpu")
+    state.v = wp.zeros(n, dtype=wp.vec3, device="cpu")
+    state.kinematic_velocity = wp.zeros(n, dtype=wp.vec3, device="cpu")
+    driver.update(0, state)
+    current = driver.current.numpy().reshape(2, 4, 4)
+    np.testing.assert_allclose(current[1, :3, :3], R, atol=1e-4)  # the rotation is recovered
+    pivot = current[1, :3, :3] @ heads[1] + current[1, :3, 3]
+    np.testing.assert_allclose(pivot, heads[1], atol=1e-5)  # but the joint stays on its parent
