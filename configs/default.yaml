@@ -29,6 +29,10 @@ sim:
   gravity_mps2: [0.0, -9.81, 0.0]
   avatar_gravity: false
   ground_friction: 0.5
+  contact: shared             # one physics grid (sticky), as the paper; multi_field lets bodies separate
+  pose_recovery_alpha: 0.1    # pull particles 10% of the way back onto the recovered skeleton per frame
+  pose_tracking_gain: 0.1     # and the skeleton 10% of the way back to the target pose per frame
+  max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
   device: auto
 material:

@@ -129,6 +129,9 @@ class SimConfig:
     bone_pose_recovery_alpha: Optional[float] = None
     """The same blend for bone particles (None = pose_recovery_alpha); 1 puts them back onto their
     bone's rigid fit every frame."""
+    pose_tracking_gain: float = 0.0
+    """Fraction of the recovered skeleton's deviation from the target pose removed per frame, in [0, 1]
+    (0 = impacts change the pose for good, as in the paper; e.g. 0.1 pulls it back within ~1 s)."""
     max_bone_deviation_deg: float = 10.0
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -337,6 +340,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
     if not 0.0 <= s.pose_recovery_alpha <= 1.0:
         errors.append(f"sim.pose_recovery_alpha: must lie in [0, 1], got {s.pose_recovery_alpha}")
+    if not 0.0 <= s.pose_tracking_gain <= 1.0:
+        errors.append(f"sim.pose_tracking_gain: must lie in [0, 1], got {s.pose_tracking_gain}")
     if s.bone_pose_recovery_alpha is not None and not 0.0 <= s.bone_pose_recovery_alpha <= 1.0:
         errors.append(f"sim.bone_pose_recovery_alpha: must lie in [0, 1], got {s.bone_pose_recovery_alpha}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):

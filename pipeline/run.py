@@ -93,7 +93,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
         method=s.method, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
         gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
         pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
-        max_bone_deviation_deg=s.max_bone_deviation_deg,
+        pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
         contact_friction=s.contact_friction,
         exact_kinematics=s.exact_kinematics)
     solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)

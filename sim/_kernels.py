@@ -453,6 +453,7 @@ def next_pose(
     parents: wp.array(dtype=int),
     heads: wp.array(dtype=wp.vec3),
     attach_to_parent: int,
+    tracking_gain: float,
     target: wp.array2d(dtype=wp.mat44),
     frame: int,
     num_joints: int,
@@ -466,11 +467,25 @@ def next_pose(
     recovered rotation but its pivot (canonical head ``heads[j]``) is put where the parent's
     transform carries it, so the recovered skeleton stays connected. ``following[j] = current[j] @
     target_t[j]^-1 @ target_t+1[j]``: the target's incremental transform applied in the joint's
-    canonical frame.
+    canonical frame. With ``tracking_gain`` g > 0 the recovered rotation is first turned the fraction g
+    of the way back to the target's (slerp), and the root's translation likewise: the skeleton's
+    deviation from the target pose then decays by (1 - g) per frame, like a muscle that pulls the
+    body back to its pose (g = 0 keeps every deviation, as the paper does).
     """
     for j in range(num_joints):
         cur = estimated[j]
         parent = parents[j]
+        if counts[j] >= 3 and tracking_gain > 0.0:
+            T = target[frame, j]
+            Rt = wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+            Re = wp.mat33(cur[0, 0], cur[0, 1], cur[0, 2], cur[1, 0], cur[1, 1], cur[1, 2], cur[2, 0], cur[2, 1], cur[2, 2])
+            q = wp.quat_from_matrix(wp.transpose(Re) * Rt)
+            R = Re * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, tracking_gain))
+            # keep the bone particles' centroid's image consistent: rotate about the joint's pivot
+            pivot = wp.transform_point(cur, heads[j])
+            if parent < 0:
+                pivot = pivot + tracking_gain * (wp.transform_point(T, heads[j]) - pivot)
+            cur = rigid(R, pivot - R * heads[j])
         if counts[j] < 3:
             if parent < 0:
                 cur = target[frame, j]

@@ -87,9 +87,14 @@ class KinematicDriver:
     """Device-side Kabsch + LBS for any number of avatars at once (joints concatenated)."""
 
     def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device,
-                 max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None) -> None:
+                 max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None,
+                 pose_tracking_gain: float = 0.0) -> None:
         """``pose_recovery_alpha`` applies to every driven particle, ``bone_pose_recovery_alpha``
-        (None = the same) to bone particles."""
+        (None = the same) to bone particles; ``pose_tracking_gain`` in [0, 1] is the fraction of the
+        recovered skeleton's deviation from the target pose removed per frame."""
+        if not 0.0 <= pose_tracking_gain <= 1.0:
+            raise ValueError(f"pose_tracking_gain must lie in [0, 1], got {pose_tracking_gain}")
+        self.tracking_gain = float(pose_tracking_gain)
         self.device = device
         self.frame_dt = float(frame_dt)
         self.max_deviation_rad = float(np.radians(max_bone_deviation_deg)) if max_bone_deviation_deg else 0.0
@@ -171,7 +176,8 @@ class KinematicDriver:
         dev = self.device
         self.estimate_bones(state.x)
         wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.heads,
-                                          int(self.attach_to_parent), self.targets, frame, self.num_joints,
+                                          int(self.attach_to_parent), self.tracking_gain, self.targets, frame,
+                                          self.num_joints,
                                           self.current, self.following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,

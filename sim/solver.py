@@ -166,6 +166,8 @@ class SolverOptions:
         pose_recovery_alpha: Blend of the kinematic velocity toward the simulated positions (0..1).
         bone_pose_recovery_alpha: The same blend for bone particles (None = ``pose_recovery_alpha``);
             1 returns them onto their bone's rigid fit every frame.
+        pose_tracking_gain: Fraction of the recovered skeleton's deviation from the target pose
+            removed per frame (0 = deviations persist, as in the paper).
         max_bone_deviation_deg: Largest rotation [deg] by which a recovered bone may differ from the
             rotation commanded for the frame just simulated (0 = unlimited).
         contact_friction: Coulomb friction coefficient between bodies of different contact fields.
@@ -186,6 +188,7 @@ class SolverOptions:
     ground_sticky: bool = False
     pose_recovery_alpha: float = 0.0
     bone_pose_recovery_alpha: float | None = None
+    pose_tracking_gain: float = 0.0
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
     exact_kinematics: bool = True
@@ -295,7 +298,8 @@ class MPMSolver:
         self._speed = wp.zeros(1, dtype=float, device=dev)
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
-                                      options.max_bone_deviation_deg, options.bone_pose_recovery_alpha) if rigs else None
+                                      options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
+                                      options.pose_tracking_gain) if rigs else None
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True

@@ -297,3 +297,26 @@ def test_recovered_child_joint_stays_attached_to_its_parent():
     np.testing.assert_allclose(current[1, :3, :3], R, atol=1e-4)  # the rotation is recovered
     pivot = current[1, :3, :3] @ heads[1] + current[1, :3, 3]
     np.testing.assert_allclose(pivot, heads[1], atol=1e-5)  # but the joint stays on its parent
+
+
+@pytest.mark.parametrize("gain, expected_deg", [(0.0, 30.0), (0.5, 15.0), (1.0, 0.0)])
+def test_pose_tracking_gain_pulls_the_recovered_bone_back_to_the_target(gain, expected_deg):
+    import warp as wp
+
+    from sim import KinematicDriver
+
+    rng = np.random.default_rng(6)
+    canonical = rng.normal(scale=0.05, size=(30, 3)).astype(np.float32)
+    n = len(canonical)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), canonical, np.zeros((n, 1), np.int32), np.ones((n, 1), np.float32),
+                       np.array([-1], np.int32), np.arange(n, dtype=np.int32), np.zeros(n, np.int32),
+                       np.tile(np.eye(4, dtype=np.float32), (2, 1, 1, 1)), heads=np.zeros((1, 3), np.float32))
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), max_bone_deviation_deg=0.0, pose_tracking_gain=gain)
+    state = type("S", (), {})()
+    state.x = wp.array((canonical @ rotation_y(np.radians(30.0)).T).astype(np.float32), dtype=wp.vec3, device="cpu")
+    state.v = wp.zeros(n, dtype=wp.vec3, device="cpu")
+    state.kinematic_velocity = wp.zeros(n, dtype=wp.vec3, device="cpu")
+    driver.update(0, state)
+    R = driver.current.numpy().reshape(4, 4)[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert abs(angle - expected_deg) < 0.05
