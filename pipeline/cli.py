@@ -108,3 +108,60 @@ def main_benchmark(argv: list[str] | None = None) -> int:
 
         write_atomic(Path(args.out), text)
     return 0
+
+
+def main_evaluate(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="evaluate.py",
+        description="Run one scene per method; write Table 1 (tracking) and Table 2 (skeleton) as md/csv/json.")
+    parser.add_argument("scene", help="config YAML or prepared scene .npz")
+    parser.add_argument("--methods", default="basic,decoupled", help="comma-separated: basic,decoupled")
+    parser.add_argument("--frames", default=None, help="comma-separated frames (default: the config's eval frames)")
+    parser.add_argument("--out", default=None, help="output folder (default: outputs/<name>/eval)")
+    parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    parser.add_argument("--save-scene", default=None, help="write the prepared scene .npz here")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    parser.add_argument("--no-ground", action="store_true", help="for a scene .npz: no ground plane")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_warp()
+    import warp as wp
+
+    from .evaluate import evaluate_methods, write_tables
+    from .scene import load_scene, save_scene
+
+    device = ("cuda" if wp.is_cuda_available() else "cpu") if args.device == "auto" else args.device
+    frames = [int(f) for f in args.frames.split(",")] if args.frames else None
+    options = {}
+    if args.scene.endswith(".npz"):
+        scene = load_scene(args.scene)
+        name = Path(args.scene).stem
+        frames = frames or list(range(10, scene.frames, 10))
+        if args.no_ground:
+            options["ground_y"] = float("-inf")
+    else:
+        from .config import load_config
+        from .scene import prepare_scene
+
+        cfg = load_config(args.scene, args.overrides)
+        frames = frames or [f for f in cfg.eval_frames() if f < cfg.sim.frames]
+        if frames and max(frames) >= cfg.sim.frames:
+            cfg.sim.frames = max(frames) + 1
+        scene = prepare_scene(cfg)
+        name = cfg.name
+        s = cfg.sim
+        options = dict(pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
+                       pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
+                       exact_kinematics=s.exact_kinematics, gravity=tuple(s.gravity_mps2), cfl=s.cfl,
+                       wave_safety=s.wave_safety, substeps=None if s.substeps == "auto" else int(s.substeps),
+                       ground_y=0.0 if s.ground else float("-inf"), ground_friction=s.ground_friction)
+    if args.save_scene:
+        save_scene(args.save_scene, scene)
+    result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
+                              solver_options=options)
+    out = Path(args.out) if args.out else REPO / "outputs" / name / "eval"
+    for p in write_tables(result, out):
+        print(p)
+    print((out / "table1.md").read_text())
+    print((out / "table2.md").read_text())
+    return 0

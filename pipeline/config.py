@@ -122,6 +122,8 @@ class SimConfig:
     """Gravity [m/s^2]."""
     avatar_gravity: bool = False
     """Whether gravity acts on avatars (the pose sequence carries no torques to hold the body up)."""
+    ground: bool = True
+    """Collide with the ground plane y = 0 (false: no ground, e.g. for the paper's no-contact protocol)."""
     ground_friction: float = 0.5
     """Coulomb friction coefficient of the ground plane."""
     pose_recovery_alpha: float = 0.0

@@ -171,7 +171,7 @@ def prepare_scene(cfg: "Config") -> Scene:
     n_av = len(particles)
     x0 = lbs_numpy(particles.positions, particles.skin_indices, particles.skin_weights, targets[0])
     sink = -float(x0[:, 1].min())
-    if sink > 0.0:  # the first pose dips below the ground: lift the whole motion so it starts on it
+    if sink > 0.0 and s.ground:  # the first pose dips below the ground: lift the whole motion so it starts on it
         log.info("motion: first pose is %.1f mm below the ground; lifting the motion by that much", 1000 * sink)
         targets[:, :, 1, 3] += sink
         x0[:, 1] += sink
@@ -236,7 +236,7 @@ def prepare_scene(cfg: "Config") -> Scene:
     pts = np.concatenate([swept, all_particles.positions])
     lo, hi = pts.min(0), pts.max(0)
     margin = s.domain_margin_m
-    lower = np.array([lo[0] - margin, 0.0, lo[2] - margin])
+    lower = np.array([lo[0] - margin, 0.0 if s.ground else lo[1] - margin, lo[2] - margin])
     upper = np.array([hi[0] + margin, hi[1] + margin, hi[2] + margin])
     grid = GridSpec.from_bounds(lower, upper, s.dx_m)
     log.info("scene: %d avatar particles (%d surface, %d bone), %d object particles, grid %s",

@@ -1,0 +1,159 @@
+"""Tracking evaluation (the paper's Tables 1 and 2): the same scene once per method.
+
+Table 1, per method and evaluated frame: mean distance (the paper's "MSE"), RMSE, PCK@1/2/3 cm of
+the avatar's surface Gaussians against the LBS of their canonical positions under the target pose.
+Table 2, per method and frame: root rotation error [deg], root translation error [m], mean relative
+(parent-local) rotation error [deg] and translation error [m] over the non-root joints, and the mean
+bone-particle distance error [m] ``|T_rec a - T_target a|`` over bone particles ``a``, all between
+the Kabsch-recovered bone transforms and the target pose at the start of the frame.
+
+NumPy + Warp only: runs from a prepared scene ``.npz`` (e.g. on the GPU machine).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._io import write_atomic
+from .metrics import tracking_metrics
+
+__all__ = ["skeleton_errors", "evaluate_methods", "write_tables"]
+
+TABLE1_KEYS = ["mean_m", "rmse_m", "pck_1cm", "pck_2cm", "pck_3cm"]
+TABLE2_KEYS = ["root_rot_deg", "root_trl_m", "rel_rot_deg", "rel_trl_m", "bone_dist_m"]
+
+
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Rotation angle [deg] of ``Ra^T Rb`` for stacks of 3x3 matrices, computed stably."""
+    M = np.einsum("...ji,...jk->...ik", Ra, Rb)
+    s = 0.5 * np.linalg.norm(np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0],
+                                       M[..., 1, 0] - M[..., 0, 1]], -1), axis=-1)
+    c = 0.5 * (np.trace(M, axis1=-2, axis2=-1) - 1.0)
+    return np.degrees(np.arctan2(s, c))
+
+
+def skeleton_errors(recovered: np.ndarray, target: np.ndarray, parents: np.ndarray,
+                    bone_canonical: np.ndarray, bone_joints: np.ndarray) -> dict[str, float]:
+    """Table-2 errors between recovered and target joint transforms (both (J, 4, 4), skinning form).
+
+    Global joint frames are ``S @ rest``; for the rotation and translation errors we compare the
+    skinning transforms themselves (the rest frame cancels in ``R_pred^T R_gt`` and in the relative
+    transforms ``S_parent^-1 S_joint``).
+    """
+    rec = np.asarray(recovered, np.float64)
+    tgt = np.asarray(target, np.float64)
+    roots = np.flatnonzero(parents < 0)
+    out = {"root_rot_deg": float(_angle_deg(rec[roots, :3, :3], tgt[roots, :3, :3]).mean()),
+           "root_trl_m": float(np.linalg.norm(rec[roots, :3, 3] - tgt[roots, :3, 3], axis=1).mean())}
+    child = np.flatnonzero(parents >= 0)
+    if len(child):
+        rel_rec = np.linalg.inv(rec[parents[child]]) @ rec[child]
+        rel_tgt = np.linalg.inv(tgt[parents[child]]) @ tgt[child]
+        out["rel_rot_deg"] = float(_angle_deg(rel_rec[:, :3, :3], rel_tgt[:, :3, :3]).mean())
+        out["rel_trl_m"] = float(np.linalg.norm(rel_rec[:, :3, 3] - rel_tgt[:, :3, 3], axis=1).mean())
+    else:
+        out["rel_rot_deg"] = out["rel_trl_m"] = 0.0
+    if len(bone_joints):
+        a = np.concatenate([bone_canonical, np.ones((len(bone_canonical), 1))], 1)
+        d = np.einsum("nij,nj->ni", rec[bone_joints] - tgt[bone_joints], a)[:, :3]
+        out["bone_dist_m"] = float(np.linalg.norm(d, axis=1).mean())
+    else:
+        out["bone_dist_m"] = float("nan")
+    return out
+
+
+def evaluate_methods(scene, methods: list[str], frames: list[int], device: str = "cpu", progress: bool = True,
+                     solver_options: dict | None = None) -> dict:
+    """Run ``scene`` once per method; Table 1 and 2 rows at each of ``frames`` (state at that frame's start).
+
+    Args:
+        scene: A ``pipeline.scene.Scene`` with one driven avatar (the first is evaluated).
+        methods: e.g. ``["basic", "decoupled"]``.
+        frames: Evaluated frames, each in [0, scene.frames - 1] (Table 2 needs a frame to begin).
+        device: Warp device.
+        solver_options: Extra ``SolverOptions`` fields (e.g. ``pose_recovery_alpha``).
+
+    Returns:
+        ``{"methods": {method: {"table1": [...], "table2": [...], "sim_s": float, "substeps": int}}}``.
+    """
+    from sim import MPMSolver, SolverOptions
+
+    frames = sorted(set(int(f) for f in frames))
+    if not frames or frames[0] < 0 or frames[-1] >= scene.frames:
+        raise ValueError(f"frames must lie in [0, {scene.frames - 1}] (the scene's frames minus one), got {frames}")
+    avatar = scene.avatars[0]
+    rig = scene.rigs[avatar.rig]
+    n = avatar.num_surface
+    bone_canonical = rig.canonical[rig.bone_particles]
+    results = {}
+    for method in methods:
+        options = SolverOptions(method=method, frame_dt=scene.frame_dt, **(solver_options or {}))
+        solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
+        offset = int(solver.driver.joint_offsets[avatar.rig])
+        j = rig.num_joints
+        table1, table2 = [], []
+        t0 = time.perf_counter()
+        iterator = range(frames[-1] + 1)
+        if progress:
+            try:
+                from tqdm import tqdm
+            except ImportError:  # e.g. on a bare GPU machine: run without a bar
+                tqdm = None
+            if tqdm is not None:
+                iterator = tqdm(iterator, desc=f"evaluate {method}", unit="frame", mininterval=5.0)
+        for f in iterator:
+            solver.begin_frame()
+            if f in frames:
+                x = solver.positions()[rig.driven_particles[:n]]
+                table1.append({"frame": f, **tracking_metrics(x, scene.target_positions(0, f))})
+                current = solver.driver.current.numpy().reshape(-1, 4, 4)[offset: offset + j]
+                table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
+                                                              rig.bone_joints)})
+            if f < frames[-1]:
+                solver.finish_frame()
+        results[method] = {"table1": table1, "table2": table2, "sim_s": time.perf_counter() - t0,
+                           "substeps": solver.timing.substeps, "device": str(solver.device)}
+    return {"frames": frames, "methods": results}
+
+
+def _markdown(result: dict, table: str, keys: list[str], title: str) -> str:
+    frames = result["frames"]
+    lines = [f"# {title}", "", "| method | metric | " + " | ".join(str(f) for f in frames) + " |",
+             "|---|---|" + "---|" * len(frames)]
+    for method, r in result["methods"].items():
+        rows = {row["frame"]: row for row in r[table]}
+        for k in keys:
+            lines.append(f"| {method} | {k} | " + " | ".join(f"{rows[f][k]:.4f}" for f in frames) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(result: dict, table: str, keys: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["method", "frame"] + keys)
+    for method, r in result["methods"].items():
+        for row in r[table]:
+            w.writerow([method, row["frame"]] + [f"{row[k]:.6g}" for k in keys])
+    return buf.getvalue()
+
+
+def write_tables(result: dict, out_dir: str | Path) -> list[Path]:
+    """Write ``table1.{md,csv,json}`` and ``table2.{md,csv,json}`` into ``out_dir``."""
+    out = Path(out_dir)
+    paths = []
+    for name, keys, title in [("table1", TABLE1_KEYS, "Tracking accuracy (surface Gaussians vs LBS target)"),
+                              ("table2", TABLE2_KEYS, "Skeleton tracking (Kabsch-recovered bones vs target pose)")]:
+        write_atomic(out / f"{name}.md", _markdown(result, name, keys, title))
+        write_atomic(out / f"{name}.csv", _csv(result, name, keys))
+        payload = {"frames": result["frames"], "methods": {m: {"rows": r[name], "sim_s": r["sim_s"],
+                                                                 "substeps": r["substeps"], "device": r["device"]}
+                                                             for m, r in result["methods"].items()}}
+        write_atomic(out / f"{name}.json", json.dumps(payload, indent=2))
+        paths += [out / f"{name}.md", out / f"{name}.csv", out / f"{name}.json"]
+    return paths

@@ -1,0 +1,52 @@
+"""Tables 1 and 2: skeleton errors on known transforms; a small no-contact evaluation end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.evaluate import evaluate_methods, skeleton_errors, write_tables
+from pipeline.scene import prepare_scene
+
+
+def rot_z(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def test_skeleton_errors_on_known_transforms():
+    parents = np.array([-1, 0, 1])
+    target = np.stack([np.eye(4)] * 3)
+    assert all(v == pytest.approx(0.0, abs=1e-9) for v in
+               skeleton_errors(target, target, parents, np.zeros((1, 3)), np.array([2])).values())
+    recovered = target.copy()
+    recovered[0] = rot_z(5.0)
+    recovered[0, :3, 3] = [0.0, 0.0, 0.02]
+    recovered[1:] = recovered[0]  # the children follow the root rigidly: no relative error
+    e = skeleton_errors(recovered, target, parents, np.array([[0.1, 0.0, 0.0]]), np.array([2]))
+    assert e["root_rot_deg"] == pytest.approx(5.0, abs=1e-6) and e["root_trl_m"] == pytest.approx(0.02)
+    assert e["rel_rot_deg"] == pytest.approx(0.0, abs=1e-6) and e["rel_trl_m"] == pytest.approx(0.0, abs=1e-9)
+    expected = np.linalg.norm(recovered[0, :3, :3] @ [0.1, 0, 0] + [0, 0, 0.02] - [0.1, 0, 0])
+    assert e["bone_dist_m"] == pytest.approx(expected)
+
+
+def test_small_walk_evaluation_writes_tables_and_decoupled_wins(tmp_path):
+    cfg = load_config("configs/eval_walk.yaml", ["avatar.num_gaussians=3000", "sim.dx_m=0.04", "sim.frames=21",
+                                                 "eval.frames=[10,20]"])
+    scene = prepare_scene(cfg)
+    result = evaluate_methods(scene, ["basic", "decoupled"], [10, 20], device="cpu", progress=False,
+                              solver_options={"ground_y": float("-inf")})
+    paths = write_tables(result, tmp_path)
+    assert {p.name for p in paths} == {f"table{i}.{e}" for i in (1, 2) for e in ("md", "csv", "json")}
+    t1 = json.loads((tmp_path / "table1.json").read_text())["methods"]
+    for b, d in zip(t1["basic"]["rows"], t1["decoupled"]["rows"]):
+        assert d["mean_m"] < b["mean_m"] and d["pck_1cm"] >= b["pck_1cm"]
+    assert t1["decoupled"]["rows"][-1]["mean_m"] < 0.005
+    t2 = json.loads((tmp_path / "table2.json").read_text())["methods"]
+    assert t2["decoupled"]["rows"][-1]["root_rot_deg"] < t2["basic"]["rows"][-1]["root_rot_deg"]
+    assert "| decoupled | mean_m |" in (tmp_path / "table1.md").read_text()
