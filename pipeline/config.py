@@ -86,6 +86,8 @@ class ObjectConfig:
     """Box edge lengths [m]."""
     mass_kg: float = 0.5
     """Total mass [kg]; sets the density."""
+    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated"] = "fixed_corotated"
+    """Constitutive model (see ``sim.materials``)."""
     youngs_modulus_pa: float = 1.0e4
     """Young's modulus [Pa]."""
     poisson_ratio: float = 0.3
@@ -102,8 +104,11 @@ class ObjectConfig:
 
 @dataclass
 class SimConfig:
-    method: Literal["decoupled", "basic"] = "decoupled"
-    """F update: ``decoupled`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F) or ``basic`` ((I + dt grad v) F)."""
+    method: Literal["decoupled", "basic", "no_stress"] = "decoupled"
+    """F update: ``decoupled`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F), ``basic`` ((I + dt grad v) F)
+    or ``no_stress`` (the avatar carries no elastic stress: the paper's ablation)."""
+    transfer: Literal["apic", "pic"] = "apic"
+    """Particle-grid transfer: ``apic`` (affine, conserves angular momentum) or ``pic`` (for comparison)."""
     dx_m: float = 0.025
     """Grid spacing [m]."""
     fill_spacing_m: Optional[float] = None
@@ -152,6 +157,8 @@ class SimConfig:
 
 @dataclass
 class MaterialConfig:
+    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated"] = "fixed_corotated"
+    """Avatar constitutive model (see ``sim.materials``)."""
     youngs_modulus_pa: float = 1.0e5
     """Avatar Young's modulus [Pa]."""
     poisson_ratio: float = 0.35

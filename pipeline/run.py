@@ -90,7 +90,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     s = cfg.sim
     options = SolverOptions(
-        method=s.method, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
+        method=s.method, transfer=s.transfer, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
         gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
         ground_y=0.0 if s.ground else float("-inf"),
         pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sim import GridSpec, KinematicRig, ParticleSet
+from sim.materials import material_codes
 
 from ._io import atomic_open
 
@@ -185,7 +186,7 @@ def prepare_scene(cfg: "Config") -> Scene:
         densities=np.full(n_av, m.density_kgpm3, np.float32), youngs_modulus=E,
         poisson_ratio=np.full(n_av, m.poisson_ratio, np.float32),
         gravity_scale=np.full(n_av, 1.0 if s.avatar_gravity else 0.0, np.float32),
-        kinematic_field=np.zeros(n_av, np.int32))
+        kinematic_field=np.zeros(n_av, np.int32), material=material_codes(m.model, n_av))
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
         driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
@@ -225,7 +226,8 @@ def prepare_scene(cfg: "Config") -> Scene:
             youngs_modulus=np.full(k, o.youngs_modulus_pa, np.float32),
             poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
             kinematic_field=np.full(k, -1, np.int32),
-            contact_field=np.full(k, i + 1 if s.contact == "multi_field" else 0, np.int32)))
+            contact_field=np.full(k, i + 1 if s.contact == "multi_field" else 0, np.int32),
+            material=material_codes(o.model, k)))
         surf = np.flatnonzero(is_surface).astype(np.int32)
         groups.append(RenderGroup(start + surf, ocloud.covariances(), ocloud.sh, ocloud.opacities))
         objects.append(ObjectTrack(o.name or f"{o.type}{i}", start, k))

@@ -15,8 +15,10 @@ wp.set_module_options({"enable_backward": False})
 BOUNDARY_SLIP = 0  # remove the inward normal velocity, keep the tangential one (Coulomb friction)
 BOUNDARY_STICKY = 1  # zero the whole velocity on contact
 
-# Particle-material codes (dispatch integer per particle).
+# Particle-material codes (dispatch integer per particle); names in ``sim.materials``.
 MATERIAL_FIXED_COROTATED = 0
+MATERIAL_NEO_HOOKEAN = 1
+MATERIAL_LINEAR_COROTATED = 2
 
 
 @wp.func
@@ -50,6 +52,45 @@ def fixed_corotated_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
 
 
 @wp.func
+def neo_hookean_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
+    """Kirchhoff stress of compressible Neo-Hookean: ``mu (F F^T - I) + lam log(J) I`` [Pa].
+
+    ``J`` is clamped to at least 1e-4, so inverted or collapsed elements get a large finite push
+    back instead of NaN.
+    """
+    J = wp.max(wp.determinant(F), 1.0e-4)
+    identity = wp.identity(n=3, dtype=float)
+    return mu * (F * wp.transpose(F) - identity) + (lam * wp.log(J)) * identity
+
+
+@wp.func
+def linear_corotated_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
+    """Kirchhoff stress of corotated linear elasticity: ``P = 2 mu (F - R) + lam tr(R^T F - I) R``, ``tau = P F^T``.
+
+    From the SVD ``F = U S V^T`` this is ``2 mu U (S^2 - S) U^T + lam (tr S - 3) U S U^T``: symmetric.
+    """
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(F, U, s, V)
+    d = wp.mat33(s[0] * s[0] - s[0], 0.0, 0.0, 0.0, s[1] * s[1] - s[1], 0.0, 0.0, 0.0, s[2] * s[2] - s[2])
+    stretch = wp.mat33(s[0], 0.0, 0.0, 0.0, s[1], 0.0, 0.0, 0.0, s[2])
+    return 2.0 * mu * (U * d * wp.transpose(U)) + (lam * (s[0] + s[1] + s[2] - 3.0)) * (U * stretch * wp.transpose(U))
+
+
+@wp.func
+def kirchhoff_stress(F: wp.mat33, mu: float, lam: float, model: int) -> wp.mat33:
+    """Kirchhoff stress of particle material ``model`` (``MATERIAL_*``); zero when ``mu = lam = 0``."""
+    if mu == 0.0 and lam == 0.0:
+        return wp.mat33()
+    if model == MATERIAL_NEO_HOOKEAN:
+        return neo_hookean_kirchhoff(F, mu, lam)
+    if model == MATERIAL_LINEAR_COROTATED:
+        return linear_corotated_kirchhoff(F, mu, lam)
+    return fixed_corotated_kirchhoff(F, mu, lam)
+
+
+@wp.func
 def stencil_base(xg: wp.vec3) -> wp.vec3i:
     return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
 
@@ -65,6 +106,8 @@ def p2g(
     mu: wp.array(dtype=float),
     lam: wp.array(dtype=float),
     gravity_scale: wp.array(dtype=float),
+    material: wp.array(dtype=int),
+    apic: int,
     contact_field: wp.array(dtype=int),
     kinematic_field: wp.array(dtype=int),
     kinematic_velocity: wp.array(dtype=wp.vec3),
@@ -80,6 +123,7 @@ def p2g(
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
 
+    ``material[p]`` picks the stress model; ``apic = 0`` drops the affine momentum term (PIC).
     ``contact_field[p]`` is the physics-grid field particle ``p`` belongs to (one field for the
     shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
     of the kinematic grid particle ``p`` feeds, or -1.
@@ -93,8 +137,10 @@ def p2g(
     w = quadratic_weights(fx)
 
     m = mass[p]
-    tau = fixed_corotated_kirchhoff(F[p], mu[p], lam[p])
-    affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau + m * C[p]
+    tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
+    affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
+    if apic != 0:
+        affine = affine + m * C[p]
     mv = m * (v[p] + (dt * gravity_scale[p]) * gravity)
 
     body = contact_field[p]
@@ -590,3 +636,16 @@ def deformed_covariances(
         M = M * polar_rotation(A)
     covariance[g] = M * rest_covariance[g] * wp.transpose(M)
     rotation[g] = polar_rotation(M)
+
+
+@wp.kernel
+def evaluate_stress(
+    F: wp.array(dtype=wp.mat33),
+    mu: float,
+    lam: float,
+    material: int,
+    out: wp.array(dtype=wp.mat33),
+):
+    """Kirchhoff stress of ``material`` for each ``F`` (tests and diagnostics)."""
+    i = wp.tid()
+    out[i] = kirchhoff_stress(F[i], mu, lam, material)

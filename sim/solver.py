@@ -26,7 +26,7 @@ __all__ = ["GridSpec", "ParticleSet", "SolverOptions", "MPMSolver", "SimulationE
 
 log = logging.getLogger(__name__)
 
-METHODS = ("decoupled", "basic")
+METHODS = ("decoupled", "basic", "no_stress")
 
 
 class SimulationError(RuntimeError):
@@ -100,6 +100,8 @@ class ParticleSet:
         gravity_scale: Multiplier of gravity per particle, shape (P,), float32 (0 = no gravity).
         kinematic_field: Index of the avatar (kinematic grid) driving the particle, -1 for none,
             shape (P,), int32.
+        material: Constitutive model code per particle (``sim.materials.MATERIALS``), shape (P,),
+            int32; None = fixed corotated for all.
         contact_field: Physics-grid field (body) of the particle, shape (P,), int32, values
             0..B-1; None = 0 for all (one shared, sticky grid). Particles of different fields meet
             through multi-field contact (no tension, free slip or Coulomb friction).
@@ -114,14 +116,17 @@ class ParticleSet:
     gravity_scale: np.ndarray
     kinematic_field: np.ndarray
     contact_field: np.ndarray | None = None
+    material: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.positions)
         if self.contact_field is None:
             self.contact_field = np.zeros(n, np.int32)
+        if self.material is None:
+            self.material = np.zeros(n, np.int32)
         for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
                             ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
-                            ("kinematic_field", (n,)), ("contact_field", (n,))]:
+                            ("kinematic_field", (n,)), ("contact_field", (n,)), ("material", (n,))]:
             a = getattr(self, name)
             if a.shape != shape:
                 raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {a.shape}")
@@ -133,6 +138,8 @@ class ParticleSet:
             raise ValueError("ParticleSet youngs_modulus must be >= 0")
         if np.any(self.contact_field < 0):
             raise ValueError("ParticleSet contact_field must be >= 0")
+        if np.any((self.material < 0) | (self.material > 2)):
+            raise ValueError(f"ParticleSet material codes must lie in [0, 2], got {np.unique(self.material)}")
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -152,7 +159,10 @@ class SolverOptions:
     """Options of ``MPMSolver``.
 
     Attributes:
-        method: ``"decoupled"`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F) or ``"basic"`` (F <- (I + dt grad v) F).
+        method: ``"decoupled"`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F), ``"basic"``
+            (F <- (I + dt grad v) F) or ``"no_stress"`` (driven particles carry no elastic stress: the
+            paper's ablation in which the avatar merges with objects).
+        transfer: ``"apic"`` (affine momentum in P2G) or ``"pic"`` (for comparison; dissipative).
         frame_dt: Frame duration [s].
         substeps: Substeps per frame, or None to choose them per frame from the CFL condition and
             the elastic wave speed.
@@ -177,6 +187,7 @@ class SolverOptions:
     """
 
     method: str = "decoupled"
+    transfer: str = "apic"
     frame_dt: float = 1.0 / 30.0
     substeps: int | None = None
     gravity: tuple[float, float, float] = (0.0, -9.81, 0.0)
@@ -196,6 +207,8 @@ class SolverOptions:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.transfer not in ("apic", "pic"):
+            raise ValueError(f"transfer must be 'apic' or 'pic', got {self.transfer!r}")
         if not self.frame_dt > 0:
             raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
         if self.substeps is not None and int(self.substeps) < 1:
@@ -258,8 +271,11 @@ class MPMSolver:
             raise ValueError(f"kinematic_field values must lie in [-1, {len(rigs) - 1}] (one per rig), got {np.unique(fields)}")
 
         mu, lam = lame_parameters(particles.youngs_modulus, particles.poisson_ratio)
+        if options.method == "no_stress":
+            mu[fields >= 0] = 0.0
+            lam[fields >= 0] = 0.0
         masses = particles.masses
-        stiff = particles.youngs_modulus > 0
+        stiff = (mu > 0) | (lam > 0)
         rho = particles.densities
         self.wave_speed = float(np.sqrt(((lam + 2 * mu)[stiff] / rho[stiff]).max())) if stiff.any() else 0.0
 
@@ -279,6 +295,7 @@ class MPMSolver:
         self.mu = wp.array(mu, dtype=float, device=dev)
         self.lam = wp.array(lam, dtype=float, device=dev)
         self.gravity_scale = wp.array(particles.gravity_scale, dtype=float, device=dev)
+        self.material = wp.array(particles.material.astype(np.int32), dtype=int, device=dev)
 
         decoupled = options.method == "decoupled"
         self.num_fields = len(rigs) if decoupled else 0
@@ -333,6 +350,7 @@ class MPMSolver:
         s = self.state
         wp.launch(K.p2g, self.num_particles, device=self.device, inputs=[
             s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
+            self.material, int(self.options.transfer == "apic"),
             self.contact_field, self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
             self._origin, 1.0 / self.grid.dx, dt, self._gravity,
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum])

@@ -320,3 +320,91 @@ def test_pose_tracking_gain_pulls_the_recovered_bone_back_to_the_target(gain, ex
     R = driver.current.numpy().reshape(4, 4)[:3, :3]
     angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
     assert abs(angle - expected_deg) < 0.05
+
+
+@pytest.mark.parametrize("name", ["fixed_corotated", "neo_hookean", "linear_corotated"])
+def test_stress_is_symmetric_finite_and_zero_at_rest_even_for_inverted_F(name):
+    import warp as wp
+
+    from sim import _kernels as K
+    from sim.materials import MATERIALS
+
+    rng = np.random.default_rng(7)
+    F = np.eye(3) + 0.3 * rng.normal(size=(64, 3, 3))
+    F[:16, :, 0] *= -1  # det F < 0
+    F[16] = np.eye(3)
+    F[17] = np.diag([1.0, 1.0, 0.0])  # collapsed
+    F_wp = wp.array(F.astype(np.float32), dtype=wp.mat33, device="cpu")
+    out = wp.zeros(64, dtype=wp.mat33, device="cpu")
+    wp.launch(K.evaluate_stress, 64, inputs=[F_wp, 3e4, 5e4, MATERIALS[name], out], device="cpu")
+    tau = out.numpy()
+    assert np.all(np.isfinite(tau))
+    np.testing.assert_allclose(tau, tau.transpose(0, 2, 1), atol=1e-2)
+    np.testing.assert_allclose(tau[16], 0.0, atol=0.3)  # float32 SVD: ~1e-6 of mu
+
+
+def sag(E: float, model: str = "fixed_corotated") -> float:
+    """Steady sag [m] of the top of a 0.2 m block resting on the ground under gravity."""
+    from sim.materials import material_codes
+
+    ps = block([-0.1, 0.0, -0.1], [0.2, 0.2, 0.2], 0.025, E=E, nu=0.3)
+    ps.material = material_codes(model, len(ps))
+    grid = GridSpec.from_bounds([-0.4, 0.0, -0.4], [0.4, 0.4, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.02, ground_sticky=True), device="cpu")
+    top0 = solver.positions()[:, 1].max()
+    tops = []
+    for f in range(40):
+        solver.advance_frame()
+        if f >= 25:
+            tops.append(solver.positions()[:, 1].max())
+    return float(top0 - np.mean(tops))
+
+
+def test_soft_and_stiff_blocks_deform_in_the_ratio_of_their_moduli():
+    soft, stiff = sag(1e4), sag(4e4)
+    assert soft > 0 and stiff > 0
+    assert abs(soft / stiff / 4.0 - 1.0) < 0.15, (soft, stiff)
+
+
+def test_material_models_agree_at_small_strain():
+    ref = sag(4e4)
+    for model in ("neo_hookean", "linear_corotated"):
+        assert abs(sag(4e4, model) / ref - 1.0) < 0.1, model
+
+
+def angular_momentum_after(transfer: str, substeps: int = 100) -> tuple[float, float]:
+    ps = block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.0125, E=1e4, gravity=0.0)
+    center = ps.positions.mean(0)
+    r = ps.positions - center
+    omega = np.array([0.0, 3.0, 0.0])
+    ps.velocities[:] = np.cross(omega, r)
+    grid = GridSpec.from_bounds([-0.4, 0.0, -0.4], [0.4, 0.7, 0.4], 0.025)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=2e-4, substeps=1, transfer=transfer,
+                                               gravity=(0.0, 0.0, 0.0)), device="cpu")
+    m = ps.masses[:, None]
+
+    def L():
+        x, v = solver.positions(), solver.velocities()
+        return np.sum(np.cross(x - (x * m).sum(0) / m.sum(), v * m), axis=0)[1]
+
+    solver.advance_frame()  # the first transfer starts from C = 0 (PIC-like) in both modes
+    L0 = L()
+    for _ in range(substeps):
+        solver.advance_frame()
+    return L0, L()
+
+
+def test_apic_keeps_angular_momentum_and_pic_loses_it():
+    L0, L1 = angular_momentum_after("apic")
+    assert abs(L1 / L0 - 1.0) < 0.02, (L0, L1)
+    P0, P1 = angular_momentum_after("pic")
+    assert P1 / P0 < 0.9, (P0, P1)
+
+
+def test_no_stress_method_removes_the_avatars_elastic_stress():
+    assert spinning_block_solver("basic").wave_speed > 0
+    s = spinning_block_solver("no_stress")
+    assert s.wave_speed == 0.0 and s.num_fields == 0  # no avatar stress, no kinematic grid
+    for _ in range(3):
+        s.advance_frame()
+    assert np.all(np.isfinite(s.positions()))
