@@ -32,6 +32,7 @@ def main_simulate(argv: list[str] | None = None) -> int:
                         help="override a config value (YAML-parsed), e.g. --set sim.frames=10; repeatable")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
     parser.add_argument("--no-render", action="store_true", help="simulate and evaluate only")
+    parser.add_argument("--no-cache", action="store_true", help="prepare the scene even if outputs/cache holds it")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -50,10 +51,11 @@ def main_simulate(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
-    result = run(cfg, out, render=False if args.no_render else None)
+    result = run(cfg, out, render=False if args.no_render else None,
+                 cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
     t = result.metrics["timing"]
     print(f"wrote {out}/ ({', '.join(p.name for p in result.videos) or 'no video'}, metrics.json, config.resolved.yaml)")
-    print(f"time: scene {t['scene_s']:.1f} s, simulation {t['sim_s']:.1f} s ({t['substeps']} substeps, "
+    print(f"time: scene {t['scene_s']:.1f} s{' (from the cache)' if t['scene_cache_hit'] else ''}, simulation {t['sim_s']:.1f} s ({t['substeps']} substeps, "
           f"{t['ms_per_substep']:.1f} ms each; first frame incl. kernel compiles {t['first_frame_s']:.1f} s), "
           f"render {t['render_s']:.1f} s, total {t['total_s']:.1f} s")
     last = result.metrics["per_frame"][-1] if result.metrics["per_frame"] else None

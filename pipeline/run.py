@@ -66,15 +66,19 @@ def _cameras(cfg: Config, scene):
     return cams
 
 
-def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True) -> RunResult:
-    """Run the configured scene end to end and write the outputs (see the module docstring)."""
+def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True,
+        cache_dir: str | os.PathLike | None = None) -> RunResult:
+    """Run the configured scene end to end and write the outputs (see the module docstring).
+
+    ``cache_dir``: where prepared scenes are cached (``pipeline.cache``); None prepares every time.
+    """
     import warp as wp
     from tqdm import tqdm
 
     from sim import MPMSolver, SolverOptions
 
+    from .cache import prepare_scene_cached
     from .deform import GaussianDeformer
-    from .scene import prepare_scene
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -85,7 +89,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     write_atomic(out / "config.resolved.yaml", yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
 
     t_start = time.perf_counter()
-    scene = prepare_scene(cfg)
+    scene, cache_hit = prepare_scene_cached(cfg, cache_dir)
     t_scene = time.perf_counter() - t_start
 
     s = cfg.sim
@@ -117,21 +121,32 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     per_frame: list[dict] = []
     objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
+    avatars = [{"name": a.name, "mean_m": [], "root_offset_m": []} for a in scene.avatars]
     masses = scene.particles.masses
     t_render = 0.0
     t_first_frame = None
 
-    def record(frame: int, x: np.ndarray, v: np.ndarray) -> None:
+    def record(frame: int, x: np.ndarray, v: np.ndarray, recovered: bool = True) -> None:
+        """Per-frame object and avatar tracks; ``recovered``: the bones were just recovered for this state."""
         for o, track in zip(scene.objects, objects):
             sl = slice(o.start, o.start + o.count)
             m = masses[sl, None]
             track["com_m"].append(((x[sl] * m).sum(0) / m.sum()).tolist())
             track["speed_mps"].append(float(np.linalg.norm((v[sl] * m).sum(0) / m.sum())))
-        if frame in eval_frames:
-            for a_index, a in enumerate(scene.avatars):
-                rig = scene.rigs[a.rig]
-                sim_x = x[rig.driven_particles[: a.num_surface]]
-                per_frame.append({"frame": frame, **tracking_metrics(sim_x, scene.target_positions(a_index, frame))})
+        current = solver.driver.current.numpy().reshape(-1, 4, 4) if solver.driver is not None and recovered else None
+        for a_index, (a, track) in enumerate(zip(scene.avatars, avatars)):
+            rig = scene.rigs[a.rig]
+            sim_x = x[rig.driven_particles[: a.num_surface]]
+            m = tracking_metrics(sim_x, scene.target_positions(a_index, frame))
+            track["mean_m"].append(m["mean_m"])
+            if current is not None and rig.heads is not None:
+                root = int(np.flatnonzero(rig.parents < 0)[0])
+                S = current[int(solver.driver.joint_offsets[a.rig]) + root]
+                T = rig.targets[frame, root]
+                h = rig.heads[root]
+                track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))
+            if frame in eval_frames and a_index == 0:
+                per_frame.append({"frame": frame, **m})
 
     try:
         bar = tqdm(total=s.frames, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
@@ -163,7 +178,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             bar.set_postfix(substeps=n)
             bar.update(1)
         bar.close()
-        record(s.frames, solver.positions(), solver.velocities())
+        record(s.frames, solver.positions(), solver.velocities(), recovered=False)
         for w in writers:
             w.close()
         if writers and cfg.render.gallery:
@@ -182,6 +197,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
         "device": device,
         "per_frame": per_frame,
         "objects": objects,
+        "avatars": avatars,
         "timing": {
             "substeps": timing.substeps,
             "sim_s": timing.substep_s + timing.kinematic_s,
@@ -189,6 +205,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             "ms_per_substep": 1000.0 * timing.substep_s / max(timing.substeps, 1),
             "kinematic_ms_per_frame": 1000.0 * timing.kinematic_s / max(timing.frames, 1),
             "scene_s": t_scene,
+            "scene_cache_hit": cache_hit,
             "first_frame_s": t_first_frame or 0.0,
             "total_s": t_total,
             "dt_s": {"min": min(timing.dt_history, default=0.0), "max": max(timing.dt_history, default=0.0)},

@@ -52,6 +52,10 @@ def test_default_command_writes_video_and_metrics(tmp_path):
     assert all(np.isfinite(v) for v in values)
     assert metrics["timing"]["substeps"] >= 4 and metrics["timing"]["ms_per_substep"] > 0
     assert (out / "config.resolved.yaml").is_file() and (out / "gallery.png").is_file()
+    avatar, ball = metrics["avatars"][0], metrics["objects"][0]
+    assert len(avatar["mean_m"]) == 5 and len(avatar["root_offset_m"]) == 4 and ball["name"] == "ball"
+    assert len(ball["com_m"]) == 5 and all(len(c) == 3 for c in ball["com_m"]) and len(ball["speed_mps"]) == 5
+    assert avatar["mean_m"][0] < 1e-5 and max(avatar["root_offset_m"]) < 0.01
     resolved = load_config(out / "config.resolved.yaml")
     assert resolved.sim.frames == 4 and resolved.objects[0].mass_kg == 0.5
 

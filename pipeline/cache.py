@@ -1,0 +1,83 @@
+"""Prepared-scene cache: one ``.npz`` per set of inputs that shape the scene.
+
+The key hashes the config values that ``prepare_scene`` reads (avatar, motion, objects, material and
+the scene-shaping ``sim`` keys), the bytes of any input file they name, and the source of the code
+that builds scenes (``gaussians/`` and ``pipeline/scene.py``), so an edit to either invalidates it.
+Solver-only settings (method, substeps, recovery gains, device, ...) do not change the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+from .config import Config
+
+__all__ = ["SCENE_KEYS", "scene_cache_key", "prepare_scene_cached"]
+
+log = logging.getLogger(__name__)
+
+#: The ``sim`` keys that change the prepared scene.
+SCENE_KEYS = ("dx_m", "fill_spacing_m", "frame_dt_s", "frames", "avatar_gravity", "ground", "contact", "domain_margin_m")
+
+_REPO = Path(__file__).resolve().parents[1]
+
+
+def _file_digest(path: str | None) -> str | None:
+    if not path:
+        return None
+    p = Path(path)
+    if p.is_file():
+        return hashlib.sha256(p.read_bytes()).hexdigest()
+    if p.is_dir():
+        h = hashlib.sha256()
+        for f in sorted(q for q in p.rglob("*") if q.is_file()):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+        return h.hexdigest()
+    return None
+
+
+def _code_digest() -> str:
+    h = hashlib.sha256()
+    for f in sorted((_REPO / "gaussians").rglob("*.py")) + [_REPO / "pipeline" / "scene.py"]:
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def scene_cache_key(cfg: Config) -> str:
+    """A 16-hex-digit key of everything that shapes ``prepare_scene(cfg)``."""
+    payload = {
+        "avatar": dataclasses.asdict(cfg.avatar), "motion": dataclasses.asdict(cfg.motion),
+        "objects": [dataclasses.asdict(o) for o in cfg.objects], "material": dataclasses.asdict(cfg.material),
+        "sim": {k: getattr(cfg.sim, k) for k in SCENE_KEYS},
+        "files": [_file_digest(cfg.avatar.path), _file_digest(cfg.motion.path)],
+        "code": _code_digest(),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def prepare_scene_cached(cfg: Config, cache_dir: str | Path | None):
+    """``(scene, hit)``: the scene from ``cache_dir/scene-<key>.npz`` when present, else prepared and saved.
+
+    ``cache_dir=None`` disables the cache.
+    """
+    from .scene import load_scene, prepare_scene, save_scene
+
+    if cache_dir is None:
+        return prepare_scene(cfg), False
+    path = Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz"
+    if path.is_file():
+        try:
+            scene = load_scene(path)
+            log.info("scene cache hit: %s (preparation skipped)", path)
+            return scene, True
+        except (OSError, ValueError, KeyError) as e:  # a corrupt or outdated entry: rebuild it
+            log.warning("scene cache entry %s unreadable (%s); preparing again", path, e)
+    scene = prepare_scene(cfg)
+    save_scene(path, scene)
+    log.info("scene cached: %s", path)
+    return scene, False
