@@ -408,3 +408,84 @@ def test_no_stress_method_removes_the_avatars_elastic_stress():
     for _ in range(3):
         s.advance_frame()
     assert np.all(np.isfinite(s.positions()))
+
+
+def push_ball(ball_mass_kg: float) -> tuple[float, float]:
+    """A kinematically driven 8 kg block moving at 1.5 m/s hits a ball at rest (no gravity).
+
+    Returns the ball's final speed [m/s] and the block's mean distance from its commanded path [m].
+    """
+    pusher = block([-0.3, 0.3, -0.1], [0.2, 0.2, 0.2], 0.025, E=1e5, gravity=0.0, field=0)
+    radius, spacing = 0.08, 0.02
+    g = np.stack(np.meshgrid(*[np.arange(-radius, radius + 1e-9, spacing)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    g = g[np.linalg.norm(g, axis=1) <= radius]
+    k = len(g)
+    volume = np.full(k, (4.0 / 3.0) * np.pi * radius**3 / k, np.float32)
+    ball = ParticleSet((g + [0.0, 0.4, 0.0]).astype(np.float32), np.zeros((k, 3), np.float32), volume,
+                       np.full(k, ball_mass_kg / volume.sum(), np.float32), np.full(k, 2e4, np.float32),
+                       np.full(k, 0.3, np.float32), np.zeros(k, np.float32), np.full(k, -1, np.int32))
+    ps = ParticleSet.concatenate([pusher, ball])
+    n = len(pusher)
+    frames, frame_dt, speed = 20, 0.01, 1.5
+    targets = np.tile(np.eye(4, dtype=np.float32), (frames + 1, 1, 1, 1))
+    targets[:, 0, 0, 3] = speed * frame_dt * np.arange(frames + 1)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), pusher.positions.copy(), np.zeros((n, 1), np.int32),
+                       np.ones((n, 1), np.float32), np.array([-1], np.int32), np.arange(n, dtype=np.int32),
+                       np.zeros(n, np.int32), targets)
+    grid = GridSpec.from_bounds([-0.5, 0.0, -0.4], [1.0, 0.8, 0.4], 0.025)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=frame_dt, gravity=(0.0, 0.0, 0.0)), [rig], device="cpu")
+    for _ in range(frames):
+        solver.advance_frame()
+    x, v = solver.positions(), solver.velocities()
+    m = ps.masses[n:, None]
+    ball_speed = float(np.linalg.norm((v[n:] * m).sum(0) / m.sum()))
+    deviation = float(np.linalg.norm(x[:n] - (pusher.positions + targets[-1, 0, :3, 3]), axis=1).mean())
+    return ball_speed, deviation
+
+
+def test_heavier_ball_leaves_slower_and_deflects_the_avatar_more():
+    light_speed, light_dev = push_ball(0.5)
+    heavy_speed, heavy_dev = push_ball(8.0)
+    assert light_speed > 0.5 and heavy_speed > 0.1  # both balls were hit
+    assert heavy_speed < light_speed
+    assert heavy_dev > light_dev
+
+
+def test_elastic_bar_vibrates_at_the_wave_speed_sqrt_E_over_rho():
+    """Free-free bar, first mode: v(x, t) = v0 cos(pi x / L) cos(pi c t / L); with nu = 0, c = sqrt(E / rho)."""
+    E, rho, L = 1e4, 1000.0, 0.6
+    bar = block([0.0, 0.3, -0.05], [L, 0.1, 0.1], 0.0125, density=rho, E=E, nu=0.0, gravity=0.0)
+    shape = np.cos(np.pi * bar.positions[:, 0] / L)
+    bar.velocities[:, 0] = 0.05 * shape
+    grid = GridSpec.from_bounds([-0.2, 0.0, -0.3], [L + 0.2, 0.6, 0.3], 0.025)
+    solver = MPMSolver(bar, grid, SolverOptions(frame_dt=0.002, gravity=(0.0, 0.0, 0.0)), device="cpu")
+    times, amplitude = [0.0], [1.0]
+    while times[-1] < 0.2:
+        solver.advance_frame()
+        times.append(times[-1] + 0.002)
+        amplitude.append(float(solver.velocities()[:, 0] @ shape / (0.05 * shape @ shape)))
+    a = np.array(amplitude)
+    i = int(np.argmax(a < 0))  # first zero crossing: a quarter period
+    t_quarter = times[i - 1] + (times[i] - times[i - 1]) * a[i - 1] / (a[i - 1] - a[i])
+    c_measured = 2 * L / (4 * t_quarter)  # period T = 2 L / c = 4 t_quarter
+    print(f"bar wave speed {c_measured:.3f} m/s vs sqrt(E/rho) = {np.sqrt(E / rho):.3f} m/s")
+    assert abs(c_measured / np.sqrt(E / rho) - 1.0) < 0.10, c_measured
+
+
+@pytest.mark.parametrize("slope_deg, slides", [(20.0, False), (35.0, True)])
+def test_block_on_a_slope_stays_below_the_friction_angle_and_slides_above(slope_deg, slides):
+    """A slope of angle theta as tilted gravity over the ground plane, Coulomb mu = 0.5 (tan 26.6 deg)."""
+    mu, theta = 0.5, np.radians(slope_deg)
+    ps = block([-0.05, 0.0, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e5, nu=0.3)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.2], [0.6, 0.3, 0.2], 0.025)
+    g = 9.81 * np.array([np.sin(theta), -np.cos(theta), 0.0])
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, gravity=tuple(g), ground_friction=mu), device="cpu")
+    x0 = solver.positions()[:, 0].mean()
+    for _ in range(30):
+        solver.advance_frame()
+    moved = solver.positions()[:, 0].mean() - x0
+    expected = 0.5 * 9.81 * (np.sin(theta) - mu * np.cos(theta)) * 0.3**2
+    if slides:
+        assert abs(moved / expected - 1.0) < 0.3, (moved, expected)
+    else:
+        assert abs(moved) < 0.005, moved
