@@ -181,12 +181,26 @@ def prepare_scene(cfg: "Config") -> Scene:
     E = np.full(n_av, m.youngs_modulus_pa, np.float32)
     if m.bone_youngs_modulus_pa is not None:
         E[is_bone] = m.bone_youngs_modulus_pa
+    densities = np.full(n_av, m.density_kgpm3, np.float32)
+    poisson = np.full(n_av, m.poisson_ratio, np.float32)
+    model = material_codes(m.model, n_av)
+    if m.regions:
+        from gaussians.regions import REGION_NAMES, label_regions
+
+        region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names)
+        for name, values in m.regions.items():
+            sel = (region == REGION_NAMES.index(name)) & ~is_bone
+            E[sel] = values.get("youngs_modulus_pa", E[sel])
+            poisson[sel] = values.get("poisson_ratio", poisson[sel])
+            densities[sel] = values.get("density_kgpm3", densities[sel])
+            if "model" in values:
+                model[sel] = material_codes(values["model"], int(sel.sum()))
+            log.info("material region %s: %d particles, %s", name, int(sel.sum()), values)
     avatar_set = ParticleSet(
         positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,
-        densities=np.full(n_av, m.density_kgpm3, np.float32), youngs_modulus=E,
-        poisson_ratio=np.full(n_av, m.poisson_ratio, np.float32),
+        densities=densities, youngs_modulus=E, poisson_ratio=poisson,
         gravity_scale=np.full(n_av, 1.0 if s.avatar_gravity else 0.0, np.float32),
-        kinematic_field=np.zeros(n_av, np.int32), material=material_codes(m.model, n_av))
+        kinematic_field=np.zeros(n_av, np.int32), material=model)
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
         driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
