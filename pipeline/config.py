@@ -168,7 +168,9 @@ class MaterialConfig:
     bone_youngs_modulus_pa: Optional[float] = None
     """Young's modulus of the bone particles [Pa]; None = the avatar's."""
     regions: dict = field(default_factory=dict)
-    """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3``
+    """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3`` and
+    ``kinematic_attenuation`` (0..1: the drive of that region is weakened so it follows by stress, the
+    paper's soft belly)
     (regions: torso, head, left_arm, right_arm, left_leg, right_leg, other; a particle's region is its
     most-weighted joint's), e.g. ``{torso: {youngs_modulus_pa: 3.0e4}}``. Bone particles keep the
     bone modulus."""
@@ -370,7 +372,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         errors.append("motion.path: required for motion.type 'bvh' (a .bvh file)")
     if cfg.motion.type == "bvh" and cfg.motion.path and not Path(cfg.motion.path).is_file():
         errors.append(f"motion.path: {cfg.motion.path} does not exist")
-    region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float}
+    region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
+                   "kinematic_attenuation": float}
     region_names = ("torso", "head", "left_arm", "right_arm", "left_leg", "right_leg", "other")
     models = ("fixed_corotated", "neo_hookean", "linear_corotated")
     for region, values in m.regions.items():
@@ -394,6 +397,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
             elif k != "model" and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0
                                    or (k == "poisson_ratio" and v >= 0.5) or (k == "density_kgpm3" and v <= 0)):
                 errors.append(f"{key}.{k}: must be a valid non-negative number (poisson_ratio < 0.5, density > 0), got {v!r}")
+            elif k == "kinematic_attenuation" and v > 1:
+                errors.append(f"{key}.kinematic_attenuation: must lie in [0, 1], got {v!r}")
     positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
     positive("avatar.bone_spacing_m", cfg.avatar.bone_spacing_m)
     positive("avatar.bone_radius_cap_m", cfg.avatar.bone_radius_cap_m)

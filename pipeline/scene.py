@@ -184,6 +184,7 @@ def prepare_scene(cfg: "Config") -> Scene:
     densities = np.full(n_av, m.density_kgpm3, np.float32)
     poisson = np.full(n_av, m.poisson_ratio, np.float32)
     model = material_codes(m.model, n_av)
+    kinematic_scale = np.ones(n_av, np.float32)
     if m.regions:
         from gaussians.regions import REGION_NAMES, label_regions
 
@@ -195,6 +196,7 @@ def prepare_scene(cfg: "Config") -> Scene:
             densities[sel] = values.get("density_kgpm3", densities[sel])
             if "model" in values:
                 model[sel] = material_codes(values["model"], int(sel.sum()))
+            kinematic_scale[sel] = 1.0 - values.get("kinematic_attenuation", 0.0)
             log.info("material region %s: %d particles, %s", name, int(sel.sum()), values)
     avatar_set = ParticleSet(
         positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,
@@ -206,7 +208,8 @@ def prepare_scene(cfg: "Config") -> Scene:
         driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
         skin_indices=particles.skin_indices, skin_weights=particles.skin_weights,
         parents=avatar.rig.parents, bone_particles=bone_rows, bone_joints=particles.bone_ids[bone_rows],
-        targets=targets, heads=avatar.rig.heads.astype(np.float32))
+        targets=targets, heads=avatar.rig.heads.astype(np.float32),
+        kinematic_scale=kinematic_scale if m.regions else None)
     n_surface = len(avatar.cloud)
     cloud = avatar.cloud
     groups = [RenderGroup(np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities, rig=0,

@@ -581,6 +581,7 @@ def kinematic_velocity_update(
     skin_indices: wp.array2d(dtype=int),
     skin_weights: wp.array2d(dtype=float),
     pose_recovery_alpha: wp.array(dtype=float),
+    kinematic_scale: wp.array(dtype=float),
     inv_frame_dt: float,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
@@ -588,14 +589,16 @@ def kinematic_velocity_update(
 ):
     """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``.
 
-    ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit).
+    ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit);
+    ``kinematic_scale`` (1 - attenuation) weakens the drive of a region (the paper's soft belly), so
+    it follows through its neighbours' stress instead.
     """
     d = wp.tid()
     p = driven_particle[d]
     x_now = blend(current, skin_indices, skin_weights, d, canonical[d])
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
     a = pose_recovery_alpha[d]
-    vk = (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
+    vk = kinematic_scale[d] * (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
     v[p] = v[p] + vk - kinematic_velocity[p]
     kinematic_velocity[p] = vk
 

@@ -45,6 +45,8 @@ class KinematicRig:
         heads: Canonical joint pivots [m], shape (J, 3), float32, or None. When given, each child
             joint's recovered transform is re-attached at its pivot to its parent's, so the skeleton
             cannot come apart (only the root's translation comes from its bone particles).
+        kinematic_scale: Multiplier of each driven particle's kinematic velocity, shape (D,), float32,
+            in [0, 1] (1 - attenuation; None = 1): a soft region driven weakly follows by stress.
     """
 
     driven_particles: np.ndarray
@@ -56,6 +58,7 @@ class KinematicRig:
     bone_joints: np.ndarray
     targets: np.ndarray
     heads: np.ndarray | None = None
+    kinematic_scale: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         d = len(self.driven_particles)
@@ -70,6 +73,9 @@ class KinematicRig:
             raise ValueError("bone_particles and bone_joints must have the same length")
         if np.any((self.skin_indices < 0) | (self.skin_indices >= j)):
             raise ValueError(f"skin_indices must lie in [0, {j - 1}]")
+        if self.kinematic_scale is not None and (self.kinematic_scale.shape != (d,) or np.any(
+                (self.kinematic_scale < 0) | (self.kinematic_scale > 1))):
+            raise ValueError(f"kinematic_scale must have shape ({d},) with values in [0, 1]")
         if self.heads is not None and self.heads.shape != (j, 3):
             raise ValueError(f"heads must have shape ({j}, 3) or be None, got {self.heads.shape}")
 
@@ -127,8 +133,12 @@ class KinematicDriver:
         if np.any((alpha < 0) | (alpha > 1)):
             raise ValueError(f"pose recovery alphas must lie in [0, 1], got {np.unique(alpha)}")
 
+        scale = np.concatenate([r.kinematic_scale if r.kinematic_scale is not None else np.ones(len(r.driven_particles))
+                                for r in rigs]).astype(np.float32)
+
         dev = device
         self.alpha = wp.array(alpha, dtype=float, device=dev)
+        self.kinematic_scale = wp.array(scale, dtype=float, device=dev)
         self.parents = wp.array(parents.astype(np.int32), dtype=int, device=dev)
         self.heads = wp.array(heads.astype(np.float32), dtype=wp.vec3, device=dev)
         self.skin_indices = wp.array(skin_idx, dtype=int, device=dev)
@@ -181,7 +191,8 @@ class KinematicDriver:
                                           self.current, self.following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
-            self.alpha, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity], device=dev)
+            self.alpha, self.kinematic_scale, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity],
+            device=dev)
 
 
 # ------------------------------------------------------------------------------ NumPy references

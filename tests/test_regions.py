@@ -43,3 +43,24 @@ def test_region_errors_name_the_key():
         config_from_dict({"material": {"regions": {"torso": {"stiffness": 1.0}}}})
     with pytest.raises(ConfigError, match=r"material.regions.torso.model: must be one of"):
         config_from_dict({"material": {"regions": {"torso": {"model": "rubber"}}}})
+
+
+def test_attenuated_region_is_driven_weakly():
+    import warp as wp
+
+    from sim import KinematicDriver, KinematicRig
+
+    canonical = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]], np.float32)
+    targets = np.tile(np.eye(4, dtype=np.float32), (2, 1, 1, 1))
+    targets[1, 0, 0, 3] = 0.02  # the target moves 2 cm in x over the frame
+    scale = np.array([1.0, 0.5, 0.0, 1.0], np.float32)
+    rig = KinematicRig(np.arange(4, dtype=np.int32), canonical, np.zeros((4, 1), np.int32), np.ones((4, 1), np.float32),
+                       np.array([-1], np.int32), np.arange(4, dtype=np.int32), np.zeros(4, np.int32), targets,
+                       kinematic_scale=scale)
+    driver = KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"))
+    state = type("S", (), {})()
+    state.x = wp.array(canonical, dtype=wp.vec3, device="cpu")
+    state.v = wp.zeros(4, dtype=wp.vec3, device="cpu")
+    state.kinematic_velocity = wp.zeros(4, dtype=wp.vec3, device="cpu")
+    driver.update(0, state)
+    np.testing.assert_allclose(state.kinematic_velocity.numpy()[:, 0], scale * 1.0, atol=1e-5)  # 2 cm / 0.02 s
