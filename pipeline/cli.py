@@ -143,6 +143,7 @@ def main_evaluate(argv: list[str] | None = None) -> int:
             options["ground_y"] = float("-inf")
     else:
         from .config import load_config
+        from .run import solver_options
         from .scene import prepare_scene
 
         cfg = load_config(args.scene, args.overrides)
@@ -151,12 +152,8 @@ def main_evaluate(argv: list[str] | None = None) -> int:
             cfg.sim.frames = max(frames) + 1
         scene = prepare_scene(cfg)
         name = cfg.name
-        s = cfg.sim
-        options = dict(pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
-                       pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
-                       exact_kinematics=s.exact_kinematics, gravity=tuple(s.gravity_mps2), cfl=s.cfl,
-                       wave_safety=s.wave_safety, substeps=None if s.substeps == "auto" else int(s.substeps),
-                       ground_y=0.0 if s.ground else float("-inf"), ground_friction=s.ground_friction)
+        options = solver_options(cfg)
+        options.pop("frame_dt")  # the scene's own frame_dt is used
     if args.save_scene:
         save_scene(args.save_scene, scene)
     result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,

@@ -25,7 +25,7 @@ from ._io import write_atomic
 from .config import Config, config_to_dict
 from .metrics import tracking_metrics
 
-__all__ = ["RunResult", "resolve_device", "run"]
+__all__ = ["RunResult", "resolve_device", "run", "solver_options"]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +46,18 @@ def resolve_device(name: str) -> str:
     if name.startswith("cuda") and not wp.is_cuda_available():
         raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
     return name
+
+
+def solver_options(cfg: Config) -> dict:
+    """``SolverOptions`` keyword arguments from the config's ``sim`` section (all but ``method``)."""
+    s = cfg.sim
+    return dict(
+        transfer=s.transfer, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
+        gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
+        ground_y=0.0 if s.ground else float("-inf"),
+        pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
+        pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
+        contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics)
 
 
 def _cameras(cfg: Config, scene):
@@ -93,14 +105,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     t_scene = time.perf_counter() - t_start
 
     s = cfg.sim
-    options = SolverOptions(
-        method=s.method, transfer=s.transfer, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
-        gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
-        ground_y=0.0 if s.ground else float("-inf"),
-        pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
-        pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
-        contact_friction=s.contact_friction,
-        exact_kinematics=s.exact_kinematics)
+    options = SolverOptions(method=s.method, **solver_options(cfg))
     solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
     deformer = GaussianDeformer(scene, solver)
     eval_frames = set(cfg.eval_frames())

@@ -430,6 +430,12 @@ def bone_covariance(
 
 
 @wp.func
+def rotation_part(T: wp.mat44) -> wp.mat33:
+    """The upper-left 3x3 block of a 4x4 transform."""
+    return wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+
+
+@wp.func
 def rigid(R: wp.mat33, t: wp.vec3) -> wp.mat44:
     return wp.mat44(
         R[0, 0], R[0, 1], R[0, 2], t[0],
@@ -441,7 +447,7 @@ def rigid(R: wp.mat33, t: wp.vec3) -> wp.mat44:
 
 @wp.func
 def rigid_inverse(T: wp.mat44) -> wp.mat44:
-    R = wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+    R = rotation_part(T)
     Rt = wp.transpose(R)
     t = wp.vec3(T[0, 3], T[1, 3], T[2, 3])
     return rigid(Rt, -(Rt * t))
@@ -482,7 +488,7 @@ def kabsch_solve(
         R = V * wp.transpose(U)
         if max_deviation_rad > 0.0:
             C = commanded[j]
-            Rc = wp.mat33(C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2])
+            Rc = rotation_part(C)
             relative = wp.transpose(Rc) * R
             angle = rotation_angle(relative)
             if angle > max_deviation_rad:
@@ -523,8 +529,8 @@ def next_pose(
         parent = parents[j]
         if counts[j] >= 3 and tracking_gain > 0.0:
             T = target[frame, j]
-            Rt = wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
-            Re = wp.mat33(cur[0, 0], cur[0, 1], cur[0, 2], cur[1, 0], cur[1, 1], cur[1, 2], cur[2, 0], cur[2, 1], cur[2, 2])
+            Rt = rotation_part(T)
+            Re = rotation_part(cur)
             q = wp.quat_from_matrix(wp.transpose(Re) * Rt)
             R = Re * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, tracking_gain))
             # keep the bone particles' centroid's image consistent: rotate about the joint's pivot
@@ -538,7 +544,7 @@ def next_pose(
             else:
                 cur = current[parent] * rigid_inverse(target[frame, parent]) * target[frame, j]
         elif parent >= 0 and attach_to_parent != 0:
-            R = wp.mat33(cur[0, 0], cur[0, 1], cur[0, 2], cur[1, 0], cur[1, 1], cur[1, 2], cur[2, 0], cur[2, 1], cur[2, 2])
+            R = rotation_part(cur)
             pivot = wp.transform_point(current[parent], heads[j])
             cur = rigid(R, pivot - R * heads[j])
         current[j] = cur
@@ -635,7 +641,7 @@ def deformed_covariances(
         A = wp.mat33()
         for k in range(skin_indices.shape[1]):
             T = transforms[skin_indices[g, k]]
-            A += skin_weights[g, k] * wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+            A += skin_weights[g, k] * rotation_part(T)
         M = M * polar_rotation(A)
     covariance[g] = M * rest_covariance[g] * wp.transpose(M)
     rotation[g] = polar_rotation(M)
