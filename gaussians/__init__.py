@@ -6,7 +6,9 @@ Importing this package imports only NumPy: ``anny``/``torch`` (avatar building),
 
 from ._types import SH_C0, Avatar, AvatarParticles, GaussianCloud, ParticleKind, Rig
 from .anny_avatar import build_anny_avatar
+from .amass import AmassClip, amass_motion, read_amass
 from .anny_walk import anny_walk_motion
+from .bone_meshes import bone_mesh_particles, read_bone_meshes, voxel_downsample
 from .bvh import BvhClip, read_bvh
 from .motion import (
     KeyframedMotion,
@@ -18,12 +20,17 @@ from .motion import (
     kick_contact_point,
     procedural_motion,
 )
-from .objects import make_box, make_sphere
+from .objects import euler_xyz_matrix, make_box, make_capsule, make_sphere
+from .gaussian_fill import GaussianFill, fill_from_gaussians
 from .particles import fill_avatar
 from .ply import read_ply, write_ply
+from .ply_object import load_ply_object, object_from_cloud, ply_object_cloud
+from .ply_avatar import Template, build_ply_avatar, read_template, transfer_weights, transform_cloud, write_template
 from .retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, retarget_bvh
 from .rig_io import load_avatar, read_rig, save_avatar, write_rig
 from .skinning import lbs_numpy
+from .sh_rotation import rotate_sh
+from .smplx_avatar import SMPLX_JOINT_NAMES, SMPL_JOINT_NAMES, build_smplx_avatar, read_body_model
 
 __all__ = [
     "SH_C0",
@@ -40,8 +47,25 @@ __all__ = [
     "load_avatar",
     "build_anny_avatar",
     "fill_avatar",
+    "GaussianFill",
+    "fill_from_gaussians",
+    "Template",
+    "read_template",
+    "write_template",
+    "transfer_weights",
+    "transform_cloud",
+    "build_ply_avatar",
+    "read_bone_meshes",
+    "bone_mesh_particles",
+    "voxel_downsample",
     "make_sphere",
     "make_box",
+    "make_capsule",
+    "euler_xyz_matrix",
+    "load_ply_object",
+    "ply_object_cloud",
+    "object_from_cloud",
+    "rotate_sh",
     "lbs_numpy",
     "Motion",
     "KeyframedMotion",
@@ -58,4 +82,11 @@ __all__ = [
     "bvh_motion",
     "CMU_TO_ANNY_CMU_MB",
     "anny_walk_motion",
+    "build_smplx_avatar",
+    "read_body_model",
+    "SMPLX_JOINT_NAMES",
+    "SMPL_JOINT_NAMES",
+    "AmassClip",
+    "read_amass",
+    "amass_motion",
 ]

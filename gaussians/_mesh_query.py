@@ -30,6 +30,28 @@ def _unsigned_distance_kernel(
 
 
 @wp.kernel
+def _closest_point_kernel(
+    mesh: wp.uint64,
+    points: wp.array(dtype=wp.vec3),
+    max_dist: float,
+    face: wp.array(dtype=wp.int32),
+    barycentric: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+):
+    i = wp.tid()
+    p = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    if q.result:
+        face[i] = q.face
+        barycentric[i] = wp.vec3(q.u, q.v, 1.0 - q.u - q.v)
+        dist[i] = wp.length(wp.mesh_eval_position(mesh, q.face, q.u, q.v) - p)
+    else:
+        face[i] = -1
+        barycentric[i] = wp.vec3(0.0, 0.0, 0.0)
+        dist[i] = max_dist
+
+
+@wp.kernel
 def _winding_inside_kernel(
     mesh: wp.uint64,
     points: wp.array(dtype=wp.vec3),
@@ -67,6 +89,23 @@ class MeshQuery:
         out = wp.empty(n, dtype=float, device=self.device)
         wp.launch(_unsigned_distance_kernel, dim=n, inputs=[self.mesh.id, self._pts(points), float(max_dist)], outputs=[out], device=self.device)
         return out.numpy()
+
+    def closest_points(self, points: np.ndarray, max_dist: float = 1.0e6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest surface point of each point.
+
+        Returns:
+            ``(face, barycentric, distance)``: triangle index (P,) int32 (-1 where nothing is
+            within ``max_dist``), barycentric weights of that triangle's three vertices (in face
+            order) (P, 3) float32, and the distance [m] (P,) float32.
+        """
+        n = len(points)
+        face = wp.empty(n, dtype=wp.int32, device=self.device)
+        bary = wp.empty(n, dtype=wp.vec3, device=self.device)
+        dist = wp.empty(n, dtype=float, device=self.device)
+        if n:
+            wp.launch(_closest_point_kernel, dim=n, inputs=[self.mesh.id, self._pts(points), float(max_dist)],
+                      outputs=[face, bary, dist], device=self.device)
+        return face.numpy(), bary.numpy().reshape(-1, 3), dist.numpy()
 
     def winding_inside(self, points: np.ndarray, accuracy: float = 2.0) -> np.ndarray:
         """Inside mask (winding number > 0.5) for every point, shape (P,), bool."""

@@ -1,8 +1,9 @@
-"""Procedural motions for CMU-named rigs: idle, kick, walk in place.
+"""Procedural motions for CMU-named rigs: idle, kick, punch, push, jump, walk in place.
 
 All rotations follow ``gaussians.motion``'s convention (about the rest joint heads, world axes; y
-up, facing +z, left = +x). Leg rotations about x keep x fixed, so the kicking leg is solved
-exactly in the sagittal (y, z) plane by two-link inverse kinematics.
+up, facing +z, left = +x). Leg rotations about x keep x fixed, so the kicking leg (and both legs
+of the jump) are solved exactly in the sagittal (y, z) plane by two-link inverse kinematics; the
+arms of the punch and the push by a 3D two-link IK with the elbow as a hinge (``_Arm``).
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from typing import Callable
 
 import numpy as np
 
+from ._geometry import quat_from_matrix
 from ._types import Rig
-from .motion import KeyframedMotion
+from .motion import KeyframedMotion, forward_kinematics, joint_rotations
 
 logger = logging.getLogger(__name__)
 
@@ -219,8 +221,446 @@ def walk_in_place_motion(
     return KeyframedMotion(rig, keys, interpolation="catmull_rom", meta={"kind": "walk_in_place"})
 
 
+# ----------------------------------------------------------------------------------------------
+# Shared helpers of the punch, push and jump
+# ----------------------------------------------------------------------------------------------
+def _smooth5(u):
+    """Quintic smoothstep of ``u`` in [0, 1] (zero velocity and acceleration at both ends)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u**3 * (10 - 15 * u + 6 * u**2)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Right-handed orthonormal frame, shape (3, 3): columns a, b made orthogonal to a, a x b."""
+    e1 = _unit(np.asarray(a, np.float64))
+    e2 = _unit(b - (b @ e1) * e1)
+    return np.stack([e1, e2, np.cross(e1, e2)], axis=1)
+
+
+def _axis_deg(r: np.ndarray) -> tuple[tuple[float, float, float], float]:
+    """``(axis, angle_deg)`` of a rotation matrix (3, 3), as a keyframe joint value."""
+    q = quat_from_matrix(r)
+    s = float(np.linalg.norm(q[1:]))
+    if s < 1e-12:
+        return X, 0.0
+    return tuple(float(c) for c in q[1:] / s), float(np.degrees(2.0 * np.arctan2(s, q[0])))
+
+
+def _rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rotation matrix (3, 3) by ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle_rad) * k + (1.0 - np.cos(angle_rad)) * (k @ k)
+
+
+def _posed(rig: Rig, spec: dict) -> np.ndarray:
+    """Skinning transforms (J, 4, 4), float64, of one pose spec (no root offset)."""
+    return forward_kinematics(rig, joint_rotations(rig, spec)).astype(np.float64)
+
+
+class _Arm:
+    """Upper arm + forearm (+ hand) of one side, solved by two-link IK with a hinge elbow.
+
+    The upper arm and forearm world rotations map the rest bone directions onto the posed ones and
+    the rest arm-plane normal ``n0 = u0 x f0`` onto the posed one, so the elbow's own rotation is
+    always a pure rotation about ``n0`` (a hinge); ``pole`` says where the elbow points.
+    """
+
+    def __init__(self, rig: Rig, side: str):
+        self.side, self.sgn = side, (1.0 if side == "Left" else -1.0)
+        self.names = (f"{side}Arm", f"{side}ForeArm", f"{side}Hand")
+        self.i_arm, self.i_fore, self.i_hand = (rig.index(n) for n in self.names)
+        self.i_parent = int(rig.parents[self.i_arm])
+        h = rig.heads.astype(np.float64)
+        self.shoulder, self.elbow, self.wrist = h[self.i_arm], h[self.i_fore], h[self.i_hand]
+        self.u0, self.f0 = self.elbow - self.shoulder, self.wrist - self.elbow
+        self.l1, self.l2 = float(np.linalg.norm(self.u0)), float(np.linalg.norm(self.f0))
+        self.n0 = _unit(np.cross(self.u0, self.f0))
+        fingers, thumb = f"{side}FingerBase", f"{side[0]}Thumb"
+        self.has_fingers = fingers in rig.joint_names and f"{side}HandFinger1" in rig.joint_names
+        self.hand0 = None  # rest hand frame: fingers, thumb side, fingers x thumb (+-palm normal)
+        if self.has_fingers and thumb in rig.joint_names:
+            f_dir = h[rig.index(fingers)] - self.wrist
+            t_dir = rig.tails[rig.index(thumb)].astype(np.float64) - self.wrist
+            self.hand0 = _frame(f_dir, t_dir)
+
+    def shoulder_at(self, s: np.ndarray) -> np.ndarray:
+        """Posed shoulder (``*Arm`` head) [m], shape (3,), under skinning transforms ``s`` (J, 4, 4)."""
+        p = s[self.i_parent]
+        return p[:3, :3] @ self.shoulder + p[:3, 3]
+
+    def fist_spec(self, curl: float) -> dict:
+        """Finger curl towards the palm by ``curl`` (0: rest, 1: fist); empty without finger joints."""
+        if not self.has_fingers or self.hand0 is None:
+            return {}
+        f0, palm = self.hand0[:, 0], self.sgn * self.hand0[:, 2]
+        k = tuple(float(c) for c in _unit(np.cross(f0, palm)))
+        return {f"{self.side}FingerBase": (k, 70.0 * curl), f"{self.side}HandFinger1": (k, 90.0 * curl)}
+
+    def solve(self, s: np.ndarray, wrist: np.ndarray, pole: np.ndarray, fingers_dir: np.ndarray | None = None) -> dict:
+        """Arm, forearm (and hand) rotations putting the wrist (``*Hand`` head) at ``wrist`` [m].
+
+        Args:
+            s: Skinning transforms (J, 4, 4) of the pose so far (torso, shoulder girdle).
+            wrist: Wrist target [m], shape (3,), within the arm's reach of the posed shoulder.
+            pole: Direction the elbow points to, shape (3,).
+            fingers_dir: If given, the hand is turned so its fingers point along it with the thumb
+                to the body's midline (palm facing ``fingers x medial``, forward for an upward
+                ``fingers_dir``); otherwise the hand follows the forearm.
+        """
+        rp = s[self.i_parent][:3, :3]
+        sh = self.shoulder_at(s)
+        d_vec = np.asarray(wrist, np.float64) - sh
+        d = float(np.linalg.norm(d_vec))
+        assert abs(self.l1 - self.l2) + 1e-3 < d < self.l1 + self.l2, f"wrist target out of reach: {d:.3f} m"
+        e = d_vec / d
+        perp = _unit(pole - (pole @ e) * e)
+        cos_a = (self.l1**2 + d**2 - self.l2**2) / (2 * self.l1 * d)
+        elbow = sh + self.l1 * (cos_a * e + np.sqrt(max(0.0, 1 - cos_a**2)) * perp)
+        u, f = elbow - sh, wrist - elbow
+        n = _unit(np.cross(u, f))
+        w_arm = _frame(u, n) @ _frame(self.u0, self.n0).T
+        w_fore = _frame(f, n) @ _frame(self.f0, self.n0).T
+        w_hand = None
+        if fingers_dir is not None and self.hand0 is not None:
+            w_hand = _frame(np.asarray(fingers_dir, np.float64), np.array([-self.sgn, 0.0, 0.0])) @ self.hand0.T
+            # Half the hand's twist about the forearm goes to the forearm (pronation), which keeps
+            # the wrist where it is and halves the skin twist at the wrist.
+            q = quat_from_matrix(w_fore.T @ w_hand)
+            axis = _unit(self.f0)
+            half = 0.5 * 2.0 * np.arctan2(q[1:] @ axis, q[0])
+            w_fore = w_fore @ _rotation(axis, half)
+        spec = {self.names[0]: _axis_deg(rp.T @ w_arm), self.names[1]: _axis_deg(w_arm.T @ w_fore)}
+        if w_hand is not None:
+            spec[self.names[2]] = _axis_deg(w_fore.T @ w_hand)
+        return spec
+
+
+def _check_speed_duration(duration_s: float, speed: float, busy_s: float) -> None:
+    """``speed`` in [0.25, 4]; the strike (``busy_s`` [s] at speed 1) fits between 0.35 and 0.8 of the duration."""
+    if not (np.isfinite(speed) and 0.25 <= speed <= 4.0):
+        raise ValueError(f"speed must be in [0.25, 4], got {speed}")
+    d_min = busy_s / speed / 0.45
+    if not (np.isfinite(duration_s) and duration_s >= d_min):
+        raise ValueError(f"duration_s must be >= {d_min:.3f} s at speed {speed}, got {duration_s}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Punch
+# ----------------------------------------------------------------------------------------------
+def punch_motion(
+    rig: Rig, side: str = "right", duration_s: float = 1.5, speed: float = 1.0, reach: float | None = None
+) -> KeyframedMotion:
+    """A straight punch: raise the fist to a chamber in front of the shoulder (fingers curled),
+    extend it straight forward (+z) at shoulder height while the chest twists (12 deg) and the
+    shoulder girdle protracts (10 deg) to bring the punching shoulder forward, hold, retract to
+    the chamber, then return to rest. The fist is horizontal (knuckles forward, palm down) when
+    the rig has the finger and thumb joints. The other arm counter-rotates against the twist, so
+    its hand stays near its rest position; the legs stay at rest.
+
+    The fist path is a straight line between the chamber and the strike point, timed by a quintic
+    smoothstep (speed peaks half-way), solved by the hinge-elbow arm IK into dense keyframes
+    (~120 per second). Timeline: chamber at 0.25 of the duration, strike starts at 0.35; extension
+    0.15 s, hold 0.08 s, retraction 0.25 s (each divided by ``speed``); rest at the end.
+
+    Args:
+        rig: A CMU-named rig.
+        side: Punching arm, ``"right"`` or ``"left"``.
+        duration_s: Total duration [s], >= 1.067 / ``speed``.
+        speed: Strike speed factor in [0.25, 4] (scales the extension / hold / retraction times).
+        reach: How far forward [m] the wrist (``*Hand`` head) is at the strike than at rest, in
+            [0.05, max], max being 97 % arm extension (0.359 m on the default Anny); None: the
+            arm 95 % extended (0.345 m on Anny, elbow at ~145 deg).
+
+    Returns:
+        A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "punch", "side", "hand_joint",
+        "strike_time_s", "strike_point", "reach_m"}`` (strike point: the wrist target [m], shape (3,)).
+    """
+    side_l = str(side).lower()
+    if side_l not in ("right", "left"):
+        raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+    _check_speed_duration(duration_s, speed, 0.48)
+    s, o = ("Left", "Right") if side_l == "left" else ("Right", "Left")
+    _require_joints(rig, [f"{s}Shoulder", f"{s}Arm", f"{s}ForeArm", f"{s}Hand", f"{o}Arm", "Spine", "Spine1"], "punch")
+    arm = _Arm(rig, s)
+    i_other_parent = int(rig.parents[rig.index(f"{o}Arm")])
+    sgn = arm.sgn
+    D, v = float(duration_s), float(speed)
+
+    def torso(w: float) -> dict:  # w: 0 chamber (slight wind-up), 1 strike; > 0 twists the punching shoulder forward
+        tw, pr = -3.0 + 15.0 * w, 10.0 * w
+        return {"Spine": (Y, -sgn * 0.4 * tw), "Spine1": (Y, -sgn * 0.6 * tw), f"{s}Shoulder": (Y, -sgn * pr)}
+
+    # Strike point: shoulder height, a little inside the shoulder, ``reach`` ahead of the rest wrist.
+    s_hit = _posed(rig, torso(1.0))
+    sh_hit = arm.shoulder_at(s_hit)
+    target_xy = np.array([0.7 * arm.shoulder[0], arm.shoulder[1]])
+    lat = np.hypot(*(target_xy - sh_hit[:2]))
+    def reach_at(extension: float) -> float:  # wrist travel with the arm ``extension`` x fully stretched
+        return float(sh_hit[2] + np.sqrt((extension * (arm.l1 + arm.l2)) ** 2 - lat**2) - arm.wrist[2])
+
+    reach_max = reach_at(0.97)
+    if reach is None:
+        reach = reach_at(0.95)
+    if not (np.isfinite(reach) and 0.05 <= reach <= reach_max):
+        raise ValueError(f"reach must be in [0.05, {reach_max:.3f}] m for this rig, got {reach}")
+    target = np.array([target_xy[0], target_xy[1], arm.wrist[2] + reach])
+    chamber = arm.shoulder_at(_posed(rig, torso(0.0))) + np.array([-sgn * 0.04, -0.10, 0.20])
+    pole_c, pole_h = np.array([sgn * 0.3, -1.0, -0.3]), np.array([sgn * 0.4, -1.0, 0.0])
+    fist = arm.fist_spec(1.0)
+
+    def pose(w: float) -> dict:  # w in [0, 1]: chamber -> strike along the straight fist path
+        spec = torso(w)
+        sk = _posed(rig, spec)
+        fingers = np.array([0.0, 0.6 * (1 - w), 1.0])  # knuckles lead; thumb to the midline: palm down
+        spec.update(arm.solve(sk, (1 - w) * chamber + w * target, (1 - w) * pole_c + w * pole_h, fingers))
+        spec[f"{o}Arm"] = _axis_deg(sk[i_other_parent][:3, :3].T)  # the other arm keeps its world orientation
+        spec.update(fist)
+        return spec
+
+    t_c, t_s = 0.25 * D, 0.35 * D
+    t_hit = t_s + 0.15 / v
+    t_hold = t_hit + 0.08 / v
+    t_back = t_hold + 0.25 / v
+    keys = [(0.0, {}, None), (t_c, pose(0.0), None), (t_s, pose(0.0), None)]
+    for t0, t1, forward in ((t_s, t_hit, True), (t_hold, t_back, False)):
+        n = max(12, int(round((t1 - t0) * 120)))
+        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
+            w = float(_smooth5(u)) if forward else 1.0 - float(_smooth5(u))
+            keys.append((t0 + u * (t1 - t0), pose(w), None))
+        if forward:
+            keys.append((t_hold, pose(1.0), None))
+    keys.append((D, {}, None))
+    logger.info("punch (%s): strike at t = %.3f s, wrist %.3f m forward of rest", side_l, t_hit, reach)
+    return KeyframedMotion(
+        rig, keys, interpolation="catmull_rom",
+        meta={"kind": "punch", "side": side_l, "hand_joint": f"{s}Hand", "strike_time_s": t_hit,
+              "strike_point": target.astype(np.float32), "reach_m": float(reach)},
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Push
+# ----------------------------------------------------------------------------------------------
+def push_motion(rig: Rig, duration_s: float = 2.4, speed: float = 1.0, lean_deg: float = 10.0) -> KeyframedMotion:
+    """A two-handed push: raise both hands in front of the chest with the palms facing forward
+    (fingers up), push them straight forward to 95 % arm extension just below shoulder height
+    while the torso leans forward by ``lean_deg``, hold, pull back to the chest, return to rest.
+    The legs stay at rest.
+
+    Both wrists follow straight lines timed by a quintic smoothstep, solved by the hinge-elbow arm
+    IK into dense keyframes (~120 per second); the hands are turned so the fingers point up
+    (70 deg above forward at full extension) with the thumbs to the midline, so the palms face +z.
+    Timeline: hands ready at 0.25 of the duration, push starts at 0.35; extension 0.35 s, hold
+    0.12 s, pull-back 0.35 s (each divided by ``speed``); rest at the end.
+
+    Args:
+        rig: A CMU-named rig (with ``*FingerBase``, ``*HandFinger1`` and ``LThumb`` / ``RThumb``).
+        duration_s: Total duration [s], >= 1.822 / ``speed``.
+        speed: Speed factor in [0.25, 4] (scales the extension / hold / pull-back times).
+        lean_deg: Forward lean of the torso at full extension [deg], in [0, 30] (half at
+            ``LowerBack``, half at ``Spine``).
+
+    Returns:
+        A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "push", "hand_joints",
+        "extend_time_s"}``.
+    """
+    _check_speed_duration(duration_s, speed, 0.82)
+    if not (np.isfinite(lean_deg) and 0.0 <= lean_deg <= 30.0):
+        raise ValueError(f"lean_deg must be in [0, 30], got {lean_deg}")
+    need = ["LowerBack", "Spine", "LThumb", "RThumb"]
+    for sd in ("Left", "Right"):
+        need += [f"{sd}Arm", f"{sd}ForeArm", f"{sd}Hand", f"{sd}FingerBase", f"{sd}HandFinger1"]
+    _require_joints(rig, need, "push")
+    arms = [_Arm(rig, "Left"), _Arm(rig, "Right")]
+    D, v = float(duration_s), float(speed)
+
+    def pose(w: float) -> dict:  # w in [0, 1]: hands at the chest -> pushed out
+        lean = lean_deg * w
+        spec = {"LowerBack": (X, 0.5 * lean), "Spine": (X, 0.5 * lean)}
+        sk = _posed(rig, spec)
+        for a in arms:
+            sh = a.shoulder_at(sk)
+            ready = sh + np.array([-a.sgn * 0.05, -0.14, 0.16])
+            out = sh + 0.95 * (a.l1 + a.l2) * _unit(np.array([-a.sgn * 0.08, -0.12, 1.0]))
+            elev = np.radians(80.0 - 10.0 * w)  # fingers' elevation above forward
+            fingers = np.array([0.0, np.sin(elev), np.cos(elev)])
+            spec.update(a.solve(sk, (1 - w) * ready + w * out, np.array([a.sgn * 0.5, -1.0, -0.2]), fingers))
+        return spec
+
+    t_r, t_p = 0.25 * D, 0.35 * D
+    t_ext = t_p + 0.35 / v
+    t_hold = t_ext + 0.12 / v
+    t_back = t_hold + 0.35 / v
+    keys = [(0.0, {}, None), (t_r, pose(0.0), None), (t_p, pose(0.0), None)]
+    for t0, t1, forward in ((t_p, t_ext, True), (t_hold, t_back, False)):
+        n = max(12, int(round((t1 - t0) * 120)))
+        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
+            w = float(_smooth5(u)) if forward else 1.0 - float(_smooth5(u))
+            keys.append((t0 + u * (t1 - t0), pose(w), None))
+        if forward:
+            keys.append((t_hold, pose(1.0), None))
+    keys.append((D, {}, None))
+    return KeyframedMotion(
+        rig, keys, interpolation="catmull_rom",
+        meta={"kind": "push", "hand_joints": ["LeftHand", "RightHand"], "extend_time_s": t_ext},
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Jump
+# ----------------------------------------------------------------------------------------------
+GRAVITY_M_S2 = 9.81
+
+
+def jump_motion(rig: Rig, duration_s: float = 2.0, height: float = 0.30, crouch_depth: float = 0.15) -> KeyframedMotion:
+    """A standing vertical jump: crouch (root lowered by ``crouch_depth``, pelvis tipped forward,
+    knees and hips bent, arms back), push off with constant acceleration (heels rising, toes
+    planted, arms swinging forward-up), fly ballistically so the root rises ``height`` above its
+    take-off height, land toes first and absorb into a crouch of 0.7 ``crouch_depth`` with
+    constant deceleration, then stand up to rest.
+
+    Root height y(t) [m] relative to rest: lowering by a quintic smoothstep; push
+    ``-c + a t^2 / 2`` up to the take-off height ``delta`` (heels up, legs straight) at speed
+    ``v0 = sqrt(2 g height)``; flight ``delta + v0 t - g t^2 / 2`` for ``2 v0 / g`` s with
+    ``g = 9.81 m/s^2``; landing ``delta - v0 t + a' t^2 / 2`` to rest at ``-0.7 c``; a smoothstep
+    back to 0. On the ground the toes stay on their rest spot (sagittal two-link IK with the root
+    offset and pelvis pitch) and the toes stay flat; in flight the legs keep the take-off shape
+    relative to the hips, knees tucking by up to ``min(0.4 height, 0.15)`` m at the apex, so the
+    feet rise about ``height`` off the ground. Dense keyframes (~120 per second, Catmull-Rom; the
+    ballistic root is reproduced exactly inside the flight).
+
+    Args:
+        rig: A CMU-named rig.
+        duration_s: Total duration [s]; the push, flight and landing take what physics gives, the
+            rest (>= 0.8 s) goes to crouching, standing up and a final hold.
+        height: Rise of the root during the flight [m], in [0.02, 0.8].
+        crouch_depth: How far the root drops in the preparatory crouch [m], in [0.03, 0.3].
+
+    Returns:
+        A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "jump", "height_m",
+        "takeoff_time_s", "apex_time_s", "landing_time_s", "takeoff_speed_m_s",
+        "takeoff_root_height_m"}`` (root offsets [m] relative to rest).
+    """
+    if not (np.isfinite(height) and 0.02 <= height <= 0.8):
+        raise ValueError(f"height must be in [0.02, 0.8] m, got {height}")
+    if not (np.isfinite(crouch_depth) and 0.03 <= crouch_depth <= 0.3):
+        raise ValueError(f"crouch_depth must be in [0.03, 0.3] m, got {crouch_depth}")
+    sides = ("Left", "Right")
+    _require_joints(rig, [f"{sd}{n}" for sd in sides for n in ("UpLeg", "Leg", "Foot", "ToeBase", "Arm", "ForeArm")]
+                    + ["LowerBack"], "jump")
+    legs = {sd: _SagittalLeg(rig, sd) for sd in sides}
+    root = int(np.flatnonzero(rig.parents < 0)[0])
+    root_yz = rig.heads[root, 1:].astype(np.float64)
+    g, c, h = GRAVITY_M_S2, float(crouch_depth), float(height)
+    c_land = 0.7 * c
+
+    # Heels up, legs as straight as at rest: root height delta(pitch) on the toes, per extra pitch.
+    leg = legs["Left"]
+    d_rest = float(np.linalg.norm(leg.ankle - leg.hip))
+    extra = np.linspace(0.0, 40.0, 81)
+    pp = np.radians(leg.pitch0 + extra)
+    ay, az = leg.toe[0] + leg.l3 * np.sin(pp), leg.toe[1] - leg.l3 * np.cos(pp)
+    lift = ay + np.sqrt(d_rest**2 - (leg.hip[1] - az) ** 2) - leg.hip[0]
+    lift -= lift[0]  # exactly 0 at the rest pitch
+    delta = float(lift[-1])
+    assert np.all(np.diff(lift) > 0), "root height on the toes must grow with the pitch"
+
+    v0 = float(np.sqrt(2 * g * h))
+    t_flight = 2 * v0 / g
+    t_push = 2 * (c + delta) / v0
+    t_land = 2 * (delta + c_land) / v0
+    free = float(duration_s) - (t_push + t_flight + t_land) if np.isfinite(duration_s) else -1.0
+    if free < 0.8:
+        d_min = t_push + t_flight + t_land + 0.8
+        raise ValueError(f"duration_s must be >= {d_min:.3f} s for height {h} m and crouch_depth {c} m, got {duration_s}")
+    t1 = 0.35 * free  # crouch bottom
+    t2 = t1 + 0.05 * free  # push starts
+    t3 = t2 + t_push  # take-off
+    t4 = t3 + t_flight  # touch-down
+    t5 = t4 + t_land  # landing bottom
+    t6 = t5 + 0.4 * free  # standing again
+    D = float(duration_s)
+    a_push, a_land = v0**2 / (2 * (c + delta)), v0**2 / (2 * (delta + c_land))
+    tuck = min(0.4 * h, 0.15)
+
+    def root_y(t: float) -> float:
+        if t <= t1:
+            return -c * float(_smooth5(t / t1))
+        if t <= t2:
+            return -c
+        if t <= t3:
+            return -c + 0.5 * a_push * (t - t2) ** 2
+        if t <= t4:
+            return delta + v0 * (t - t3) - 0.5 * g * (t - t3) ** 2
+        if t <= t5:
+            return delta - v0 * (t - t4) + 0.5 * a_land * (t - t4) ** 2
+        if t <= t6:
+            return -c_land * (1.0 - float(_smooth5((t - t5) / (t6 - t5))))
+        return 0.0
+
+    # Arms (about x at the shoulder; > 0 back) and elbows at the phase instants, smoothstepped.
+    arm_keys = np.array([[0.0, 0.0, 0.0], [t1, 40.0, 10.0], [t2, 40.0, 10.0], [t3, -80.0, 20.0],
+                         [t3 + 0.5 * t_flight, -110.0, 25.0], [t4, -60.0, 20.0], [t5, -30.0, 15.0], [t6, 0.0, 0.0]])
+
+    def arm_angles(t: float) -> tuple[float, float]:
+        i = int(np.clip(np.searchsorted(arm_keys[:, 0], t, side="right") - 1, 0, len(arm_keys) - 2))
+        (ta, sa, ea), (tb, sb, eb) = arm_keys[i], arm_keys[i + 1]
+        u = float(_smooth5((t - ta) / (tb - ta))) if t < t6 else 1.0
+        return sa + u * (sb - sa), ea + u * (eb - ea)
+
+    def pose(t: float) -> tuple[dict, np.ndarray]:
+        y = root_y(t)
+        in_flight = t3 < t < t4
+        phi = 110.0 * max(0.0, -y)  # pelvis pitch [deg], forward with the crouch depth
+        cp, sp = np.cos(np.radians(phi)), np.sin(np.radians(phi))
+        spec: dict = {}
+        if phi > 0:
+            spec[rig.joint_names[root]] = (X, phi)
+            spec["LowerBack"] = (X, -0.4 * phi)
+        if in_flight:
+            tau = (t - t3) / t_flight
+            pitch, toe_flat = leg.pitch0 + 40.0, -40.0 * np.cos(np.pi * tau) ** 2
+            rise = y - delta + tuck * np.sin(np.pi * tau) ** 2  # toes follow the hips, tucking up
+        else:
+            pitch = leg.pitch0 + float(np.interp(y, lift, extra)) if y > 0 else leg.pitch0
+            toe_flat, rise = -(pitch - leg.pitch0), 0.0
+        for sd, lg in legs.items():
+            rel = lg.hip - root_yz  # the hip about the root head, pitched, then offset
+            hip = root_yz + np.array([rel[0] * cp - rel[1] * sp, rel[0] * sp + rel[1] * cp]) + np.array([y, 0.0])
+            ty, tz = lg.toe[0] + rise - (hip[0] - lg.hip[0]), lg.toe[1] - (hip[1] - lg.hip[1])
+            th_h, th_k, th_f = lg.solve(np.float64(ty), np.float64(tz), np.float64(pitch))
+            spec.update({f"{sd}UpLeg": (X, float(th_h) - phi), f"{sd}Leg": (X, float(th_k)),
+                         f"{sd}Foot": (X, float(th_f)), f"{sd}ToeBase": (X, float(toe_flat))})
+        sa, ea = arm_angles(t)
+        for sd in sides:
+            spec[f"{sd}Arm"] = (X, sa)
+            spec[f"{sd}ForeArm"] = (X, -ea)
+        return spec, np.array([0.0, y, 0.0])
+
+    bounds = [0.0, t1, t2, t3, t4, t5, t6] + ([D] if D > t6 + 1e-6 else [])
+    times = [0.0]
+    for ta, tb in zip(bounds[:-1], bounds[1:]):
+        n = max(2, int(np.ceil((tb - ta) * 120)))
+        times += list(np.linspace(ta, tb, n + 1)[1:])
+    keys = [(float(t), *pose(float(t))) for t in times]
+    keys[-1] = (D, {}, None)
+    logger.info("jump: take-off %.3f s at %.2f m/s, flight %.3f s, landing %.3f s", t3, v0, t_flight, t4)
+    return KeyframedMotion(
+        rig, keys, interpolation="catmull_rom",
+        meta={"kind": "jump", "height_m": h, "takeoff_time_s": t3, "apex_time_s": t3 + 0.5 * t_flight,
+              "landing_time_s": t4, "takeoff_speed_m_s": v0, "takeoff_root_height_m": delta},
+    )
+
+
 PROCEDURAL_MOTIONS: dict[str, Callable[..., KeyframedMotion]] = {
     "idle": idle_motion,
     "kick": kick_motion,
+    "punch": punch_motion,
+    "push": push_motion,
+    "jump": jump_motion,
     "walk_in_place": walk_in_place_motion,
 }

@@ -228,6 +228,9 @@ class AvatarParticles:
         bone_ids: Rig joint index for bone particles, -1 otherwise, shape (P,), int32.
         skin_indices: Top-k joint indices, shape (P, k), int32.
         skin_weights: Weights (rows sum to 1), shape (P, k), float32.
+        visible: Whether the particle is rendered, shape (P,), bool. None = the surface Gaussians
+            only; interior filling is rendered when asked for (``fill_avatar(render_interior=True)``),
+            bone particles never.
     """
 
     positions: np.ndarray
@@ -236,9 +239,13 @@ class AvatarParticles:
     bone_ids: np.ndarray
     skin_indices: np.ndarray
     skin_weights: np.ndarray
+    visible: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         p = self.positions.shape[0] if isinstance(self.positions, np.ndarray) else -1
+        if self.visible is None and isinstance(self.kinds, np.ndarray):
+            self.visible = self.kinds == ParticleKind.SURFACE
+        _check("visible", self.visible, (p,), np.bool_)
         _check("positions", self.positions, (-1, 3), np.float32)
         _check("volumes", self.volumes, (p,), np.float32)
         _check("kinds", self.kinds, (p,), np.int32)

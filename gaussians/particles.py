@@ -23,6 +23,20 @@ interior filling, then the bone particles.
   of ``spacing^3 / count`` so no particle is massless). The total is therefore close to the mesh
   volume (within ~1% for the Anny avatar at 0.0125-0.02 m).
 
+* OSSO-style bone meshes (``bone_meshes``, see ``gaussians.bone_meshes`` for the file layout): a
+  bone with a part mesh gets the ``bone_spacing_m`` lattice cell centres inside that mesh (and inside
+  the body; a point in two parts goes to the one it is deepest in) instead of its capsule; bones
+  without a mesh, or whose mesh leaves fewer than 10 non-collinear particles inside the body, keep
+  their capsule (logged). ``bone_downsample = k`` then thins every bone's particles ~k-fold with a
+  per-bone voxel grid (>= 10 non-collinear kept per bone), as the paper does (k = 10) on its OSSO
+  cloud. With the defaults (no meshes, k = 1) the bone particles are the capsules above, unchanged.
+
+* Without a mesh (or with ``interior="gaussians"``, e.g. a trained PLY whose garments leave the
+  template), the interior comes from the Gaussians themselves (``gaussians.gaussian_fill``: a
+  density grid, flood fill and bounded ray parity), the volumes from that fill's cell fractions,
+  and the bone radii from the distance to the nearest Gaussian.
+* ``visible``: surface Gaussians are rendered; the interior only with ``render_interior``.
+
 Warp (mesh queries) and scipy are imported inside ``fill_avatar``.
 """
 
@@ -35,6 +49,7 @@ import numpy as np
 
 from ._geometry import frames_from_normals, mesh_volume
 from ._types import Avatar, AvatarParticles, ParticleKind
+from .bone_meshes import merge_bone_particles
 from .skinning import dense_weights, topk_weights
 
 __all__ = ["fill_avatar", "cell_volumes"]
@@ -74,6 +89,32 @@ def _mesh_inside_fraction(query, spacing: float):
         return np.clip(0.5 + signed / spacing, 0.0, 1.0)
 
     return fraction
+
+
+class _GaussianShellQuery:
+    """The inside / distance queries of ``MeshQuery`` for an avatar without a mesh: inside = an
+    inside or shell cell of a ``GaussianFill``, or a point whose six axis rays all meet the shell
+    within 0.1 m (a thin limb at a coarse spacing may have no inside cells); distance = to the
+    nearest shell Gaussian's mean."""
+
+    def __init__(self, fill, shell_means: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        self.fill = fill
+        self.tree = cKDTree(np.asarray(shell_means, np.float64))
+
+    def winding_inside(self, points: np.ndarray) -> np.ndarray:
+        return self.fill.contains(points, include_shell=True) | self.fill.surrounded(points, 0.1)
+
+    def inside(self, points: np.ndarray, band: float = 0.0) -> np.ndarray:
+        return self.winding_inside(points)
+
+    def unsigned_distance(self, points: np.ndarray, max_dist: float = 1.0e6) -> np.ndarray:
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(points) == 0:
+            return np.zeros(0, np.float32)
+        d, _ = self.tree.query(points, distance_upper_bound=max_dist, workers=-1)
+        return np.minimum(d, max_dist).astype(np.float32)
 
 
 def _station_disk(radius: float, step: float) -> np.ndarray:
@@ -140,6 +181,11 @@ def fill_avatar(
     k_neighbors: int = 8,
     min_bone_length_m: float = 0.015,
     device=None,
+    bone_meshes: dict | None = None,
+    bone_downsample: int = 1,
+    interior: str = "auto",
+    fill_min_opacity: float = 0.05,
+    render_interior: bool = False,
 ) -> AvatarParticles:
     """Simulation particles of an avatar in canonical space (method in the module docstring).
 
@@ -152,6 +198,21 @@ def fill_avatar(
         k_neighbors: Surface Gaussians blended for an interior particle's weights.
         min_bone_length_m: Bones shorter than this [m] get no particles.
         device: Warp device for the mesh queries (None = Warp's default).
+        bone_meshes: Optional OSSO-style part meshes ``{joint index: (vertices (V, 3), faces (T, 3))}``
+            (``gaussians.read_bone_meshes``): the bones they cover get the lattice (step
+            ``bone_spacing_m``) inside their mesh and inside the body instead of a capsule; the others
+            keep capsules (logged). None = capsules for every bone.
+        bone_downsample: Voxel-grid downsampling factor of the bone particles (mesh and capsule),
+            ``gaussians.voxel_downsample``; 1 keeps all (the paper uses 10 on its OSSO cloud).
+
+        interior: Where the interior comes from: ``"mesh"`` (the inside test against the avatar's
+            closed body mesh), ``"gaussians"`` (``gaussians.fill_from_gaussians``: a density grid
+            of the Gaussians plus flood fill and bounded ray parity; bone radii then come from
+            the distance to the nearest Gaussian) or ``"auto"`` (the mesh when the avatar has one).
+        fill_min_opacity: With ``interior="gaussians"``, Gaussians below this opacity do not
+            form the shell (they are still simulated and rendered).
+        render_interior: Mark the interior filling visible (``AvatarParticles.visible``), so it is
+            rendered too (as PhysGaussian does for filled particles); bones are never visible.
 
     Returns:
         The particles (surface, interior, bone), float32 / int32 arrays.
@@ -166,23 +227,36 @@ def fill_avatar(
     bone_spacing_m = 0.5 * spacing_m if bone_spacing_m is None else bone_spacing_m
     if not (np.isfinite(bone_spacing_m) and bone_spacing_m > 0):
         raise ValueError(f"bone_spacing_m must be a positive number of metres, got {bone_spacing_m}")
-    if avatar.mesh_vertices is None or avatar.mesh_faces is None:
-        raise ValueError(f"avatar {avatar.name!r} must have a body mesh to be filled, got mesh_vertices=None")
-    n_cells = np.prod(np.ptp(avatar.mesh_vertices, axis=0) / spacing_m + 2)
-    if n_cells > 5e7:
-        raise ValueError(f"spacing_m must give at most 5e7 lattice cells over the body, got {n_cells:.3g} for {spacing_m} m")
+    has_mesh = avatar.mesh_vertices is not None and avatar.mesh_faces is not None
+    if interior not in ("auto", "mesh", "gaussians"):
+        raise ValueError(f"interior must be 'auto', 'mesh' or 'gaussians', got {interior!r}")
+    mode = ("mesh" if has_mesh else "gaussians") if interior == "auto" else interior
+    if mode == "mesh" and not has_mesh:
+        raise ValueError(f"avatar {avatar.name!r} must have a body mesh to be filled from it, got mesh_vertices=None "
+                         "(use interior='gaussians')")
+    if mode == "mesh":
+        n_cells = np.prod(np.ptp(avatar.mesh_vertices, axis=0) / spacing_m + 2)
+        if n_cells > 5e7:
+            raise ValueError(f"spacing_m must give at most 5e7 lattice cells over the body, got {n_cells:.3g} for {spacing_m} m")
     t0 = time.perf_counter()
+    s = float(spacing_m)
     with wp.ScopedDevice(device):
-        query = MeshQuery(avatar.mesh_vertices, avatar.mesh_faces)
-        s = float(spacing_m)
-        lo = np.floor(avatar.mesh_vertices.min(axis=0) / s).astype(np.int64)
-        hi = np.floor(avatar.mesh_vertices.max(axis=0) / s).astype(np.int64)
-        axes = [np.arange(lo[d], hi[d] + 1) for d in range(3)]
-        cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        centers = (cells + 0.5) * s
-        inside = query.inside(centers, band=2.5 * s)
-        interior = centers[inside]
-        interior = interior[query.unsigned_distance(interior, max_dist=0.2 * s) >= 0.2 * s]
+        if mode == "mesh":
+            query = MeshQuery(avatar.mesh_vertices, avatar.mesh_faces)
+            lo = np.floor(avatar.mesh_vertices.min(axis=0) / s).astype(np.int64)
+            hi = np.floor(avatar.mesh_vertices.max(axis=0) / s).astype(np.int64)
+            axes = [np.arange(lo[d], hi[d] + 1) for d in range(3)]
+            cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            centers = (cells + 0.5) * s
+            inside = query.inside(centers, band=2.5 * s)
+            interior = centers[inside]
+            interior = interior[query.unsigned_distance(interior, max_dist=0.2 * s) >= 0.2 * s]
+        else:
+            from .gaussian_fill import fill_from_gaussians
+
+            fill = fill_from_gaussians(avatar.cloud, s, min_opacity=fill_min_opacity)
+            query = _GaussianShellQuery(fill, avatar.cloud.means[fill.used])
+            interior = fill.interior.astype(np.float64)
         t_inside = time.perf_counter() - t0
 
         # Interior skinning: inverse-distance blend of the nearest surface Gaussians.
@@ -197,6 +271,9 @@ def fill_avatar(
         int_idx, int_w = topk_weights(dense, k_weights)
 
         bone_pos, bone_ids, report = _bone_particles(query, avatar.rig, bone_spacing_m, bone_radius_cap_m, min_bone_length_m)
+        if bone_meshes is not None or bone_downsample != 1:  # default: the capsules exactly as before
+            bone_pos, bone_ids, report = merge_bone_particles(
+                query, avatar.rig, bone_pos, bone_ids, bone_meshes, bone_spacing_m, bone_downsample, device=device)
         bone_idx = np.zeros((len(bone_pos), k_weights), np.int32)
         bone_idx[:, 0] = bone_ids
         bone_w = np.zeros((len(bone_pos), k_weights), np.float32)
@@ -207,7 +284,7 @@ def fill_avatar(
         else:
             surf_idx, surf_w = topk_weights(dense_weights(avatar.skin_indices, avatar.skin_weights, n_joints), k_weights)
         positions = np.concatenate([means, interior, bone_pos]).astype(np.float32)
-        volumes = cell_volumes(positions, s, _mesh_inside_fraction(query, s))
+        volumes = cell_volumes(positions, s, _mesh_inside_fraction(query, s) if mode == "mesh" else fill.inside_fraction)
     n_s, n_i, n_b = len(means), len(interior), len(bone_pos)
     kinds = np.concatenate(
         [np.full(n_s, ParticleKind.SURFACE), np.full(n_i, ParticleKind.INTERIOR), np.full(n_b, ParticleKind.BONE)]
@@ -219,12 +296,13 @@ def fill_avatar(
         bone_ids=np.concatenate([np.full(n_s + n_i, -1, np.int32), bone_ids.astype(np.int32)]),
         skin_indices=np.concatenate([surf_idx, int_idx, bone_idx]),
         skin_weights=np.concatenate([surf_w, int_w, bone_w]),
+        visible=(kinds == ParticleKind.SURFACE) | ((kinds == ParticleKind.INTERIOR) & bool(render_interior)),
     )
     skipped = [name for name, c in report.items() if c == 0]
     logger.info(
-        "filled avatar %r at %.4f m: %d surface + %d interior + %d bone = %d particles; volume %.4f m^3 "
+        "filled avatar %r from its %s at %.4f m: %d surface + %d interior + %d bone = %d particles; volume %.4f m^3 "
         "(mesh %.4f m^3); inside test %.2f s, total %.2f s; bones without particles: %s",
-        avatar.name, s, n_s, n_i, n_b, len(positions), float(volumes.astype(np.float64).sum()),
-        mesh_volume(avatar.mesh_vertices, avatar.mesh_faces), t_inside, time.perf_counter() - t0, skipped or "none",
+        avatar.name, mode, s, n_s, n_i, n_b, len(positions), float(volumes.astype(np.float64).sum()),
+        mesh_volume(avatar.mesh_vertices, avatar.mesh_faces) if has_mesh else float("nan"), t_inside, time.perf_counter() - t0, skipped or "none",
     )
     return particles

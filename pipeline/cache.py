@@ -1,9 +1,10 @@
 """Prepared-scene cache: one ``.npz`` per set of inputs that shape the scene.
 
 The key hashes the config values that ``prepare_scene`` reads (avatar, motion, objects, material and
-the scene-shaping ``sim`` keys), the bytes of any input file they name, and the source of the code
-that builds scenes (``gaussians/`` and ``pipeline/scene.py``), so an edit to either invalidates it.
-Solver-only settings (method, substeps, recovery gains, device, ...) do not change the key.
+the scene-shaping ``sim`` keys), the bytes of any input file they name (avatar folder, motion clip,
+bone-mesh folder or ``.glb``, ``objects[i].path``), and the source of the code that builds scenes
+(``gaussians/`` and ``pipeline/scene.py``), so an edit to either invalidates it. Solver-only settings (method,
+substeps, recovery gains, device, ...) do not change the key.
 """
 
 from __future__ import annotations
@@ -54,7 +55,11 @@ def scene_cache_key(cfg: Config) -> str:
         "avatar": dataclasses.asdict(cfg.avatar), "motion": dataclasses.asdict(cfg.motion),
         "objects": [dataclasses.asdict(o) for o in cfg.objects], "material": dataclasses.asdict(cfg.material),
         "sim": {k: getattr(cfg.sim, k) for k in SCENE_KEYS},
-        "files": [_file_digest(cfg.avatar.path), _file_digest(cfg.motion.path)],
+        "files": [_file_digest(cfg.avatar.path), _file_digest(cfg.motion.path)]
+        + ([_file_digest(cfg.avatar.bone_meshes)] if cfg.avatar.bone_meshes else [])
+        + ([_file_digest(cfg.avatar.template)] if cfg.avatar.template else [])
+        + ([_file_digest(cfg.avatar.model_path)] if cfg.avatar.model_path else []),
+        "object_files": [_file_digest(o.path) for o in cfg.objects],  # ply objects' files
         "code": _code_digest(),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]

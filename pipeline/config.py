@@ -34,12 +34,37 @@ Vec3 = tuple[float, float, float]
 
 @dataclass
 class AvatarConfig:
-    type: Literal["anny"] = "anny"
-    """Avatar source: ``anny`` (the Anny body model; ``ply`` and ``smplx`` arrive with the assets issue)."""
+    type: Literal["anny", "ply", "smplx"] = "anny"
+    """Avatar source: ``anny`` (the Anny body model), ``ply`` (a trained 3DGS PLY at ``path`` skinned
+    from the ``template`` mesh, ``gaussians.build_ply_avatar``) or ``smplx`` (an SMPL-X / SMPL-H / SMPL body model
+    from your own licensed files at ``model_path``, ``gaussians.build_smplx_avatar``)."""
     path: Optional[str] = None
-    """Folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one."""
+    """``anny``: folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one;
+    ``ply``: the Gaussian PLY file. A relative path is taken from the config's folder."""
+    template: Optional[str] = None
+    """``ply``: the skinned template (a template ``.npz`` or a saved avatar folder with mesh.npz, see
+    ``gaussians.ply_avatar``) whose nearest surface point gives each Gaussian its weights and rig."""
+    ply_transform: Optional[list[list[float]]] = None
+    """``ply``: 4x4 matrix (rows) from the PLY's frame into the template's canonical frame (rotation,
+    uniform scale, translation); None = already aligned."""
+    fill: Literal["auto", "mesh", "gaussians"] = "auto"
+    """Interior filling: from the body ``mesh`` (inside test), from the ``gaussians`` alone (density grid,
+    flood fill, ray parity), or ``auto`` (the mesh for body models, the Gaussians for ``ply`` avatars,
+    whose garments and hair leave the template)."""
+    fill_min_opacity: float = 0.05
+    """Gaussians below this opacity do not form the shell when filling from the Gaussians."""
+    render_interior: bool = False
+    """Render the interior filling too (each filled particle takes the colour and opacity of its
+    nearest surface Gaussian and an isotropic extent of half the fill spacing)."""
     rig: Literal["cmu_mb", "default"] = "cmu_mb"
     """Anny rig: ``cmu_mb`` (31 CMU-named bones) or ``default`` (104 bones)."""
+    model_path: Optional[str] = None
+    """``smplx``: the body model file (``SMPLX_NEUTRAL.npz``; ``.pkl`` needs the ``smplx`` extra) or a folder
+    holding ``SMPLX_<GENDER>.npz``; a relative path is taken from the config's folder."""
+    gender: Literal["neutral", "male", "female"] = "neutral"
+    """``smplx``: which model file of the folder is used."""
+    betas: list[float] = field(default_factory=list)
+    """``smplx``: shape coefficients (the first ``len(betas)`` shape directions); empty = the mean shape."""
     num_gaussians: int = 15000
     """Surface Gaussians sampled over the body mesh."""
     position_m: Vec3 = (0.0, 0.0, 0.0)
@@ -54,17 +79,26 @@ class AvatarConfig:
     """Lattice step of the bone particles [m]; None = the interior fill spacing."""
     bone_radius_cap_m: float = 0.03
     """Largest radius of a bone's particle capsule [m] (also bounded by half the distance to the skin)."""
+    bone_meshes: Optional[str] = None
+    """OSSO-style bone meshes: a folder of ``<joint_name>.glb|.obj|.ply|.stl`` files or one ``.glb`` scene
+    with nodes named after joints, in metres in the canonical frame (``gaussians.read_bone_meshes``); a
+    relative path is taken from the config's folder. Covered bones get particles inside their mesh, the
+    others capsules. None = capsules for every bone."""
+    bone_downsample: int = 1
+    """Voxel-grid downsampling factor of the bone particles (>= 1; the paper uses 10 on its OSSO cloud)."""
 
 
 @dataclass
 class MotionConfig:
-    type: Literal["procedural", "bvh", "anny_walk"] = "procedural"
+    type: Literal["procedural", "bvh", "anny_walk", "amass"] = "procedural"
     """Motion source: ``procedural`` (keyframed in code), ``bvh`` (a mocap clip at ``path``, retargeted
-    by ``joint_map``) or ``anny_walk`` (Anny's shipped walk cycle); ``amass`` arrives later."""
+    by ``joint_map``), ``anny_walk`` (Anny's shipped walk cycle) or ``amass`` (an AMASS SMPL-X / SMPL-H ``.npz``
+    at ``path``, for an ``smplx`` avatar; ``params``: ``start_frame``, ``end_frame``, ``yaw_deg``, ``end``,
+    ``heading``: facing|keep, ``ground``: contact|none)."""
     name: str = "kick"
     """Procedural motion name (``kick``, ``idle``, ...)."""
     path: Optional[str] = None
-    """Motion file (BVH) for file-based motion types; a relative path is taken from the config's folder."""
+    """Motion file (BVH, AMASS .npz) for file-based motion types; a relative path is taken from the config's folder."""
     joint_map: dict = field(default_factory=dict)
     """Source joint name -> rig joint name, for retargeting file motions (empty = the CMU -> Anny map)."""
     params: dict = field(default_factory=dict)
@@ -74,16 +108,31 @@ class MotionConfig:
 
 @dataclass
 class ObjectConfig:
-    type: Literal["sphere", "box"] = "sphere"
-    """Object shape: ``sphere`` or ``box`` (``ply`` objects arrive with the assets issue)."""
+    type: Literal["sphere", "box", "capsule", "ply"] = "sphere"
+    """Object shape: ``sphere``, ``box``, ``capsule`` (made of Gaussians, ``gaussians.make_*``) or ``ply``
+    (any 3DGS PLY at ``path``, filled from its Gaussians, ``gaussians.load_ply_object``)."""
     name: Optional[str] = None
     """Name in metrics and logs (default: ``<type><index>``)."""
     path: Optional[str] = None
-    """Asset path (for ``ply`` objects)."""
+    """``ply``: the Gaussian PLY file (INRIA layout); a relative path is taken from the config's folder."""
     radius_m: float = 0.11
-    """Sphere radius [m]."""
+    """Sphere and capsule radius [m]."""
     size_m: Vec3 = (0.2, 0.2, 0.2)
     """Box edge lengths [m]."""
+    length_m: float = 0.2
+    """Capsule: length of the cylinder part [m] (>= 0; the capsule is ``length_m + 2 radius_m`` long)."""
+    axis: Vec3 = (0.0, 1.0, 0.0)
+    """Capsule: direction of its axis (normalised; then turned by ``rotation_deg``)."""
+    rotation_deg: Vec3 = (0.0, 0.0, 0.0)
+    """Box, capsule and ``ply`` orientation: xyz Euler angles [deg], about world x first, then y, then z
+    (with y up: pitch, yaw, roll); not for spheres."""
+    scale: float = 1.0
+    """``ply``: uniform scale (file units -> metres), about the object's bounding-box centre."""
+    up_axis: Literal["+y", "-y", "+z", "-z", "+x", "-x"] = "+y"
+    """``ply``: the file axis that points up, turned onto world +y before ``rotation_deg`` (``-y`` for
+    trained scenes in COLMAP / OpenCV coordinates, ``+z`` for z-up exports)."""
+    min_opacity: float = 0.05
+    """``ply``: Gaussians below this opacity (floaters, fuzz) are dropped, in [0, 1)."""
     mass_kg: float = 0.5
     """Total mass [kg]; sets the density."""
     model: Literal["fixed_corotated", "neo_hookean", "linear_corotated"] = "fixed_corotated"
@@ -93,13 +142,14 @@ class ObjectConfig:
     poisson_ratio: float = 0.3
     """Poisson's ratio, in [0, 0.5)."""
     position_m: Optional[Vec3] = None
-    """Centre [m]; None puts a sphere on the ground in the kick's path (the kicking foot's contact point)."""
+    """Centre [m] (for ``ply``, of the bounding box of its Gaussians); None puts the object on the ground
+    (its centre at its half-height) in the kick's path (the kicking foot's contact point)."""
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     """Initial velocity [m/s]."""
     color: Vec3 = (0.9, 0.45, 0.1)
-    """Base colour (linear RGB in [0, 1])."""
+    """Base colour (linear RGB in [0, 1]); not for ``ply`` (the file's colours)."""
     num_gaussians: int = 1500
-    """Surface Gaussians of the object."""
+    """Surface Gaussians of the object (about, for boxes and capsules); not for ``ply`` (the file's)."""
 
 
 @dataclass
@@ -372,6 +422,10 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         errors.append("motion.path: required for motion.type 'bvh' (a .bvh file)")
     if cfg.motion.type == "bvh" and cfg.motion.path and not Path(cfg.motion.path).is_file():
         errors.append(f"motion.path: {cfg.motion.path} does not exist")
+    if cfg.motion.type == "amass" and not cfg.motion.path:
+        errors.append("motion.path: required for motion.type 'amass' (an AMASS .npz)")
+    if cfg.motion.type == "amass" and cfg.motion.path and not Path(cfg.motion.path).is_file():
+        errors.append(f"motion.path: {cfg.motion.path} does not exist")
     region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
                    "kinematic_attenuation": float}
     region_names = ("torso", "head", "left_arm", "right_arm", "left_leg", "right_leg", "other")
@@ -402,6 +456,29 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
     positive("avatar.bone_spacing_m", cfg.avatar.bone_spacing_m)
     positive("avatar.bone_radius_cap_m", cfg.avatar.bone_radius_cap_m)
+    if cfg.avatar.type == "smplx" and not cfg.avatar.model_path:
+        errors.append("avatar.model_path: required for avatar.type 'smplx' (your SMPL-X model file or folder)")
+    elif cfg.avatar.type == "smplx" and not Path(cfg.avatar.model_path).exists():
+        errors.append(f"avatar.model_path: {cfg.avatar.model_path} does not exist")
+    if cfg.avatar.type == "ply":
+        for key in ("path", "template"):
+            value = getattr(cfg.avatar, key)
+            if value is None:
+                errors.append(f"avatar.{key}: must be set for avatar.type 'ply', got None")
+            elif not Path(value).exists():
+                errors.append(f"avatar.{key}: {value} does not exist")
+        if cfg.avatar.path is not None and not str(cfg.avatar.path).lower().endswith(".ply"):
+            errors.append(f"avatar.path: must be a .ply file for avatar.type 'ply', got {cfg.avatar.path}")
+    if cfg.avatar.ply_transform is not None:
+        m = cfg.avatar.ply_transform
+        if len(m) != 4 or any(len(row) != 4 for row in m):
+            errors.append(f"avatar.ply_transform: must be a 4x4 matrix (4 rows of 4 numbers), got {m}")
+    if not 0.0 <= cfg.avatar.fill_min_opacity < 1.0:
+        errors.append(f"avatar.fill_min_opacity: must be in [0, 1), got {cfg.avatar.fill_min_opacity}")
+    if cfg.avatar.bone_downsample < 1:
+        errors.append(f"avatar.bone_downsample: must be an integer >= 1, got {cfg.avatar.bone_downsample}")
+    if cfg.avatar.bone_meshes is not None and not Path(cfg.avatar.bone_meshes).exists():
+        errors.append(f"avatar.bone_meshes: {cfg.avatar.bone_meshes} does not exist (a folder of per-bone meshes or a .glb)")
     for i, o in enumerate(cfg.objects):
         positive(f"objects[{i}].mass_kg", o.mass_kg)
         positive(f"objects[{i}].radius_m", o.radius_m)
@@ -411,8 +488,22 @@ def _validate(cfg: Config, errors: list[str]) -> None:
             errors.append(f"objects[{i}].poisson_ratio: must lie in [0, 0.5), got {o.poisson_ratio}")
         if any(v <= 0 for v in o.size_m):
             errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")
-        if o.position_m is None and o.type != "sphere":
-            errors.append(f"objects[{i}].position_m: required for type {o.type!r} (only spheres are placed automatically)")
+        positive(f"objects[{i}].length_m", o.length_m, strict=False)
+        positive(f"objects[{i}].scale", o.scale)
+        if all(v == 0 for v in o.axis):
+            errors.append(f"objects[{i}].axis: must be a non-zero direction, got {o.axis}")
+        if not 0.0 <= o.min_opacity < 1.0:
+            errors.append(f"objects[{i}].min_opacity: must lie in [0, 1), got {o.min_opacity}")
+        if o.type == "sphere" and any(v != 0 for v in o.rotation_deg):
+            errors.append(f"objects[{i}].rotation_deg: must be (0, 0, 0) for type 'sphere' (boxes, capsules and ply "
+                          f"objects turn), got {o.rotation_deg}")
+        if o.type == "ply":
+            if o.path is None:
+                errors.append(f"objects[{i}].path: must be set for type 'ply' (a Gaussian .ply file), got None")
+            elif not Path(o.path).is_file():
+                errors.append(f"objects[{i}].path: {o.path} does not exist (a Gaussian .ply file)")
+            elif not str(o.path).lower().endswith(".ply"):
+                errors.append(f"objects[{i}].path: must be a .ply file for type 'ply', got {o.path}")
     r = cfg.render
     positive("render.width", r.width)
     positive("render.ground_tile_m", r.ground_tile_m)
@@ -501,8 +592,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top level")
     apply_overrides(data, overrides or [])
-    for section in ("motion", "avatar"):  # relative asset paths are taken from the config's folder
-        node = data.get(section)
+    for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
+                         ("avatar", "model_path")):
+        node = data.get(section)  # relative asset paths are taken from the config's folder
+        if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
+            node[key] = str((path.parent / node[key]).resolve())
+    for node in data.get("objects") or []:  # objects[i].path (ply objects), from the config's folder too
         if isinstance(node, dict) and isinstance(node.get("path"), str) and not Path(node["path"]).is_absolute():
             node["path"] = str((path.parent / node["path"]).resolve())
     cfg = config_from_dict(data, str(path))

@@ -111,12 +111,36 @@ def _build_avatar(cfg: "Config"):
     import gaussians
 
     a = cfg.avatar
+    if a.type == "ply":
+        transform = np.asarray(a.ply_transform, np.float64) if a.ply_transform is not None else None
+        return gaussians.build_ply_avatar(a.path, a.template, transform=transform)
+    if a.type == "smplx":
+        return gaussians.build_smplx_avatar(a.model_path, gender=a.gender, betas=a.betas or None,
+                                            num_gaussians=a.num_gaussians, seed=a.seed)
     if a.path is not None:
         path = Path(a.path)
         if not path.is_dir():
             raise ValueError(f"avatar.path: {path} is not a folder holding gaussians.ply and rig.npz")
         return gaussians.load_avatar(path)
     return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
+
+
+def _fill_mode(cfg: "Config") -> str:
+    """``avatar.fill`` resolved: ``auto`` is the Gaussians for PLY avatars, the mesh otherwise."""
+    if cfg.avatar.fill != "auto":
+        return cfg.avatar.fill
+    return "gaussians" if cfg.avatar.type == "ply" else "auto"
+
+
+def _interior_group(particles, rows: np.ndarray, cloud, spacing: float) -> RenderGroup:
+    """Rendered interior particles: the SH and opacity of the nearest surface Gaussian (canonical
+    space), an isotropic standard deviation of half the fill spacing."""
+    from scipy.spatial import cKDTree
+
+    _, nearest = cKDTree(cloud.means.astype(np.float64)).query(particles.positions[rows].astype(np.float64), workers=-1)
+    cov = np.tile((0.5 * spacing) ** 2 * np.eye(3, dtype=np.float32), (len(rows), 1, 1))
+    return RenderGroup(rows, cov, cloud.sh[nearest], cloud.opacities[nearest], rig=0,
+                       skin_indices=particles.skin_indices[rows], skin_weights=particles.skin_weights[rows])
 
 
 def _build_motion(cfg: "Config", rig):
@@ -131,12 +155,43 @@ def _build_motion(cfg: "Config", rig):
                                         **m.params)
         if m.type == "anny_walk":
             return gaussians.anny_walk_motion(rig, fps=1.0 / cfg.sim.frame_dt_s, **m.params)
+        if m.type == "amass":
+            return gaussians.amass_motion(m.path, rig, fps=1.0 / cfg.sim.frame_dt_s, **m.params)
     except TypeError as e:  # an unknown entry in motion.params
         raise ValueError(f"motion.params: {e}") from None
-    raise ValueError(f"motion.type: {m.type!r} is not supported; allowed: procedural, bvh, anny_walk")
+    raise ValueError(f"motion.type: {m.type!r} is not supported; allowed: procedural, bvh, anny_walk, amass")
 
 
-def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing: float):
+def _ply_object_cloud(o: "ObjectConfig", index: int):
+    """The Gaussians of a ``ply`` object, oriented, scaled and centred at the origin (``gaussians.ply_object_cloud``)."""
+    import gaussians
+
+    try:
+        return gaussians.ply_object_cloud(o.path, scale=o.scale, rotation_deg=o.rotation_deg, up_axis=o.up_axis,
+                                          min_opacity=o.min_opacity)
+    except ValueError as e:
+        raise ValueError(f"objects[{index}]: {e}") from None
+
+
+def _object_half_extents(o: "ObjectConfig", ply_cloud=None) -> np.ndarray:
+    """Half extents [m] of the object's world bounding box, shape (3,), float64 (the ``ply`` one from
+    its prepared Gaussians, ``ply_cloud``)."""
+    import gaussians
+
+    if o.type == "sphere":
+        return np.full(3, float(o.radius_m))
+    rotation = gaussians.euler_xyz_matrix(o.rotation_deg)
+    if o.type == "box":
+        return np.abs(rotation) @ (0.5 * np.asarray(o.size_m, np.float64))
+    if o.type == "capsule":
+        axis = rotation @ np.asarray(o.axis, np.float64)
+        return 0.5 * o.length_m * np.abs(axis) / np.linalg.norm(axis) + o.radius_m
+    means = ply_cloud.means.astype(np.float64)
+    return 0.5 * (means.max(axis=0) - means.min(axis=0))
+
+
+def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing: float, ply_cloud=None):
+    """``(cloud, positions, volumes, is_surface)`` of object ``index`` centred at ``center`` [m]."""
     import gaussians
 
     if o.type == "sphere":
@@ -146,7 +201,16 @@ def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing
     elif o.type == "box":
         cloud, positions, volumes, is_surface = gaussians.make_box(
             size_m=o.size_m, center_m=center, color_rgb=o.color, num_surface_gaussians=o.num_gaussians,
-            fill_spacing_m=spacing)
+            fill_spacing_m=spacing, rotation_deg=o.rotation_deg)
+    elif o.type == "capsule":
+        cloud, positions, volumes, is_surface = gaussians.make_capsule(
+            radius_m=o.radius_m, length_m=o.length_m, center_m=center,
+            axis=gaussians.euler_xyz_matrix(o.rotation_deg) @ np.asarray(o.axis, np.float64), color_rgb=o.color,
+            num_surface_gaussians=o.num_gaussians, fill_spacing_m=spacing)
+    elif o.type == "ply":
+        cloud, positions, volumes, is_surface = gaussians.object_from_cloud(
+            ply_cloud if ply_cloud is not None else _ply_object_cloud(o, index), center_m=center,
+            fill_spacing_m=spacing, min_opacity=o.min_opacity)
     else:  # pragma: no cover - rejected by the config schema
         raise ValueError(f"objects[{index}].type: {o.type!r} is not supported")
     return cloud, positions, volumes, is_surface
@@ -160,8 +224,12 @@ def prepare_scene(cfg: "Config") -> Scene:
     s = cfg.sim
     spacing = s.fill_spacing_m or s.dx_m / 2.0
     avatar = _build_avatar(cfg)
+    bone_meshes = gaussians.read_bone_meshes(cfg.avatar.bone_meshes, avatar.rig) if cfg.avatar.bone_meshes else None
     particles = gaussians.fill_avatar(avatar, spacing_m=spacing, bone_spacing_m=cfg.avatar.bone_spacing_m or spacing,
-                                      bone_radius_cap_m=cfg.avatar.bone_radius_cap_m)
+                                      bone_radius_cap_m=cfg.avatar.bone_radius_cap_m, bone_meshes=bone_meshes,
+                                      bone_downsample=cfg.avatar.bone_downsample, interior=_fill_mode(cfg),
+                                      fill_min_opacity=cfg.avatar.fill_min_opacity,
+                                      render_interior=cfg.avatar.render_interior)
     motion = _build_motion(cfg, avatar.rig)
 
     # Motion targets per frame, placed in the world: S'(t) = W S(t).
@@ -214,6 +282,9 @@ def prepare_scene(cfg: "Config") -> Scene:
     cloud = avatar.cloud
     groups = [RenderGroup(np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities, rig=0,
                           skin_indices=avatar.skin_indices, skin_weights=avatar.skin_weights)]
+    shown = np.flatnonzero(particles.visible[n_surface:]).astype(np.int32) + n_surface
+    if len(shown):
+        groups.append(_interior_group(particles, shown, cloud, spacing))
 
     # Path of the motion (for the domain and the camera): skinned surface samples at every frame.
     sample = x0[:n_surface][:: max(1, n_surface // 2000)]
@@ -227,14 +298,16 @@ def prepare_scene(cfg: "Config") -> Scene:
     start = n_av
     object_points = []
     for i, o in enumerate(cfg.objects):
-        if o.position_m is None:
+        ply_cloud = _ply_object_cloud(o, i) if o.type == "ply" else None
+        if o.position_m is None:  # on the ground (centre at the half-height) in front of the kicking foot
             contact = np.asarray(gaussians.kick_contact_point(avatar.rig, motion), np.float64)
             contact_world = W[:3, :3] @ contact + W[:3, 3]
             forward = W[:3, :3] @ np.array([0.0, 0.0, 1.0])
-            center = np.array([contact_world[0], o.radius_m, contact_world[2]]) + 0.6 * o.radius_m * forward
+            half = _object_half_extents(o, ply_cloud)
+            center = np.array([contact_world[0], half[1], contact_world[2]]) + 0.6 * float(np.linalg.norm(forward * half)) * forward
         else:
             center = np.asarray(o.position_m, np.float64)
-        ocloud, pos, vol, is_surface = _object_particles(o, i, center, spacing)
+        ocloud, pos, vol, is_surface = _object_particles(o, i, center, spacing, ply_cloud)
         mass_volume = float(vol.sum())
         k = len(pos)
         parts.append(ParticleSet(

@@ -19,6 +19,15 @@ BOUNDARY_STICKY = 1  # zero the whole velocity on contact
 MATERIAL_FIXED_COROTATED = 0
 MATERIAL_NEO_HOOKEAN = 1
 MATERIAL_LINEAR_COROTATED = 2
+MATERIAL_VON_MISES = 3  # StVK-Hencky elasticity + von Mises plasticity (return mapping in G2P)
+NUM_MATERIALS = 4
+
+# Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
+HEALTH_POSITION = 1  # non-finite x
+HEALTH_VELOCITY = 2  # non-finite v
+HEALTH_DEFORMATION = 3  # non-finite F
+HEALTH_SPEED = 4  # |v| above the speed bound
+HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
 
 
 @wp.func
@@ -79,6 +88,59 @@ def linear_corotated_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
 
 
 @wp.func
+def hencky_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
+    """Kirchhoff stress of StVK on the Hencky strain: ``tau = U (2 mu eps + lam tr(eps) I) U^T`` [Pa].
+
+    ``eps = log(S)`` from ``F = U S V^T``. As in PhysGaussian, the first Piola stress is evaluated at
+    singular values clamped to at least 0.01, ``P = U diag(t_i / max(s_i, 0.01)) V^T`` with
+    ``t = 2 mu eps + lam tr(eps)``, and ``tau = P F^T = U diag(t_i s_i / max(s_i, 0.01)) U^T``: the
+    same as above for ``s_i >= 0.01``, and for an inverted ``F`` (Warp's ``svd3`` makes the smallest
+    singular value negative) a finite stress of the sign that drives it back out of inversion (as
+    fixed corotated does). Symmetric by construction.
+    """
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(F, U, s, V)
+    c = wp.vec3(wp.max(s[0], 0.01), wp.max(s[1], 0.01), wp.max(s[2], 0.01))
+    e = wp.vec3(wp.log(c[0]), wp.log(c[1]), wp.log(c[2]))
+    tr = lam * (e[0] + e[1] + e[2])
+    d = wp.mat33((2.0 * mu * e[0] + tr) * s[0] / c[0], 0.0, 0.0, 0.0, (2.0 * mu * e[1] + tr) * s[1] / c[1], 0.0, 0.0,
+                 0.0, (2.0 * mu * e[2] + tr) * s[2] / c[2])
+    return U * d * wp.transpose(U)
+
+
+@wp.func
+def von_mises_return(F: wp.mat33, mu: float, yield_stress: float) -> wp.mat33:
+    """Project an elastic trial ``F`` back onto the von Mises yield surface (Hencky strain).
+
+    ``F = U S V^T``, ``eps = log|S|``, ``dev = eps - tr(eps) / 3``. If ``|dev| > yield_stress / (2 mu)``
+    (i.e. the deviatoric Kirchhoff stress ``|2 mu dev|`` exceeds ``yield_stress``), ``dev`` is scaled
+    back onto that radius, keeping ``tr(eps)`` (plastic flow is isochoric), and ``F = U exp(eps) V^T``
+    (the signs of ``S`` kept, so an inverted element stays inverted and its stress pushes it back).
+    Below yield, or with ``yield_stress <= 0`` or ``mu <= 0``, ``F`` is returned unchanged.
+    """
+    if yield_stress <= 0.0 or mu <= 0.0:
+        return F
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(F, U, s, V)
+    e = wp.vec3(wp.log(wp.max(wp.abs(s[0]), 1.0e-6)), wp.log(wp.max(wp.abs(s[1]), 1.0e-6)),
+                wp.log(wp.max(wp.abs(s[2]), 1.0e-6)))
+    mean = (e[0] + e[1] + e[2]) / 3.0
+    dev = e - wp.vec3(mean, mean, mean)
+    norm = wp.length(dev)
+    radius = yield_stress / (2.0 * mu)
+    if norm <= radius:
+        return F
+    e = wp.vec3(mean, mean, mean) + dev * (radius / norm)
+    d = wp.mat33(wp.copysign(wp.exp(e[0]), s[0]), 0.0, 0.0, 0.0, wp.copysign(wp.exp(e[1]), s[1]), 0.0, 0.0, 0.0,
+                 wp.copysign(wp.exp(e[2]), s[2]))
+    return U * d * wp.transpose(V)
+
+
+@wp.func
 def kirchhoff_stress(F: wp.mat33, mu: float, lam: float, model: int) -> wp.mat33:
     """Kirchhoff stress of particle material ``model`` (``MATERIAL_*``); zero when ``mu = lam = 0``."""
     if mu == 0.0 and lam == 0.0:
@@ -87,6 +149,8 @@ def kirchhoff_stress(F: wp.mat33, mu: float, lam: float, model: int) -> wp.mat33
         return neo_hookean_kirchhoff(F, mu, lam)
     if model == MATERIAL_LINEAR_COROTATED:
         return linear_corotated_kirchhoff(F, mu, lam)
+    if model == MATERIAL_VON_MISES:
+        return hencky_kirchhoff(F, mu, lam)
     return fixed_corotated_kirchhoff(F, mu, lam)
 
 
@@ -128,8 +192,12 @@ def p2g(
     shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
     of the kinematic grid particle ``p`` feeds, or -1.
     Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
+    A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
+    reports it.
     """
     p = wp.tid()
+    if not wp.isfinite(x[p]):
+        return
     dx = 1.0 / inv_dx
     xg = (x[p] - origin) * inv_dx
     base = stencil_base(xg)
@@ -282,6 +350,22 @@ def grid_update(
             kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk
 
 
+@wp.func
+def report_bad(health: wp.array(dtype=int), health_speed: wp.array(dtype=float), substep: int, p: int, code: int,
+               speed: float):
+    """Record a bad particle: ``health[0]`` <- the first substep with one, ``health[1]`` <- the
+    smallest ``p * HEALTH_CODES + code`` of that substep, ``health_speed[0]`` <- its largest
+    offending speed [m/s]. Substeps after the first bad one leave the record alone (launches run in
+    order, so ``health[0]`` is final once a later substep reads it). No host round trip; the solver
+    reads the record once per frame. Reset: ``health = (INT_MAX, INT_MAX)``, ``health_speed = 0``.
+    """
+    if health[0] >= substep:
+        wp.atomic_min(health, 0, substep)
+        wp.atomic_min(health, 1, p * HEALTH_CODES + code)
+        if code == HEALTH_SPEED:
+            wp.atomic_max(health_speed, 0, speed)
+
+
 @wp.kernel
 def g2p(
     grid_velocity: wp.array4d(dtype=wp.vec3),
@@ -303,8 +387,15 @@ def g2p(
     F: wp.array(dtype=wp.mat33),
     kinematic_C: wp.array(dtype=wp.mat33),
     escaped: wp.array(dtype=int),
+    material: wp.array(dtype=int),
+    mu: wp.array(dtype=float),
+    yield_stress: wp.array(dtype=float),
+    substep: int,
+    max_speed: float,
+    health: wp.array(dtype=int),
+    health_speed: wp.array(dtype=float),
 ):
-    """Gather velocity and its affine part; update F (decoupled or basic) and advect.
+    """Gather velocity and its affine part; update F (decoupled or basic), plastic return, advect, check.
 
     Decoupled: ``F <- (I + dt grad v)(I + dt grad v_k)^-1 F`` for particles on a kinematic field;
     basic: ``F <- (I + dt grad v) F``. With ``exact_kinematics`` a driven particle's velocity is
@@ -312,8 +403,15 @@ def g2p(
     ``v_p = v_k,p + sum_i w_ip (v_i - v_i^k)`` (instead of ``sum_i w_ip v_i``), so commanded
     motion is not smoothed by the grid while contact, stress and gravity act as usual. Particles that would leave ``[lower, upper]`` are stopped at
     the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
+
+    ``MATERIAL_VON_MISES`` particles with ``yield_stress > 0`` get the von Mises return mapping
+    after the F update. A particle whose new x, v or F is not finite, or whose speed exceeds
+    ``max_speed`` [m/s], is recorded in ``health`` (``report_bad``) with this ``substep`` index.
     """
     p = wp.tid()
+    if not wp.isfinite(x[p]):
+        report_bad(health, health_speed, substep, p, HEALTH_POSITION, 0.0)
+        return
     dx = 1.0 / inv_dx
     xg = (x[p] - origin) * inv_dx
     base = stencil_base(xg)
@@ -345,14 +443,18 @@ def g2p(
 
     new_C = (4.0 * inv_dx * inv_dx) * B
     identity = wp.identity(n=3, dtype=float)
+    new_F = F[p]
     if use_kinematic:
         Ck = (4.0 * inv_dx * inv_dx) * Bk
-        F[p] = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * F[p]
+        new_F = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * new_F
         kinematic_C[p] = Ck
         if exact_kinematics != 0:
             new_v = new_v - vk_grid + kinematic_velocity[p]
     else:
-        F[p] = (identity + dt * new_C) * F[p]
+        new_F = (identity + dt * new_C) * new_F
+    if material[p] == MATERIAL_VON_MISES:
+        new_F = von_mises_return(new_F, mu[p], yield_stress[p])
+    F[p] = new_F
 
     new_x = x[p] + dt * new_v
     # Leaving the grid's box is an escape; going below a ground plane inside the box is a contact.
@@ -373,6 +475,18 @@ def g2p(
     x[p] = clamped
     v[p] = new_v
     C[p] = new_C
+    speed = wp.length(new_v)
+    code = int(0)
+    if not wp.isfinite(new_x):
+        code = HEALTH_POSITION
+    elif not wp.isfinite(new_v):
+        code = HEALTH_VELOCITY
+    elif not wp.isfinite(new_F):
+        code = HEALTH_DEFORMATION
+    elif speed > max_speed:
+        code = HEALTH_SPEED
+    if code != 0:
+        report_bad(health, health_speed, substep, p, code, speed)
 
 
 @wp.kernel
@@ -592,19 +706,96 @@ def kinematic_velocity_update(
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     kinematic_velocity: wp.array(dtype=wp.vec3),
+    recovery_velocity: wp.array(dtype=wp.vec3),
 ):
     """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``.
 
     ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit);
     ``kinematic_scale`` (1 - attenuation) weakens the drive of a region (the paper's soft belly), so
-    it follows through its neighbours' stress instead.
+    it follows through its neighbours' stress instead. ``recovery_velocity[d]`` receives the
+    pose-recovery part ``scale a (x_kin,now - x_sim,now) / frame_dt`` (held over the frame by the
+    per-substep interpolation).
     """
     d = wp.tid()
     p = driven_particle[d]
     x_now = blend(current, skin_indices, skin_weights, d, canonical[d])
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
     a = pose_recovery_alpha[d]
-    vk = kinematic_scale[d] * (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
+    scale = kinematic_scale[d]
+    vk = scale * (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
+    v[p] = v[p] + vk - kinematic_velocity[p]
+    kinematic_velocity[p] = vk
+    recovery_velocity[d] = (scale * a * inv_frame_dt) * (x_now - x[p])
+
+
+@wp.func
+def partial_increment(D: wp.mat44, pivot: wp.vec3, s: float) -> wp.mat44:
+    """The fraction ``s`` in [0, 1] of the rigid increment ``D``: its rotation slerped about ``pivot``,
+    the pivot's image moved on the straight line from ``pivot`` to ``D pivot``. ``s = 1`` gives ``D``;
+    a rotation about ``pivot`` is followed along its arc."""
+    q = wp.quat_from_matrix(rotation_part(D))
+    R = wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, s))
+    moved = pivot + s * (wp.transform_point(D, pivot) - pivot)
+    return rigid(R, moved - R * pivot)
+
+
+@wp.kernel
+def interpolate_transforms(
+    current: wp.array(dtype=wp.mat44),
+    following: wp.array(dtype=wp.mat44),
+    parents: wp.array(dtype=int),
+    pivots: wp.array(dtype=wp.vec3),
+    num_joints: int,
+    s0: float,
+    s1: float,
+    out0: wp.array(dtype=wp.mat44),
+    out1: wp.array(dtype=wp.mat44),
+):
+    """Each joint's transform at fractions ``s0`` and ``s1`` of the frame (one thread walks the
+    joints in topological order, like ``next_pose``).
+
+    A root moves by ``current @ partial_increment(current^-1 @ following, pivot, s)``. A child
+    composes its parent's interpolated transform with its own local (parent-relative) motion,
+    ``A = current_p^-1 current_j`` at the frame's start and ``B = following_p^-1 following_j`` at its
+    end, interpolated about its pivot: ``T_j(s) = T_p(s) @ A @ partial_increment(A^-1 B, pivot_j, s)``.
+    So a joint rotating about its head while its parent turns follows both arcs, and ``s = 0`` and
+    ``s = 1`` give ``current`` and ``following`` exactly.
+    """
+    for j in range(num_joints):
+        parent = parents[j]
+        cur = current[j]
+        if parent < 0:
+            D = rigid_inverse(cur) * following[j]
+            out0[j] = cur * partial_increment(D, pivots[j], s0)
+            out1[j] = cur * partial_increment(D, pivots[j], s1)
+        else:
+            A = rigid_inverse(current[parent]) * cur
+            B = rigid_inverse(following[parent]) * following[j]
+            D = rigid_inverse(A) * B
+            out0[j] = out0[parent] * A * partial_increment(D, pivots[j], s0)
+            out1[j] = out1[parent] * A * partial_increment(D, pivots[j], s1)
+
+
+@wp.kernel
+def kinematic_velocity_substep(
+    start: wp.array(dtype=wp.mat44),
+    end: wp.array(dtype=wp.mat44),
+    driven_particle: wp.array(dtype=int),
+    canonical: wp.array(dtype=wp.vec3),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    kinematic_scale: wp.array(dtype=float),
+    recovery_velocity: wp.array(dtype=wp.vec3),
+    inv_dt: float,
+    v: wp.array(dtype=wp.vec3),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+):
+    """Per-substep ``v_k = scale (LBS(end) - LBS(start)) / dt + recovery``; ``v += v_k,new - v_k,old``."""
+    d = wp.tid()
+    p = driven_particle[d]
+    x0 = blend(start, skin_indices, skin_weights, d, canonical[d])
+    x1 = blend(end, skin_indices, skin_weights, d, canonical[d])
+    vk = (kinematic_scale[d] * inv_dt) * (x1 - x0) + recovery_velocity[d]
     v[p] = v[p] + vk - kinematic_velocity[p]
     kinematic_velocity[p] = vk
 
@@ -658,3 +849,15 @@ def evaluate_stress(
     """Kirchhoff stress of ``material`` for each ``F`` (tests and diagnostics)."""
     i = wp.tid()
     out[i] = kirchhoff_stress(F[i], mu, lam, material)
+
+
+@wp.kernel
+def evaluate_return_mapping(
+    F: wp.array(dtype=wp.mat33),
+    mu: float,
+    yield_stress: float,
+    out: wp.array(dtype=wp.mat33),
+):
+    """``von_mises_return`` of each ``F`` (tests and diagnostics)."""
+    i = wp.tid()
+    out[i] = von_mises_return(F[i], mu, yield_stress)

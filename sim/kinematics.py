@@ -12,6 +12,10 @@ Once per frame ``f`` (all bones of all avatars in a handful of launches, no host
    ``T_j' = T_j @ S_j(f)^-1 @ S_j(f + 1)``.
 4. LBS of the driven particles under ``T`` and ``T'``; ``v_k = (x' - (1 - a) x_kin - a x_sim) / frame_dt``;
    the particle velocity gets ``v += v_k,new - v_k,old`` so the physical response so far is kept.
+
+Optionally (``substep_velocity``, the solver's ``kinematic_interpolation="substep"``) ``v_k`` is
+renewed before every substep from transforms interpolated between ``T`` and ``T'`` (rotation
+slerped about each joint's pivot), so it varies within the frame and limbs follow arcs.
 """
 
 from __future__ import annotations
@@ -160,6 +164,21 @@ class KinematicDriver:
         #: Per-joint transforms the latest frame drives toward.
         self.following = wp.array(targets[0], dtype=wp.mat44, device=dev)
 
+        # Per-substep interpolation: each joint's pivot (canonical head, else the skin-weighted
+        # centroid of the particles it drives, else its bone particles' centroid), the transforms
+        # at a substep's start and end, and the pose-recovery velocity held over the frame.
+        weight = np.zeros(self.num_joints, np.float64)
+        weighted = np.zeros((self.num_joints, 3), np.float64)
+        np.add.at(weight, skin_idx.reshape(-1), skin_w.reshape(-1))
+        np.add.at(weighted, skin_idx.reshape(-1), (skin_w[:, :, None] * canonical[:, None, :]).reshape(-1, 3))
+        pivots = np.where(weight[:, None] > 0, weighted / np.maximum(weight, 1e-30)[:, None], centroid)
+        has_head = np.concatenate([np.full(r.num_joints, r.heads is not None) for r in rigs])
+        pivots[has_head] = heads[has_head]
+        self.pivots = wp.array(pivots.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.substep_start = wp.array(targets[0], dtype=wp.mat44, device=dev)
+        self.substep_end = wp.array(targets[0], dtype=wp.mat44, device=dev)
+        self.recovery_velocity = wp.zeros(len(driven), dtype=wp.vec3, device=dev)
+
     def estimate_bones(self, x: wp.array) -> None:
         """Kabsch per joint into ``self.estimated`` (joints with < 3 bone particles are left as they are).
 
@@ -191,8 +210,23 @@ class KinematicDriver:
                                           self.current, self.following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
-            self.alpha, self.kinematic_scale, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity],
-            device=dev)
+            self.alpha, self.kinematic_scale, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,
+            self.recovery_velocity], device=dev)
+
+    def substep_velocity(self, state, index: int, count: int, dt: float) -> None:
+        """Renew ``v_k`` for substep ``index`` of ``count`` (of ``dt`` seconds) in the frame last
+        ``update``d: the LBS displacement between the joints' transforms interpolated at
+        ``index / count`` and ``(index + 1) / count`` of the way from ``current`` to ``following``
+        (``K.interpolate_transforms``: parent first, each child's local motion about its pivot), over ``dt``, plus the frame's pose-recovery velocity;
+        ``v += v_k,new - v_k,old``. Over the frame the displacements sum to the frame's ``v_k``
+        times ``frame_dt``. Two launches, no host synchronisation (graph-capturable)."""
+        dev = self.device
+        wp.launch(K.interpolate_transforms, 1, inputs=[
+            self.current, self.following, self.parents, self.pivots, self.num_joints, float(index) / count,
+            float(index + 1) / count, self.substep_start, self.substep_end], device=dev)
+        wp.launch(K.kinematic_velocity_substep, self.driven.shape[0], inputs=[
+            self.substep_start, self.substep_end, self.driven, self.canonical, self.skin_indices, self.skin_weights,
+            self.kinematic_scale, self.recovery_velocity, 1.0 / dt, state.v, state.kinematic_velocity], device=dev)
 
 
 # ------------------------------------------------------------------------------ NumPy references

@@ -21,12 +21,17 @@ import warp as wp
 
 from . import _kernels as K
 from .kinematics import KinematicRig, KinematicDriver
+from .materials import MATERIALS
 
 __all__ = ["GridSpec", "ParticleSet", "SolverOptions", "MPMSolver", "SimulationError", "lame_parameters"]
 
 log = logging.getLogger(__name__)
 
 METHODS = ("decoupled", "basic", "no_stress")
+KINEMATIC_INTERPOLATIONS = ("frame", "substep")
+_INT_MAX = 2**31 - 1
+_HEALTH_WHAT = {K.HEALTH_POSITION: "a non-finite position", K.HEALTH_VELOCITY: "a non-finite velocity",
+                K.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
 
 
 class SimulationError(RuntimeError):
@@ -105,6 +110,12 @@ class ParticleSet:
         contact_field: Physics-grid field (body) of the particle, shape (P,), int32, values
             0..B-1; None = 0 for all (one shared, sticky grid). Particles of different fields meet
             through multi-field contact (no tension, free slip or Coulomb friction).
+        yield_stress: von Mises yield stress [Pa] (bound on the norm of the deviatoric Kirchhoff
+            stress; see ``sim.materials``), shape (P,), float32, >= 0; used by ``von_mises``
+            particles only; 0 (and None, the default) = no plasticity.
+        labels: Index into ``label_names`` per particle (a body region, an object), shape (P,), int32,
+            -1 = unlabelled; None = -1 for all. Error messages name a particle's label.
+        label_names: Names of the labels, a tuple of str.
     """
 
     positions: np.ndarray
@@ -117,19 +128,30 @@ class ParticleSet:
     kinematic_field: np.ndarray
     contact_field: np.ndarray | None = None
     material: np.ndarray | None = None
+    yield_stress: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    label_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.positions is None:
+            raise ValueError("ParticleSet.positions must be an array of shape (P, 3), got None")
         n = len(self.positions)
         if self.contact_field is None:
             self.contact_field = np.zeros(n, np.int32)
         if self.material is None:
             self.material = np.zeros(n, np.int32)
+        if self.yield_stress is None:
+            self.yield_stress = np.zeros(n, np.float32)
+        if self.labels is None:
+            self.labels = np.full(n, -1, np.int32)
+        self.label_names = tuple(str(name) for name in np.asarray(self.label_names).reshape(-1))
         for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
                             ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
-                            ("kinematic_field", (n,)), ("contact_field", (n,)), ("material", (n,))]:
+                            ("kinematic_field", (n,)), ("contact_field", (n,)), ("material", (n,)),
+                            ("yield_stress", (n,)), ("labels", (n,))]:
             a = getattr(self, name)
-            if a.shape != shape:
-                raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {a.shape}")
+            if a is None or a.shape != shape:
+                raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {None if a is None else a.shape}")
         if np.any(self.volumes <= 0) or np.any(self.densities <= 0):
             raise ValueError("ParticleSet volumes and densities must be > 0")
         if np.any((self.poisson_ratio < 0) | (self.poisson_ratio >= 0.5)):
@@ -138,8 +160,14 @@ class ParticleSet:
             raise ValueError("ParticleSet youngs_modulus must be >= 0")
         if np.any(self.contact_field < 0):
             raise ValueError("ParticleSet contact_field must be >= 0")
-        if np.any((self.material < 0) | (self.material > 2)):
-            raise ValueError(f"ParticleSet material codes must lie in [0, 2], got {np.unique(self.material)}")
+        top = max(MATERIALS.values())
+        if np.any((self.material < 0) | (self.material > top)):
+            raise ValueError(f"ParticleSet material codes must lie in [0, {top}], got {np.unique(self.material)}")
+        if np.any(self.yield_stress < 0):
+            raise ValueError("ParticleSet yield_stress must be >= 0")
+        if np.any((self.labels < -1) | (self.labels >= len(self.label_names))):
+            raise ValueError(f"ParticleSet labels must lie in [-1, {len(self.label_names) - 1}] (indices into "
+                             f"label_names), got {np.unique(self.labels)}")
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -151,7 +179,19 @@ class ParticleSet:
 
     @staticmethod
     def concatenate(parts: list["ParticleSet"]) -> "ParticleSet":
-        return ParticleSet(*[np.concatenate([getattr(p, f) for p in parts]) for f in ParticleSet.__dataclass_fields__])
+        """One set holding ``parts`` in order; equal label names are merged."""
+        names: list[str] = []
+        labels = []
+        for part in parts:
+            remap = []
+            for name in part.label_names:
+                if name not in names:
+                    names.append(name)
+                remap.append(names.index(name))
+            labels.append(np.array(remap + [-1], np.int32)[part.labels])  # label -1 picks the trailing -1
+        arrays = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ParticleSet.__dataclass_fields__
+                  if f not in ("labels", "label_names")}
+        return ParticleSet(**arrays, labels=np.concatenate(labels).astype(np.int32), label_names=tuple(names))
 
 
 @dataclass
@@ -184,6 +224,18 @@ class SolverOptions:
         exact_kinematics: (decoupled only) a driven particle moves with its own commanded velocity
             plus the physical response (physics grid minus kinematic grid) instead of the
             grid-smoothed total; False reproduces the reference implementation's G2P.
+        kinematic_interpolation: ``"frame"`` (the reference: one kinematic velocity per frame, the
+            chord from the frame's start pose to its end pose) or ``"substep"`` (before every
+            substep each joint's transform is interpolated between the frame's start and end, its
+            rotation slerped about the joint's pivot (``KinematicRig.heads``, else the skin-weighted
+            centroid of its particles) and the pivot moved linearly, and ``v_k`` is the LBS
+            displacement over that substep divided by ``dt``: limbs follow arcs within a frame; the
+            pose-recovery part of ``v_k`` is held over the frame). Both reach the same pose at the
+            frame's end; two small launches more per substep, no host synchronisation.
+        max_speed_mps: Largest particle speed [m/s] allowed; a faster particle (or a non-finite x,
+            v or F) stops the run with ``SimulationError`` naming the frame, substep, particle and
+            its label. Checked on the device in every substep's G2P and read once per frame.
+            ``math.inf`` disables the speed bound.
     """
 
     method: str = "decoupled"
@@ -203,10 +255,17 @@ class SolverOptions:
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
     exact_kinematics: bool = True
+    kinematic_interpolation: str = "frame"
+    max_speed_mps: float = 100.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.kinematic_interpolation not in KINEMATIC_INTERPOLATIONS:
+            raise ValueError(f"kinematic_interpolation must be one of {KINEMATIC_INTERPOLATIONS}, "
+                             f"got {self.kinematic_interpolation!r}")
+        if not self.max_speed_mps > 0:
+            raise ValueError(f"max_speed_mps must be > 0 (math.inf for no bound), got {self.max_speed_mps}")
         if self.transfer not in ("apic", "pic"):
             raise ValueError(f"transfer must be 'apic' or 'pic', got {self.transfer!r}")
         if not self.frame_dt > 0:
@@ -296,6 +355,10 @@ class MPMSolver:
         self.lam = wp.array(lam, dtype=float, device=dev)
         self.gravity_scale = wp.array(particles.gravity_scale, dtype=float, device=dev)
         self.material = wp.array(particles.material.astype(np.int32), dtype=int, device=dev)
+        self.yield_stress = wp.array(particles.yield_stress.astype(np.float32), dtype=float, device=dev)
+        #: Host copies for error messages: label per particle and the label names.
+        self.labels = particles.labels.copy()
+        self.label_names = particles.label_names
 
         decoupled = options.method == "decoupled"
         self.num_fields = len(rigs) if decoupled else 0
@@ -314,9 +377,13 @@ class MPMSolver:
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
+        # The first bad particle of the frame (see K.report_bad): [substep, particle * codes + code].
+        self._health = wp.full(2, _INT_MAX, dtype=int, device=dev)
+        self._health_speed = wp.zeros(1, dtype=float, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
                                       options.pose_tracking_gain) if rigs else None
+        self._interpolate = self.driver is not None and options.kinematic_interpolation == "substep"
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True
@@ -331,12 +398,16 @@ class MPMSolver:
                  self.wave_speed)
 
     # ---------------------------------------------------------------- one substep
-    def substep(self, dt: float) -> None:
-        """Advance by ``dt`` seconds. No host synchronisation."""
+    def substep(self, dt: float, index: int = 0, count: int = 1) -> None:
+        """Advance by ``dt`` seconds: substep ``index`` of ``count`` in the frame (the index selects the
+        kinematic target with ``kinematic_interpolation="substep"`` and names the substep in errors).
+        No host synchronisation."""
+        if self._interpolate:
+            self.driver.substep_velocity(self.state, index, count, dt)
         self.clear_grids()
         self.particles_to_grid(dt)
         self.update_grid()
-        self.grid_to_particles(dt)
+        self.grid_to_particles(dt, index)
 
     def clear_grids(self) -> None:
         self.grid_mass.zero_()
@@ -363,14 +434,17 @@ class MPMSolver:
             self._origin, g.dx, o.ground_y, o.ground_friction,
             K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction])
 
-    def grid_to_particles(self, dt: float) -> None:
-        """G2P: velocity, affine velocity, F update (decoupled or basic), advection, wall stop."""
+    def grid_to_particles(self, dt: float, index: int = 0) -> None:
+        """G2P: velocity, affine velocity, F update (decoupled or basic), plastic return mapping,
+        advection, wall stop, health check (recorded as substep ``index``)."""
         s, o = self.state, self.options
         wp.launch(K.g2p, self.num_particles, device=self.device, inputs=[
             self.grid_momentum, self.kinematic_momentum, self.contact_field, self.kinematic_field, s.kinematic_velocity,
             int(o.method == "decoupled"), int(o.exact_kinematics),
             self._origin, 1.0 / self.grid.dx, dt, self._lower, self._upper, o.ground_y,
-            s.x, s.v, s.C, s.F, s.kinematic_C, self.escaped])
+            s.x, s.v, s.C, s.F, s.kinematic_C, self.escaped,
+            self.material, self.mu, self.yield_stress, int(index), float(min(o.max_speed_mps, 3.0e38)),
+            self._health, self._health_speed])
 
     # ---------------------------------------------------------------- one frame
     def choose_substeps(self) -> int:
@@ -393,20 +467,26 @@ class MPMSolver:
                 f"{self.wave_speed:.3g} m/s, dx {self.grid.dx} m) exceeds max_substeps={o.max_substeps}")
         return max(n, 1)
 
-    def run_substeps(self, n: int, dt: float) -> None:
+    def run_substeps(self, n: int, dt: float, on_substep=None) -> None:
         """``n`` substeps of ``dt`` seconds. On CUDA the sequence is captured once per ``n`` as a graph
-        and replayed (the state arrays are updated in place, so the graph stays valid)."""
-        if self.device.is_cuda and self.use_cuda_graphs:
+        and replayed (the state arrays are updated in place, so the graph stays valid).
+
+        ``on_substep(index)``, if given, is called on the host after each substep (diagnostics and
+        tests; it turns graph replay off for these substeps).
+        """
+        if self.device.is_cuda and self.use_cuda_graphs and on_substep is None:
             graph = self._graphs.get(n)
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    for _ in range(n):
-                        self.substep(dt)
+                    for i in range(n):
+                        self.substep(dt, i, n)
                 graph = self._graphs[n] = capture.graph
             wp.capture_launch(graph)
         else:
-            for _ in range(n):
-                self.substep(dt)
+            for i in range(n):
+                self.substep(dt, i, n)
+                if on_substep is not None:
+                    on_substep(i)
 
     def begin_frame(self) -> None:
         """The once-per-frame kinematic update (Kabsch, next pose, LBS, kinematic velocity), if driven.
@@ -420,13 +500,15 @@ class MPMSolver:
             wp.synchronize_device(self.device)
         self.timing.kinematic_s += time.perf_counter() - t0
 
-    def finish_frame(self) -> int:
-        """Run the frame's substeps; returns their number. Raises ``SimulationError`` on NaN/Inf."""
+    def finish_frame(self, on_substep=None) -> int:
+        """Run the frame's substeps; returns their number. Raises ``SimulationError`` on NaN/Inf or a
+        speed above ``max_speed_mps`` (see ``check_health``). ``on_substep``: see ``run_substeps``."""
         t1 = time.perf_counter()
         n = self.choose_substeps()
         dt = self.options.frame_dt / n
-        self.run_substeps(n, dt)
-        self.check_finite()
+        self.reset_health()
+        self.run_substeps(n, dt, on_substep)
+        self.check_health(n)
         self.timing.substep_s += time.perf_counter() - t1
         self.timing.substeps += n
         self.timing.frames += 1
@@ -435,19 +517,47 @@ class MPMSolver:
         self.frame += 1
         return n
 
-    def advance_frame(self) -> int:
+    def advance_frame(self, on_substep=None) -> int:
         """``begin_frame()`` then ``finish_frame()``: simulate one frame, return its substep count."""
         self.begin_frame()
-        return self.finish_frame()
+        return self.finish_frame(on_substep)
+
+    def _label(self, particle: int) -> str:
+        label = int(self.labels[particle])
+        return repr(self.label_names[label]) if label >= 0 else "unlabelled"
+
+    def reset_health(self) -> None:
+        """Clear the device-side record of bad particles (``finish_frame`` does this every frame)."""
+        self._health.fill_(_INT_MAX)
+        self._health_speed.zero_()
+
+    def check_health(self, count: int | None = None) -> None:
+        """Read the device-side record of the substeps run since ``reset_health`` (one host sync)
+        and raise ``SimulationError`` naming the frame, the first bad substep (of ``count``), the
+        smallest bad particle index of that substep, its label and what was wrong."""
+        substep, key = (int(v) for v in self._health.numpy())
+        if substep == _INT_MAX:
+            return
+        particle, code = divmod(key, K.HEALTH_CODES)
+        of = f" of {count}" if count is not None else ""
+        if code == K.HEALTH_SPEED:
+            what = (f"a speed above max_speed_mps={self.options.max_speed_mps:g} m/s (fastest such particle "
+                    f"{float(self._health_speed.numpy()[0]):.4g} m/s)")
+        else:
+            what = _HEALTH_WHAT[code]
+        raise SimulationError(f"frame {self.frame}: particle {particle} (label {self._label(particle)}) has {what} "
+                              f"after substep {substep}{of}")
 
     def check_finite(self) -> None:
-        """Raise ``SimulationError`` naming the frame and first particle whose x, v or F is not finite."""
+        """Scan the current state; raise ``SimulationError`` naming the frame, the first particle whose
+        x, v or F is not finite and its label (``finish_frame`` uses the cheaper ``check_health``)."""
         self._first_bad.fill_(self.num_particles)
         s = self.state
         wp.launch(K.find_nonfinite, self.num_particles, inputs=[s.x, s.v, s.F, self._first_bad], device=self.device)
         bad = int(self._first_bad.numpy()[0])
         if bad < self.num_particles:
-            raise SimulationError(f"frame {self.frame}: particle {bad} has a non-finite position, velocity or F")
+            raise SimulationError(f"frame {self.frame}: particle {bad} (label {self._label(bad)}) has a non-finite "
+                                  "position, velocity or F")
 
     # ---------------------------------------------------------------- read back
     @property

@@ -161,8 +161,10 @@ def test_fill_errors(avatar):
     with pytest.raises(ValueError, match="at most 5e7 lattice cells"):
         fill_avatar(avatar, 1e-4)
     meshless = Avatar(avatar.cloud, avatar.rig, avatar.skin_indices, avatar.skin_weights)
-    with pytest.raises(ValueError, match="must have a body mesh"):
-        fill_avatar(meshless, 0.02)
+    with pytest.raises(ValueError, match="must have a body mesh to be filled from it"):
+        fill_avatar(meshless, 0.02, interior="mesh")
+    with pytest.raises(ValueError, match="interior must be 'auto', 'mesh' or 'gaussians', got 'voxels'"):
+        fill_avatar(avatar, 0.02, interior="voxels")
 
 
 def test_coarser_spacing_keeps_volume(avatar):

@@ -1,0 +1,107 @@
+"""Run-stopping checks of the MPM solver: NaN/Inf and speed bound, named by frame, substep, particle, label (CPU)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim import GridSpec, MPMSolver, ParticleSet, SimulationError, SolverOptions
+
+
+def block(lower, size, spacing, label_names=(), label=-1) -> ParticleSet:
+    """A lattice block (no gravity, undriven) whose particles all carry ``label``."""
+    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
+    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
+    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
+    n = len(x)
+    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
+                       np.full(n, 1000.0, np.float32), np.full(n, 1e4, np.float32), np.full(n, 0.3, np.float32),
+                       np.zeros(n, np.float32), np.full(n, -1, np.int32),
+                       labels=np.full(n, label, np.int32), label_names=label_names)
+
+
+def two_bodies(**options) -> tuple[MPMSolver, ParticleSet]:
+    """A 'torso'/'left_arm' labelled body and a 'ball' far from it."""
+    body = block([-0.2, 0.3, -0.05], [0.1, 0.1, 0.1], 0.025, ("torso", "left_arm"), 0)
+    body.labels[len(body) // 2:] = 1
+    ball = block([0.15, 0.3, -0.05], [0.05, 0.05, 0.05], 0.025, ("ball",), 0)
+    ps = ParticleSet.concatenate([body, ball])
+    grid = GridSpec.from_bounds([-0.5, 0.0, -0.3], [0.5, 0.8, 0.3], 0.05)
+    opts = dict(frame_dt=0.01, substeps=5, gravity=(0.0, 0.0, 0.0))
+    opts.update(options)
+    return MPMSolver(ps, grid, SolverOptions(**opts), device="cpu"), ps
+
+
+def test_concatenate_merges_label_names():
+    _, ps = two_bodies()
+    assert ps.label_names == ("torso", "left_arm", "ball")
+    assert set(np.unique(ps.labels)) == {0, 1, 2}
+    again = ParticleSet.concatenate([ps, block([0, 0, 0], [0.05, 0.05, 0.05], 0.025, ("ball", "x"), 1),
+                                     block([0, 0, 0], [0.05, 0.05, 0.05], 0.025)])
+    assert again.label_names == ("torso", "left_arm", "ball", "x")
+    assert np.all(again.labels[len(ps):len(ps) + 8] == 3) and np.all(again.labels[-8:] == -1)
+
+
+def test_labels_are_validated():
+    with pytest.raises(ValueError, match=r"labels must lie in \[-1, 0\]"):
+        block([0, 0, 0], [0.05, 0.05, 0.05], 0.025, ("ball",), 1)
+
+
+def test_nan_injected_at_a_substep_names_frame_substep_particle_and_label():
+    solver, ps = two_bodies()
+    victim, at_substep = 13, 3
+    assert ps.label_names[ps.labels[victim]] == "left_arm"
+    solver.advance_frame()  # frame 0 is clean
+    original = solver.particles_to_grid
+    calls = []
+
+    def poisoned(dt):
+        if len(calls) == at_substep:  # before substep 3 of frame 1
+            x = solver.positions()
+            x[victim] = np.nan
+            solver.state.x.assign(x)
+        calls.append(dt)
+        original(dt)
+
+    solver.particles_to_grid = poisoned
+    with pytest.raises(SimulationError, match=r"^frame 1: particle 13 \(label 'left_arm'\) has a non-finite position "
+                                              r"after substep 3 of 5$"):
+        solver.advance_frame()
+    assert len(calls) == 5  # the frame ran to its end: the check reads the device once per frame
+
+
+def test_a_particle_faster_than_max_speed_names_frame_substep_particle_and_label():
+    solver, ps = two_bodies(max_speed_mps=100.0)
+    ball = np.flatnonzero(ps.labels == 2)
+    v = solver.velocities()
+    v[ball] = (300.0, 0.0, 0.0)
+    solver.state.v.assign(v)
+    with pytest.raises(SimulationError, match=rf"^frame 0: particle {ball[0]} \(label 'ball'\) has a speed above "
+                                              r"max_speed_mps=100 m/s \(fastest such particle 300 m/s\) after "
+                                              r"substep 0 of 5$"):
+        solver.advance_frame()
+
+
+def test_speeds_below_the_bound_run_and_the_bound_can_be_lifted():
+    solver, ps = two_bodies(max_speed_mps=400.0, frame_dt=0.001)
+    v = solver.velocities()
+    v[ps.labels == 2] = (300.0, 0.0, 0.0)
+    solver.state.v.assign(v)
+    solver.advance_frame()  # 300 m/s < 400 m/s: no error
+    with pytest.raises(ValueError, match=r"max_speed_mps must be > 0"):
+        SolverOptions(max_speed_mps=0.0)
+    SolverOptions(max_speed_mps=float("inf"))
+
+
+def test_unlabelled_particles_are_named_so():
+    ps = block([0.0, 0.5, 0.0], [0.1, 0.1, 0.1], 0.025)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.4, 0.8, 0.4], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=2), device="cpu")
+    x = solver.positions()
+    x[5] = np.inf
+    solver.state.x.assign(x)
+    with pytest.raises(SimulationError, match=r"frame 0: particle 5 \(label unlabelled\) has a non-finite position "
+                                              r"after substep 0 of 2"):
+        solver.advance_frame()
+    with pytest.raises(SimulationError, match=r"frame 0: particle 5 \(label unlabelled\) has a non-finite"):
+        solver.check_finite()  # the full scan agrees
