@@ -17,3 +17,11 @@ sim:
 render:
   width: 512
   height: 512
+  cameras:
+    - name: front
+      fov_deg: 40.0
+    - name: follow             # follow.mp4: tracks the simulated root (pelvis), smoothed
+      type: follow
+      fov_deg: 40.0
+      offset_m: [1.2, 0.5, 3.0]
+      smoothing: 0.8

@@ -20,5 +20,10 @@ render:
   width: 512
   height: 512
   cameras:
-    - name: side
+    - name: front
       fov_deg: 45.0
+    - name: orbit              # orbit.mp4: circles the scene's centre, framed automatically
+      type: orbit
+      fov_deg: 45.0
+      elevation_deg: 15.0
+      azimuth_speed_dps: 30.0

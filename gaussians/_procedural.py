@@ -331,7 +331,7 @@ class _Arm:
             # the wrist where it is and halves the skin twist at the wrist.
             q = quat_from_matrix(w_fore.T @ w_hand)
             axis = _unit(self.f0)
-            half = 0.5 * 2.0 * np.arctan2(q[1:] @ axis, q[0])
+            half = np.arctan2(q[1:] @ axis, q[0])  # half of the twist angle 2 atan2(q_axis, w)
             w_fore = w_fore @ _rotation(axis, half)
         spec = {self.names[0]: _axis_deg(rp.T @ w_arm), self.names[1]: _axis_deg(w_arm.T @ w_fore)}
         if w_hand is not None:
@@ -373,7 +373,7 @@ def punch_motion(
         speed: Strike speed factor in [0.25, 4] (scales the extension / hold / retraction times).
         reach: How far forward [m] the wrist (``*Hand`` head) is at the strike than at rest, in
             [0.05, max], max being 97 % arm extension (0.359 m on the default Anny); None: the
-            arm 95 % extended (0.345 m on Anny, elbow at ~145 deg).
+            arm 95 % extended (0.349 m on Anny, elbow at ~144 deg).
 
     Returns:
         A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "punch", "side", "hand_joint",
@@ -399,6 +399,7 @@ def punch_motion(
     sh_hit = arm.shoulder_at(s_hit)
     target_xy = np.array([0.7 * arm.shoulder[0], arm.shoulder[1]])
     lat = np.hypot(*(target_xy - sh_hit[:2]))
+
     def reach_at(extension: float) -> float:  # wrist travel with the arm ``extension`` x fully stretched
         return float(sh_hit[2] + np.sqrt((extension * (arm.l1 + arm.l2)) ** 2 - lat**2) - arm.wrist[2])
 

@@ -4,8 +4,8 @@ A trained 3DGS avatar or object is a shell of Gaussians with nothing inside. To 
 solid, the cells of the world-aligned lattice ``cell = floor(x / spacing)`` that lie inside the
 shell get interior particles:
 
-1. **Density grid.** Gaussians with opacity >= ``min_opacity`` mark the cell holding their mean
-   (``shell``). The shell is closed by ``close_cells`` steps of 6-neighbour dilation, so gaps
+1. **Density grid.** Gaussians with opacity >= ``min_opacity`` mark the cells their
+   ``splat_sigma``-sigma ellipsoid covers (``shell``; small Gaussians just their mean's cell). The shell is closed by ``close_cells`` steps of 6-neighbour dilation, so gaps
    between sparse Gaussians up to ~``2 * close_cells`` cells wide do not leak.
 2. **Flood fill.** Empty cells that no empty path links to the border of the grid are inside.
    This is exact when the closed shell is watertight; a remaining hole lets the flood into that
@@ -127,6 +127,29 @@ def _dilate(mask: np.ndarray, steps: int) -> np.ndarray:
     return out
 
 
+def _footprint_points(cloud: GaussianCloud, spacing: float, sigma: float, max_per_axis: int = 6) -> np.ndarray:
+    """Points [m] (M, 3) covering each Gaussian's ``sigma``-sigma ellipsoid at about half-cell steps
+    (Gaussians smaller than half a cell give none: their mean is enough). At most
+    ``(2 max_per_axis + 1)^3`` points per Gaussian, grouped by stencil size so it stays vectorised."""
+    if sigma <= 0.0 or len(cloud) == 0:
+        return np.zeros((0, 3))
+    reach = sigma * cloud.scales.astype(np.float64)  # (N, 3) semi-axes [m]
+    steps = np.clip(np.ceil(reach / (0.5 * spacing)), 0, max_per_axis).astype(np.int64)  # stencil half-width per axis
+    big = np.flatnonzero(steps.max(axis=1) > 0)
+    if big.size == 0:
+        return np.zeros((0, 3))
+    rot = cloud.rotations.astype(np.float64)
+    out = []
+    keys, inverse = np.unique(steps[big], axis=0, return_inverse=True)
+    for g, (a, b, c) in enumerate(keys):  # a few dozen stencil shapes at most
+        rows = big[inverse.ravel() == g]
+        u = np.stack(np.meshgrid(*[np.arange(-n, n + 1) / max(n, 1) for n in (a, b, c)], indexing="ij"), -1).reshape(-1, 3)
+        u = u[np.einsum("ij,ij->i", u, u) <= 1.0 + 1e-9]  # inside the unit ball
+        local = u[None] * reach[rows, None, :]  # (R, S, 3) in each Gaussian's frame
+        out.append((np.einsum("rij,rsj->rsi", rot[rows], local) + cloud.means[rows, None].astype(np.float64)).reshape(-1, 3))
+    return np.concatenate(out)
+
+
 def _ray_votes(shell: np.ndarray, max_ray_cells: int) -> np.ndarray:
     """Per cell, how many of the six axis rays enter ``shell`` an odd number of times within
     ``max_ray_cells`` cells, shape = shell.shape, uint8."""
@@ -158,6 +181,7 @@ def fill_from_gaussians(
     min_votes: int = 4,
     max_ray_m: float | None = None,
     peel_cells: int = 2,
+    splat_sigma: float = 1.5,
 ) -> GaussianFill:
     """Interior particles of a closed shell of Gaussians (method in the module docstring).
 
@@ -170,6 +194,9 @@ def fill_from_gaussians(
         max_ray_m: Search radius of the rays [m]; None = the whole grid. A bound keeps far-away
             floaters from flipping the parity of cells inside.
         peel_cells: Layers of inside cells touching an outside cell that are taken back (0-4).
+        splat_sigma: A Gaussian marks the cells its ``splat_sigma``-sigma ellipsoid covers, not
+            only its mean's (0 = means only): a sparse trained shell of large Gaussians then
+            closes as its footprints do.
 
     Returns:
         The interior positions and volumes (see ``GaussianFill``).
@@ -189,6 +216,8 @@ def fill_from_gaussians(
         raise ValueError(f"min_votes must be an integer in [1, 6], got {min_votes}")
     if not (isinstance(peel_cells, (int, np.integer)) and 0 <= peel_cells <= 4):
         raise ValueError(f"peel_cells must be an integer in [0, 4], got {peel_cells}")
+    if not (np.isfinite(splat_sigma) and 0.0 <= splat_sigma <= 3.0):
+        raise ValueError(f"splat_sigma must be in [0, 3], got {splat_sigma}")
     if max_ray_m is not None and not (np.isfinite(max_ray_m) and max_ray_m > 0):
         raise ValueError(f"max_ray_m must be a positive number of metres or None, got {max_ray_m}")
     s = float(spacing_m)
@@ -196,7 +225,8 @@ def fill_from_gaussians(
     if used.size == 0:
         raise ValueError(f"cloud must have Gaussians with opacity >= min_opacity={min_opacity}, got none of {len(cloud)}")
     means = cloud.means[used].astype(np.float64)
-    cells = np.floor(means / s).astype(np.int64)
+    footprint = _footprint_points(cloud.subset(used), s, splat_sigma)
+    cells = np.floor(np.concatenate([means, footprint]) / s).astype(np.int64)
     pad = close_cells + 2
     lo = cells.min(axis=0) - pad
     shape = cells.max(axis=0) - lo + pad + 1

@@ -241,6 +241,12 @@ def procedural_motion(name: str, rig: Rig, **params) -> KeyframedMotion:
 
     * ``"idle"`` (``duration_s``): hold the rest pose.
     * ``"kick"`` (``side``, ``duration_s``, ``height``, ``reach``): a standing kick, >= 2 s by default.
+    * ``"punch"`` (``side``, ``duration_s``, ``speed``, ``reach``): a straight punch, the fist
+      extended ``reach`` [m] forward (+z) at shoulder height with a torso twist, then retracted.
+    * ``"push"`` (``duration_s``, ``speed``, ``lean_deg``): a two-handed push, palms out, torso
+      leaning forward.
+    * ``"jump"`` (``duration_s``, ``height``, ``crouch_depth``): crouch, take-off, ballistic flight
+      (root rising ``height`` [m] under g = 9.81 m/s^2, feet off the ground), landing crouch.
     * ``"walk_in_place"`` (``duration_s``, ``period_s``, ``lift_deg``, ``arm_swing_deg``): marching.
 
     Raises:

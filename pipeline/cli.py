@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main_simulate"]
+__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -163,4 +163,96 @@ def main_evaluate(argv: list[str] | None = None) -> int:
         print(p)
     print((out / "table1.md").read_text())
     print((out / "table2.md").read_text())
+    return 0
+
+
+def main_sweep(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="sweep.py",
+        description="Run time against error: one run (rendering off) per combination of --grid values; writes "
+                    "sweep.csv, sweep.json and sweep.png (Pareto plot, with the 'plots' extra).")
+    parser.add_argument("config", nargs="?", default=None, help="YAML config (default: configs/default.yaml)")
+    parser.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                        help="values of a config key (dotted, or an alias: dx, substep_safety, cfl, substeps, "
+                             "alpha, fill_spacing, method); repeatable: the cartesian product runs")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help="override a config value for every setting; repeatable")
+    parser.add_argument("--frames", default=None, help="evaluated frames, e.g. 10,20 (the runs stop at the last)")
+    parser.add_argument("--max-error", type=float, default=None, metavar="M",
+                        help="name the cheapest setting whose mean distance at the last frame is <= M [m]")
+    parser.add_argument("--out", default=None, help="output folder (default: outputs/<config name>/sweep)")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    parser.add_argument("--no-cache", action="store_true", help="prepare every scene (no outputs/cache)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+    _setup_warp()
+
+    from .config import ConfigError, load_config
+    from .sweep import parse_grid, run_sweep
+
+    try:
+        grid = parse_grid(args.grid)
+        frames = [int(f) for f in args.frames.split(",")] if args.frames else None
+        name = load_config(args.config, args.overrides).name
+    except ValueError as e:  # ConfigError is a ValueError
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else REPO / "outputs" / name / "sweep"
+    try:
+        result = run_sweep(args.config, grid, out, overrides=args.overrides, frames=frames, max_error=args.max_error,
+                           device=args.device, cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    keys = list(grid)
+    print(" | ".join([k for k in keys] + ["mean_m", "rmse_m", "pck_2cm", "sim_s", "ms/substep", "substeps",
+                                          "particles", "pareto"]))
+    for i, r in enumerate(result.rows):
+        print(" | ".join([str(r[k]) for k in keys] + [f"{r['mean_m']:.5f}", f"{r['rmse_m']:.5f}", f"{r['pck_2cm']:.3f}",
+                                                      f"{r['sim_s']:.2f}", f"{r['ms_per_substep']:.2f}",
+                                                      str(r["substeps"]), str(r["particles"]),
+                                                      "*" if i in result.pareto else ""])
+              + ("" if r["status"] == "ok" else f"  ({r['status']})"))
+    if args.max_error is not None:
+        if result.cheapest is None:
+            print(f"no setting has a mean distance <= {args.max_error:g} m")
+        else:
+            r = result.rows[result.cheapest]
+            print(f"cheapest within {args.max_error:g} m: " + ", ".join(f"{k}={r[k]}" for k in keys)
+                  + f" (mean {r['mean_m']:.5f} m, {r['sim_s']:.2f} s)")
+    print("wrote " + ", ".join(str(p) for p in result.paths))
+    if result.plot_skipped:
+        print(result.plot_skipped)
+    return 0
+
+
+def main_stress(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="stress_test.py",
+        description="Numerical stability of a small avatar-ball scene over Young's modulus, Poisson ratio, density, "
+                    "impact speed and time-step settings; writes stress.csv, stress.md, stress_heatmap.png.")
+    parser.add_argument("--quick", action="store_true",
+                        help="a handful of cases; exit 1 unless every case inside the stable envelope is stable")
+    parser.add_argument("--out", default=None, help="output folder (default: outputs/stress[_quick]/)")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+    _setup_warp()
+
+    from .stress import envelope_failures, full_cases, quick_cases, run_stress
+
+    out = Path(args.out) if args.out else REPO / "outputs" / ("stress_quick" if args.quick else "stress")
+    rows = run_stress(quick_cases() if args.quick else full_cases(), out, device=args.device)
+    for r in rows:
+        print(f"{r['case']:32s} {r['status']:9s} {'in ' if r['in_envelope'] else 'out'} envelope  "
+              f"substeps/frame {r['max_substeps_per_frame'] or '-'}  sim {r['sim_s']:.1f} s  {r['detail'][:120]}")
+    print(f"wrote {out / 'stress.csv'}, {out / 'stress.md'}, {out / 'stress_heatmap.png'}")
+    failures = envelope_failures(rows)
+    if failures:
+        print(f"error: {len(failures)} case(s) inside the stable envelope are not stable: "
+              + "; ".join(f"{r['case']} ({r['status']}: {r['detail'][:200]})" for r in failures), file=sys.stderr)
+        return 1
+    print(f"every case inside the stable envelope is stable ({sum(r['in_envelope'] for r in rows)} of {len(rows)})")
     return 0

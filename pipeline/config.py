@@ -135,8 +135,11 @@ class ObjectConfig:
     """``ply``: Gaussians below this opacity (floaters, fuzz) are dropped, in [0, 1)."""
     mass_kg: float = 0.5
     """Total mass [kg]; sets the density."""
-    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated"] = "fixed_corotated"
-    """Constitutive model (see ``sim.materials``)."""
+    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated", "von_mises"] = "fixed_corotated"
+    """Constitutive model (see ``sim.materials``; ``von_mises``: elastoplastic, set ``yield_stress_pa``)."""
+    yield_stress_pa: float = 0.0
+    """``von_mises`` only: yield stress [Pa], the bound on the norm of the deviatoric Kirchhoff stress
+    (``sqrt(2/3)`` times a uniaxial yield stress); strain beyond it is permanent. 0 = elastic."""
     youngs_modulus_pa: float = 1.0e4
     """Young's modulus [Pa]."""
     poisson_ratio: float = 0.3
@@ -189,6 +192,11 @@ class SimConfig:
     pose_tracking_gain: float = 0.0
     """Fraction of the recovered skeleton's deviation from the target pose removed per frame, in [0, 1]
     (0 = impacts change the pose for good, as in the paper; e.g. 0.1 pulls it back within ~1 s)."""
+    response_damping: float = 0.0
+    """Fraction of a driven particle's physical response (its velocity minus the commanded one: what an
+    impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
+    (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
+    instead of drifting."""
     max_bone_deviation_deg: float = 10.0
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -199,6 +207,12 @@ class SimConfig:
     """Coulomb friction coefficient between bodies with ``multi_field`` contact (0 = free slip)."""
     exact_kinematics: bool = True
     """Decoupled only: driven particles follow their own commanded velocity plus the physical response."""
+    kinematic_interpolation: Literal["frame", "substep"] = "frame"
+    """``frame``: one kinematic velocity per frame (the reference); ``substep``: the target pose is
+    interpolated per substep (joint rotations slerped about their heads), so limbs follow arcs."""
+    max_speed_mps: float = 100.0
+    """A particle faster than this [m/s], or NaN/Inf in x, v or F, stops the run with an error naming the
+    frame, substep, particle and its body region or object."""
     domain_margin_m: float = 0.5
     """Free space around the scene's initial bounding box (sides and top) [m]."""
     device: str = "auto"
@@ -207,7 +221,7 @@ class SimConfig:
 
 @dataclass
 class MaterialConfig:
-    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated"] = "fixed_corotated"
+    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated", "von_mises"] = "fixed_corotated"
     """Avatar constitutive model (see ``sim.materials``)."""
     youngs_modulus_pa: float = 1.0e5
     """Avatar Young's modulus [Pa]."""
@@ -218,26 +232,55 @@ class MaterialConfig:
     bone_youngs_modulus_pa: Optional[float] = None
     """Young's modulus of the bone particles [Pa]; None = the avatar's."""
     regions: dict = field(default_factory=dict)
-    """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3`` and
-    ``kinematic_attenuation`` (0..1: the drive of that region is weakened so it follows by stress, the
-    paper's soft belly)
-    (regions: torso, head, left_arm, right_arm, left_leg, right_leg, other; a particle's region is its
-    most-weighted joint's), e.g. ``{torso: {youngs_modulus_pa: 3.0e4}}``. Bone particles keep the
-    bone modulus."""
+    """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3``,
+    ``yield_stress_pa`` (for ``von_mises``; see ``ObjectConfig``) and ``kinematic_attenuation``
+    (0..1: the drive of that region is weakened so it follows by stress, the paper's soft belly)
+    (regions: torso, head, left_arm, right_arm, left_leg, right_leg, belly, other; a particle's region
+    is its most-weighted joint's, and ``belly`` is the front of the torso between the hips and the chest,
+    ``gaussians.regions``; ``torso`` covers the belly too unless ``belly`` has its own entry), e.g. ``{belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}}``.
+    Bone particles keep the bone modulus."""
 
 
 @dataclass
 class CameraConfig:
     name: str = "front"
     """Camera name (the video is ``<name>.mp4`` for extra cameras, ``video.mp4`` for the first)."""
+    type: Literal["static", "orbit", "follow"] = "static"
+    """``static`` (fixed at ``eye_m`` / framed automatically), ``orbit`` (circles ``center_m`` at
+    ``azimuth_speed_dps``) or ``follow`` (keeps ``offset_m`` from the smoothed root of ``avatar``)."""
     eye_m: Optional[Vec3] = None
-    """Camera position [m]; None frames the scene automatically."""
+    """``static``: camera position [m]; None frames the scene automatically."""
     target_m: Optional[Vec3] = None
-    """Look-at point [m]; None = the scene's centre."""
+    """``static``: look-at point [m]; None = the scene's centre."""
     up: Vec3 = (0.0, 1.0, 0.0)
     """Up direction."""
     fov_deg: float = 40.0
-    """Vertical field of view [deg]."""
+    """Vertical field of view [deg] (unused when ``fx``/``fy`` are given)."""
+    fx: Optional[float] = None
+    """Horizontal focal length [px], > 0; overrides ``fov_deg`` (alone it sets ``fy`` too)."""
+    fy: Optional[float] = None
+    """Vertical focal length [px], > 0; overrides ``fov_deg`` (alone it sets ``fx`` too)."""
+    cx: Optional[float] = None
+    """Principal point x [px] (pixel centres at i + 0.5); None = ``width / 2``."""
+    cy: Optional[float] = None
+    """Principal point y [px]; None = ``height / 2``."""
+    center_m: Optional[Vec3] = None
+    """``orbit``: orbit centre and look-at point [m]; None = the centre of the scene's camera points."""
+    radius_m: Optional[float] = None
+    """``orbit``: distance from ``center_m`` [m], > 0; None = far enough to see the whole scene."""
+    azimuth_deg: float = 0.0
+    """``orbit``: azimuth at frame 0 [deg] about ``up``; 0 = the +z side, 90 = the +x side."""
+    elevation_deg: float = 15.0
+    """``orbit``: elevation above the horizontal [deg], in (-90, 90)."""
+    azimuth_speed_dps: float = 30.0
+    """``orbit``: azimuth rate [deg/s]; the azimuth advances by this times ``sim.frame_dt_s`` per frame."""
+    avatar: int = 0
+    """``follow``: index of the tracked avatar (its simulated root joint)."""
+    offset_m: Optional[Vec3] = None
+    """``follow``: camera position relative to the smoothed root [m]; None = from the front-right,
+    slightly above (as the static camera), far enough to see the avatar's first frame."""
+    smoothing: float = 0.8
+    """``follow``: fraction of the previous tracked position kept per frame, in [0, 1); 0 = none."""
 
 
 @dataclass
@@ -402,10 +445,13 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("sim.contact_friction", s.contact_friction, strict=False)
     positive("sim.max_bone_deviation_deg", s.max_bone_deviation_deg, strict=False)
     positive("sim.domain_margin_m", s.domain_margin_m)
+    positive("sim.max_speed_mps", s.max_speed_mps)
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
     if not 0.0 <= s.pose_recovery_alpha <= 1.0:
         errors.append(f"sim.pose_recovery_alpha: must lie in [0, 1], got {s.pose_recovery_alpha}")
+    if not 0.0 <= s.response_damping < 1.0:
+        errors.append(f"sim.response_damping: must lie in [0, 1), got {s.response_damping}")
     if not 0.0 <= s.pose_tracking_gain <= 1.0:
         errors.append(f"sim.pose_tracking_gain: must lie in [0, 1], got {s.pose_tracking_gain}")
     if s.bone_pose_recovery_alpha is not None and not 0.0 <= s.bone_pose_recovery_alpha <= 1.0:
@@ -427,9 +473,9 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     if cfg.motion.type == "amass" and cfg.motion.path and not Path(cfg.motion.path).is_file():
         errors.append(f"motion.path: {cfg.motion.path} does not exist")
     region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
-                   "kinematic_attenuation": float}
-    region_names = ("torso", "head", "left_arm", "right_arm", "left_leg", "right_leg", "other")
-    models = ("fixed_corotated", "neo_hookean", "linear_corotated")
+                   "kinematic_attenuation": float, "yield_stress_pa": float}
+    from gaussians.regions import REGION_NAMES as region_names
+    models = ("fixed_corotated", "neo_hookean", "linear_corotated", "von_mises")
     for region, values in m.regions.items():
         key = f"material.regions.{region}"
         if region not in region_names:
@@ -483,6 +529,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         positive(f"objects[{i}].mass_kg", o.mass_kg)
         positive(f"objects[{i}].radius_m", o.radius_m)
         positive(f"objects[{i}].youngs_modulus_pa", o.youngs_modulus_pa, strict=False)
+        positive(f"objects[{i}].yield_stress_pa", o.yield_stress_pa, strict=False)
         positive(f"objects[{i}].num_gaussians", o.num_gaussians)
         if not 0.0 <= o.poisson_ratio < 0.5:
             errors.append(f"objects[{i}].poisson_ratio: must lie in [0, 0.5), got {o.poisson_ratio}")
@@ -516,8 +563,22 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     if len(set(names)) != len(names):
         errors.append(f"render.cameras: names must be unique, got {names}")
     for i, c in enumerate(r.cameras):
+        key = f"render.cameras[{i}]"
         if not 1.0 <= c.fov_deg <= 170.0:
-            errors.append(f"render.cameras[{i}].fov_deg: must lie in [1, 170], got {c.fov_deg}")
+            errors.append(f"{key}.fov_deg: must lie in [1, 170], got {c.fov_deg}")
+        positive(f"{key}.fx", c.fx)
+        positive(f"{key}.fy", c.fy)
+        only = {"eye_m": "static", "target_m": "static", "center_m": "orbit", "radius_m": "orbit", "offset_m": "follow"}
+        for name, kind in only.items():
+            if getattr(c, name) is not None and c.type != kind:
+                errors.append(f"{key}.{name}: only for type '{kind}', got type '{c.type}'")
+        positive(f"{key}.radius_m", c.radius_m)
+        if not -90.0 < c.elevation_deg < 90.0:
+            errors.append(f"{key}.elevation_deg: must lie in (-90, 90), got {c.elevation_deg}")
+        if not 0.0 <= c.smoothing < 1.0:
+            errors.append(f"{key}.smoothing: must lie in [0, 1), got {c.smoothing}")
+        if c.avatar < 0:
+            errors.append(f"{key}.avatar: must be >= 0 (an avatar index), got {c.avatar}")
     if cfg.eval.frames is not None:
         bad = [f for f in cfg.eval.frames if not 0 <= f <= s.frames]
         if bad:

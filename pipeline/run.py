@@ -56,26 +56,96 @@ def solver_options(cfg: Config) -> dict:
         gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
         ground_y=0.0 if s.ground else float("-inf"),
         pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
-        pose_tracking_gain=s.pose_tracking_gain, max_bone_deviation_deg=s.max_bone_deviation_deg,
-        contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics)
+        pose_tracking_gain=s.pose_tracking_gain, response_damping=s.response_damping,
+        max_bone_deviation_deg=s.max_bone_deviation_deg,
+        contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics,
+        kinematic_interpolation=s.kinematic_interpolation, max_speed_mps=s.max_speed_mps)
 
 
-def _cameras(cfg: Config, scene):
-    from render import Camera, frame_points
+_AUTO_DIRECTION = (0.9, 0.35, 1.0)  # scene-to-camera direction of automatic cameras (front right, above)
 
-    r = cfg.render
-    cams = []
-    for c in r.cameras:
-        if c.eye_m is None:
-            cam = frame_points(scene.camera_points, fov_deg=c.fov_deg, width=r.width, height=r.height,
-                               direction=(0.9, 0.35, 1.0), margin=1.05, up=c.up)
-            if c.target_m is not None:
-                cam = Camera.look_at(cam.position, c.target_m, up=c.up, fov_deg=c.fov_deg, width=r.width, height=r.height)
-        else:
-            target = c.target_m if c.target_m is not None else scene.camera_points.mean(0)
-            cam = Camera.look_at(c.eye_m, target, up=c.up, fov_deg=c.fov_deg, width=r.width, height=r.height)
-        cams.append((c.name, cam))
-    return cams
+
+def avatar_root_position(scene, solver, avatar: int, x: np.ndarray) -> np.ndarray:
+    """World position [m] of ``avatar``'s root joint in the simulated state, shape (3,), float64.
+
+    The solver's recovered root transform applied to the root's pivot (``rig.heads``) when the
+    driver has both, else the mean of the root joint's bone particles in ``x`` (particle positions
+    [m], shape (N, 3)), else the mean of all the avatar's driven particles.
+    """
+    a = scene.avatars[avatar]
+    rig = scene.rigs[a.rig]
+    root = int(np.flatnonzero(rig.parents < 0)[0])
+    if solver.driver is not None and rig.heads is not None:
+        S = solver.driver.current.numpy().reshape(-1, 4, 4)[int(solver.driver.joint_offsets[a.rig]) + root]
+        return S[:3, :3].astype(np.float64) @ rig.heads[root] + S[:3, 3]
+    rows = rig.bone_particles[rig.bone_joints == root]
+    rows = rows if len(rows) else np.arange(len(rig.driven_particles))
+    return x[rig.driven_particles[rows]].astype(np.float64).mean(0)
+
+
+class _FrameCameras:
+    """The configured cameras (``render.cameras``), one ``render.Camera`` each per frame.
+
+    ``static``: fixed; ``orbit``: ``render.OrbitPath`` (azimuth advancing by ``azimuth_speed_dps *
+    sim.frame_dt_s`` per frame); ``follow``: ``render.FollowCamera`` fed the avatar's simulated root
+    (``avatar_root_position``), so ``camera_for_frame`` must be called once per frame, in order.
+    ``fx``/``fy``/``cx``/``cy`` replace the fov's intrinsics (``render.with_intrinsics``).
+    """
+
+    def __init__(self, cfg: Config, scene, solver) -> None:
+        from render import Camera, FollowCamera, OrbitPath, framing_distance
+
+        self.scene, self.solver = scene, solver
+        r = cfg.render
+        self.names = [c.name for c in r.cameras]
+        self.configs = list(r.cameras)
+        self.paths = []
+        points = scene.camera_points
+        centre = 0.5 * (points.min(0) + points.max(0))
+        direction = np.asarray(_AUTO_DIRECTION) / np.linalg.norm(_AUTO_DIRECTION)
+        for i, c in enumerate(r.cameras):
+            view = dict(fov_deg=c.fov_deg, width=r.width, height=r.height)
+            intrinsics = dict(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy)
+            if c.type == "static":
+                if c.eye_m is None:
+                    eye = centre + framing_distance(points, centre, margin=1.05, **view, **intrinsics) * direction
+                    target = centre if c.target_m is None else c.target_m
+                else:
+                    eye, target = c.eye_m, (c.target_m if c.target_m is not None else points.mean(0))
+                self.paths.append(Camera.look_at(eye, target, up=c.up, **view))
+            elif c.type == "orbit":
+                center = centre if c.center_m is None else np.asarray(c.center_m, dtype=np.float64)
+                radius = c.radius_m if c.radius_m is not None else framing_distance(
+                    points, center, margin=1.05, **view, **intrinsics)
+                self.paths.append(OrbitPath(center, radius, c.azimuth_deg, c.elevation_deg, c.azimuth_speed_dps,
+                                            cfg.sim.frame_dt_s, up=c.up, **view))
+            else:
+                if not 0 <= c.avatar < len(scene.avatars):
+                    raise ValueError(f"render.cameras[{i}].avatar: must lie in [0, {len(scene.avatars) - 1}] "
+                                     f"(the scene's avatars), got {c.avatar}")
+                offset = c.offset_m
+                if offset is None:
+                    x0 = scene.particles.positions
+                    root = avatar_root_position(scene, solver, c.avatar, x0)
+                    a = scene.avatars[c.avatar]
+                    body = x0[scene.rigs[a.rig].driven_particles[: a.num_surface]]
+                    offset = framing_distance(body, root, margin=1.1, **view, **intrinsics) * direction
+                self.paths.append(FollowCamera(offset, smoothing=c.smoothing, up=c.up, **view))
+
+    def camera_for_frame(self, frame: int, x: np.ndarray) -> list[tuple[str, object]]:
+        """``(name, Camera)`` of every camera for ``frame``; ``x``: the frame's particle positions [m], (N, 3)."""
+        from render import with_intrinsics
+
+        cams = []
+        for c, path in zip(self.configs, self.paths):
+            if c.type == "orbit":
+                cam = path.camera(frame)
+            elif c.type == "follow":
+                cam = path.update(avatar_root_position(self.scene, self.solver, c.avatar, x))
+            else:
+                cam = path
+            cams.append((c.name, with_intrinsics(cam, c.fx, c.fy, c.cx, c.cy)))
+        return cams
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True,
@@ -111,17 +181,17 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     eval_frames = set(cfg.eval_frames())
 
     writers = []
-    cameras = []
+    cameras = None
     ground = None
     if do_render:
         from render import VideoWriter, ground_checkerboard
 
-        cameras = _cameras(cfg, scene)
+        cameras = _FrameCameras(cfg, scene, solver)
         if cfg.render.ground:
             lo, hi = scene.grid.lower, scene.grid.upper
             ground = ground_checkerboard(tile_m=cfg.render.ground_tile_m, box=(lo[0], hi[0], lo[2], hi[2]))
         fps = 1.0 / s.frame_dt_s
-        for i, (name, _) in enumerate(cameras):
+        for i, name in enumerate(cameras.names):
             writers.append(VideoWriter(out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps))
 
     per_frame: list[dict] = []
@@ -167,7 +237,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
                 g = deformer(x)
                 rot = g.rotations_host() if g.sh.shape[1] > 1 else None
                 covariances = g.covariances.numpy() if ground is not None else g.covariances
-                for (name, cam), writer in zip(cameras, writers):
+                for (name, cam), writer in zip(cameras.camera_for_frame(frame, x), writers):
                     parts = [(g.means, covariances, colors_from_sh(g.sh, g.means, cam.position, rot), g.opacities)]
                     if ground is not None:
                         parts.append(ground)
@@ -189,7 +259,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
         if writers and cfg.render.gallery:
             from render import gallery
 
-            gallery({name: w.path for (name, _), w in zip(cameras, writers)}, out / "gallery.png")
+            gallery({name: w.path for name, w in zip(cameras.names, writers)}, out / "gallery.png")
     except BaseException:
         for w in writers:
             w.abort()

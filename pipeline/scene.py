@@ -216,6 +216,15 @@ def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing
     return cloud, positions, volumes, is_surface
 
 
+def _body_region_labels(particles, rig) -> dict:
+    """``ParticleSet`` labels of avatar particles: their body region (``gaussians.regions``), which
+    solver errors name."""
+    from gaussians.regions import REGION_NAMES, label_regions
+
+    return dict(labels=label_regions(particles.skin_indices, particles.skin_weights, rig.joint_names),
+                label_names=REGION_NAMES)
+
+
 def prepare_scene(cfg: "Config") -> Scene:
     """Build the avatar, its particles and bones, its motion targets per frame, and the objects."""
     import gaussians
@@ -253,15 +262,20 @@ def prepare_scene(cfg: "Config") -> Scene:
     poisson = np.full(n_av, m.poisson_ratio, np.float32)
     model = material_codes(m.model, n_av)
     kinematic_scale = np.ones(n_av, np.float32)
+    yield_stress = np.zeros(n_av, np.float32)
     if m.regions:
         from gaussians.regions import REGION_NAMES, label_regions
 
-        region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names)
-        for name, values in m.regions.items():
-            sel = (region == REGION_NAMES.index(name)) & ~is_bone
+        region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names,
+                               positions=particles.positions, heads=avatar.rig.heads)
+        # The torso includes the belly; a belly entry, applied after the torso's, overrides it there.
+        for name, values in sorted(m.regions.items(), key=lambda item: item[0] == "belly"):
+            ids = [REGION_NAMES.index(name)] + ([REGION_NAMES.index("belly")] if name == "torso" else [])
+            sel = np.isin(region, ids) & ~is_bone
             E[sel] = values.get("youngs_modulus_pa", E[sel])
             poisson[sel] = values.get("poisson_ratio", poisson[sel])
             densities[sel] = values.get("density_kgpm3", densities[sel])
+            yield_stress[sel] = values.get("yield_stress_pa", yield_stress[sel])
             if "model" in values:
                 model[sel] = material_codes(values["model"], int(sel.sum()))
             kinematic_scale[sel] = 1.0 - values.get("kinematic_attenuation", 0.0)
@@ -270,7 +284,8 @@ def prepare_scene(cfg: "Config") -> Scene:
         positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,
         densities=densities, youngs_modulus=E, poisson_ratio=poisson,
         gravity_scale=np.full(n_av, 1.0 if s.avatar_gravity else 0.0, np.float32),
-        kinematic_field=np.zeros(n_av, np.int32), material=model)
+        kinematic_field=np.zeros(n_av, np.int32), material=model, yield_stress=yield_stress,
+        **_body_region_labels(particles, avatar.rig))
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
         driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
@@ -317,7 +332,8 @@ def prepare_scene(cfg: "Config") -> Scene:
             poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
             kinematic_field=np.full(k, -1, np.int32),
             contact_field=np.full(k, i + 1 if s.contact == "multi_field" else 0, np.int32),
-            material=material_codes(o.model, k)))
+            material=material_codes(o.model, k), yield_stress=np.full(k, o.yield_stress_pa, np.float32),
+            labels=np.zeros(k, np.int32), label_names=(o.name or f"{o.type}{i}",)))
         surf = np.flatnonzero(is_surface).astype(np.int32)
         groups.append(RenderGroup(start + surf, ocloud.covariances(), ocloud.sh, ocloud.opacities))
         objects.append(ObjectTrack(o.name or f"{o.type}{i}", start, k))
@@ -379,7 +395,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
     meta = json.loads(str(data["meta"]))
     if meta.get("format") != _SCENE_FORMAT:
         raise ValueError(f"{path}: scene format must be {_SCENE_FORMAT}, got {meta.get('format')}")
-    particles = ParticleSet(*[data[f"particles.{f}"] for f in ParticleSet.__dataclass_fields__])
+    particles = ParticleSet(*[data.get(f"particles.{f}") for f in ParticleSet.__dataclass_fields__])  # newer fields default
     rigs = [KinematicRig(*[data.get(f"rig{i}.{f}") for f in KinematicRig.__dataclass_fields__]) for i in range(meta["num_rigs"])]
     groups = []
     for i, g in enumerate(meta["groups"]):

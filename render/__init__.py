@@ -6,7 +6,7 @@ kernels compile on the first ``rasterize`` call per device.
 """
 
 from .camera import Camera, frame_points
-from .camera_paths import FollowCamera, orbit_camera
+from .camera_paths import FollowCamera, OrbitPath, framing_distance, orbit_camera, with_intrinsics
 from .ground import concatenate_gaussians, ground_checkerboard
 from .image import gallery, video_key_frames, write_png
 from .ply_view import PlyRender, default_view, render_ply
@@ -19,7 +19,10 @@ __all__ = [
     "Camera",
     "frame_points",
     "orbit_camera",
+    "OrbitPath",
     "FollowCamera",
+    "with_intrinsics",
+    "framing_distance",
     "RenderOutput",
     "rasterize",
     "render_cloud",

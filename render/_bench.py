@@ -2,13 +2,15 @@
 
 Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``;
 ``--width 1920 --height 1080 --ground 5 --antialiased`` for a full-HD frame with a checkerboard ground
-of half-size 5 m (its Gaussians count towards ``--gaussians``). Logs per-stage medians.
+of half-size 5 m (its Gaussians count towards ``--gaussians``); ``--threads N`` composites on N CPU
+threads (default: all usable cores). Logs per-stage medians.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 
 import numpy as np
@@ -67,7 +69,12 @@ def main() -> None:
     parser.add_argument("--antialiased", action="store_true")
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--device", default=None)
+    parser.add_argument("--threads", type=int, default=None, help="CPU compositing threads (default: all cores)")
     args = parser.parse_args()
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+        os.environ["PIAVATAR_RENDER_THREADS"] = str(args.threads)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     wp.config.quiet = True
     device = wp.get_device(args.device)
@@ -96,9 +103,10 @@ def main() -> None:
         stages.append({})
         rasterize(*inputs, camera, device=device, antialiased=args.antialiased, stats=stages[-1])
     logger.info(
-        "%s: %d Gaussians (%d ground; %d rendered, %d tile intersections), %dx%d, coverage %.0f%%: "
-        "median %.1f ms/frame, min %.1f ms over %d frames",
-        device, len(means), len(means) - num_avatar, out.num_rendered, out.num_intersections, width, height,
+        "%s (%s compositing threads): %d Gaussians (%d ground; %d rendered, %d tile intersections), %dx%d, "
+        "coverage %.0f%%: median %.1f ms/frame, min %.1f ms over %d frames",
+        device, os.environ.get("PIAVATAR_RENDER_THREADS", "all") if device.is_cpu else "-", len(means),
+        len(means) - num_avatar, out.num_rendered, out.num_intersections, width, height,
         100.0 * float((out.alpha > 0.5).mean()), 1e3 * np.median(times), 1e3 * min(times), args.frames,
     )
     logger.info("stage medians [ms] (synchronised): %s",

@@ -1,6 +1,9 @@
 """Camera placements over time: an orbit around a point and a smoothed follow camera.
 
 Both build ``Camera.look_at`` cameras (OpenCV camera axes, world y-up unless ``up`` says otherwise).
+``OrbitPath`` turns an orbit into one camera per frame (the azimuth advancing at a fixed rate);
+``with_intrinsics`` replaces a camera's fov-derived intrinsics by given ``fx, fy, cx, cy``;
+``framing_distance`` is how far from a centre a camera must stand to see a set of points.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import numpy as np
 
 from .camera import Camera, _vec3
 
-__all__ = ["orbit_camera", "FollowCamera"]
+__all__ = ["orbit_camera", "OrbitPath", "FollowCamera", "with_intrinsics", "framing_distance"]
 
 
 def _orbit_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -133,3 +136,93 @@ class FollowCamera:
                 new += np.dot(self.tracked - new, self.up) * self.up
             self.tracked = new
         return self.camera(self.tracked)
+
+
+def with_intrinsics(camera: Camera, fx: float | None = None, fy: float | None = None, cx: float | None = None,
+                    cy: float | None = None) -> Camera:
+    """``camera`` with the given pinhole intrinsics [px] in place of its own (pose and size kept).
+
+    A focal length given alone is used for both axes (square pixels); a missing principal point
+    coordinate keeps the camera's (the image centre for ``look_at`` cameras). With all four None
+    the camera is returned unchanged.
+    """
+    if fx is None and fy is None and cx is None and cy is None:
+        return camera
+    if fx is None and fy is None:
+        fx, fy = camera.fx, camera.fy
+    elif fx is None or fy is None:
+        fx = fy = fx if fx is not None else fy
+    return Camera.from_intrinsics(fx, fy, camera.cx if cx is None else cx, camera.cy if cy is None else cy,
+                                  camera.width, camera.height, camera.world_to_camera)
+
+
+def framing_distance(points, center, fov_deg: float = 45.0, width: int = 512, height: int = 512,
+                     margin: float = 1.05, fx: float | None = None, fy: float | None = None,
+                     cx: float | None = None, cy: float | None = None) -> float:
+    """Distance [m] from ``center`` at which a camera looking at ``center`` sees all of ``points``.
+
+    The sphere around ``center`` through the farthest point, scaled by ``margin``, must fit the
+    narrowest half field of view: the fov's, or with intrinsics (as ``with_intrinsics``) the
+    smaller of ``atan(min(cx, width - cx) / fx)`` and ``atan(min(cy, height - cy) / fy)``.
+
+    Args:
+        points: Points to see [m], shape (N, 3), N >= 1.
+        center: Look-at point [m], shape (3,).
+        fov_deg: Vertical field of view [deg] (when no intrinsics are given).
+        width, height: Image size [px].
+        margin: Scale of the framed sphere, > 0.
+        fx, fy, cx, cy: Optional intrinsics [px].
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {p.shape}")
+    if not margin > 0.0:
+        raise ValueError(f"margin must be > 0, got {margin!r}")
+    c = _vec3("center", center)
+    base = Camera.look_at(c + np.array([0.0, 0.0, 1.0]), c, fov_deg=fov_deg, width=width, height=height)
+    cam = with_intrinsics(base, fx, fy, cx, cy)
+    half_x = math.atan(max(min(cam.cx, cam.width - cam.cx), 1e-6) / cam.fx)
+    half_y = math.atan(max(min(cam.cy, cam.height - cam.cy), 1e-6) / cam.fy)
+    radius = max(float(np.linalg.norm(p - c, axis=1).max()), 1e-3) * margin
+    return radius / math.sin(min(half_x, half_y))
+
+
+class OrbitPath:
+    """An orbit camera per frame: frame ``f`` is ``orbit_camera`` at azimuth
+    ``azimuth_deg + azimuth_speed_dps * f * frame_dt`` (radius, elevation and centre fixed).
+
+    Args:
+        center: Orbit centre and look-at point [m], shape (3,).
+        radius: Distance from ``center`` [m], > 0.
+        azimuth_deg: Azimuth at frame 0 [deg] (0 = the +z side, 90 = the +x side for y-up).
+        elevation_deg: Elevation [deg], in (-90, 90).
+        azimuth_speed_dps: Azimuth rate [deg/s]; 0 = a fixed camera.
+        frame_dt: Time between frames [s], > 0.
+        fov_deg: Vertical field of view [deg].
+        width, height: Image size [px].
+        up: World up, shape (3,).
+    """
+
+    def __init__(self, center, radius: float, azimuth_deg: float = 0.0, elevation_deg: float = 15.0,
+                 azimuth_speed_dps: float = 0.0, frame_dt: float = 1.0 / 30.0, fov_deg: float = 45.0,
+                 width: int = 512, height: int = 512, up=(0.0, 1.0, 0.0)) -> None:
+        frame_dt = float(frame_dt)
+        if not (math.isfinite(frame_dt) and frame_dt > 0.0):
+            raise ValueError(f"frame_dt must be a positive finite time [s], got {frame_dt!r}")
+        speed = float(azimuth_speed_dps)
+        if not math.isfinite(speed):
+            raise ValueError(f"azimuth_speed_dps must be finite, got {azimuth_speed_dps!r}")
+        self.center = _vec3("center", center)
+        self.radius, self.azimuth_deg, self.elevation_deg = float(radius), float(azimuth_deg), float(elevation_deg)
+        self.azimuth_speed_dps, self.frame_dt = speed, frame_dt
+        self.fov_deg, self.width, self.height, self.up = fov_deg, width, height, _vec3("up", up)
+        self.camera(0)  # validate radius / elevation / fov / size / up now
+
+    def azimuth(self, frame: int) -> float:
+        """Azimuth of frame ``frame`` [deg]."""
+        return self.azimuth_deg + self.azimuth_speed_dps * frame * self.frame_dt
+
+    def camera(self, frame: int) -> Camera:
+        """The camera of frame ``frame`` (0-based)."""
+        return orbit_camera(self.center, self.radius, self.azimuth(frame), self.elevation_deg, self.fov_deg,
+                            self.width, self.height, self.up)

@@ -10,7 +10,8 @@ touched; and Gaussians are binned by that ellipse's bounding box (half-extents
 ``2 ceil(3 sqrt(lambda_max))``, which is never smaller and much larger for thin Gaussians.
 
 On CPU, Warp runs a launch on one thread; the compositing launch is therefore split into tile
-ranges launched from a small thread pool (the launches release the GIL and write disjoint pixels).
+ranges launched from a small thread pool (the launches release the GIL and write disjoint pixels,
+so the image does not depend on the thread count; ``$PIAVATAR_RENDER_THREADS`` sets it).
 """
 
 from __future__ import annotations
@@ -102,6 +103,13 @@ def _to_warp(name: str, value, dtype, n: int | None, device) -> wp.array:
 
 
 def _cpu_workers() -> int:
+    """Compositing threads on CPU: ``$PIAVATAR_RENDER_THREADS`` if set (>= 1), else the usable cores."""
+    env = os.environ.get("PIAVATAR_RENDER_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"PIAVATAR_RENDER_THREADS must be a positive integer, got {env!r}") from None
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux

@@ -456,6 +456,7 @@ def g2p(
         new_F = von_mises_return(new_F, mu[p], yield_stress[p])
     F[p] = new_F
 
+    speed = wp.length(new_v)  # checked before the wall stop below: a particle flung into a wall counts
     new_x = x[p] + dt * new_v
     # Leaving the grid's box is an escape; going below a ground plane inside the box is a contact.
     outside = new_x[1] > upper[1] or (new_x[1] < lower[1] and ground_y < lower[1])
@@ -475,12 +476,11 @@ def g2p(
     x[p] = clamped
     v[p] = new_v
     C[p] = new_C
-    speed = wp.length(new_v)
     code = int(0)
-    if not wp.isfinite(new_x):
-        code = HEALTH_POSITION
-    elif not wp.isfinite(new_v):
+    if not wp.isfinite(speed):
         code = HEALTH_VELOCITY
+    elif not wp.isfinite(new_x):
+        code = HEALTH_POSITION
     elif not wp.isfinite(new_F):
         code = HEALTH_DEFORMATION
     elif speed > max_speed:
@@ -702,30 +702,35 @@ def kinematic_velocity_update(
     skin_weights: wp.array2d(dtype=float),
     pose_recovery_alpha: wp.array(dtype=float),
     kinematic_scale: wp.array(dtype=float),
+    response_damping: float,
     inv_frame_dt: float,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     kinematic_velocity: wp.array(dtype=wp.vec3),
     recovery_velocity: wp.array(dtype=wp.vec3),
 ):
-    """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += v_k,new - v_k,old``.
+    """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += s (v_k,new - v_k,old)``.
 
-    ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit);
-    ``kinematic_scale`` (1 - attenuation) weakens the drive of a region (the paper's soft belly), so
-    it follows through its neighbours' stress instead. ``recovery_velocity[d]`` receives the
-    pose-recovery part ``scale a (x_kin,now - x_sim,now) / frame_dt`` (held over the frame by the
-    per-substep interpolation).
+    ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit).
+    ``s = kinematic_scale`` (1 - attenuation) weakens the drive of a region (the paper's soft belly):
+    its particles get only ``s`` of the commanded change of velocity, while ``kinematic_velocity``
+    (what the kinematic grid sees) keeps the full commanded motion. The lag then shows up as
+    ``grad v != grad v_k`` in the decoupled F update, i.e. as elastic stress that pulls the region
+    along with its neighbours. ``recovery_velocity[d]`` receives the pose-recovery part
+    ``a (x_kin,now - x_sim,now) / frame_dt`` (held over the frame by the per-substep interpolation).
+    ``response_damping`` (b in [0, 1)) removes that fraction of the physical response ``v - v_k,old``
+    first: with b = 0 (the paper) a response persists until stress undoes it.
     """
     d = wp.tid()
     p = driven_particle[d]
     x_now = blend(current, skin_indices, skin_weights, d, canonical[d])
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
     a = pose_recovery_alpha[d]
-    scale = kinematic_scale[d]
-    vk = scale * (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
-    v[p] = v[p] + vk - kinematic_velocity[p]
+    vk = (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
+    vk_old = kinematic_velocity[p]
+    v[p] = vk_old + (1.0 - response_damping) * (v[p] - vk_old) + kinematic_scale[d] * (vk - vk_old)
     kinematic_velocity[p] = vk
-    recovery_velocity[d] = (scale * a * inv_frame_dt) * (x_now - x[p])
+    recovery_velocity[d] = (a * inv_frame_dt) * (x_now - x[p])
 
 
 @wp.func
@@ -790,13 +795,14 @@ def kinematic_velocity_substep(
     v: wp.array(dtype=wp.vec3),
     kinematic_velocity: wp.array(dtype=wp.vec3),
 ):
-    """Per-substep ``v_k = scale (LBS(end) - LBS(start)) / dt + recovery``; ``v += v_k,new - v_k,old``."""
+    """Per-substep ``v_k = (LBS(end) - LBS(start)) / dt + recovery``; ``v += s (v_k,new - v_k,old)``
+    (``s = kinematic_scale``, see ``kinematic_velocity_update``)."""
     d = wp.tid()
     p = driven_particle[d]
     x0 = blend(start, skin_indices, skin_weights, d, canonical[d])
     x1 = blend(end, skin_indices, skin_weights, d, canonical[d])
-    vk = (kinematic_scale[d] * inv_dt) * (x1 - x0) + recovery_velocity[d]
-    v[p] = v[p] + vk - kinematic_velocity[p]
+    vk = inv_dt * (x1 - x0) + recovery_velocity[d]
+    v[p] = v[p] + kinematic_scale[d] * (vk - kinematic_velocity[p])
     kinematic_velocity[p] = vk
 
 

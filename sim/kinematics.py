@@ -49,7 +49,8 @@ class KinematicRig:
         heads: Canonical joint pivots [m], shape (J, 3), float32, or None. When given, each child
             joint's recovered transform is re-attached at its pivot to its parent's, so the skeleton
             cannot come apart (only the root's translation comes from its bone particles).
-        kinematic_scale: Multiplier of each driven particle's kinematic velocity, shape (D,), float32,
+        kinematic_scale: Fraction of the commanded change of velocity each driven particle receives (the
+            kinematic grid keeps the full commanded motion, so a lag becomes stress), shape (D,), float32,
             in [0, 1] (1 - attenuation; None = 1): a soft region driven weakly follows by stress.
     """
 
@@ -98,12 +99,16 @@ class KinematicDriver:
 
     def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device,
                  max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None,
-                 pose_tracking_gain: float = 0.0) -> None:
+                 pose_tracking_gain: float = 0.0, response_damping: float = 0.0) -> None:
         """``pose_recovery_alpha`` applies to every driven particle, ``bone_pose_recovery_alpha``
         (None = the same) to bone particles; ``pose_tracking_gain`` in [0, 1] is the fraction of the
-        recovered skeleton's deviation from the target pose removed per frame."""
+        recovered skeleton's deviation from the target pose removed per frame; ``response_damping``
+        in [0, 1) the fraction of a driven particle's physical response ``v - v_k`` removed per frame."""
         if not 0.0 <= pose_tracking_gain <= 1.0:
             raise ValueError(f"pose_tracking_gain must lie in [0, 1], got {pose_tracking_gain}")
+        if not 0.0 <= response_damping < 1.0:
+            raise ValueError(f"response_damping must lie in [0, 1), got {response_damping}")
+        self.response_damping = float(response_damping)
         self.tracking_gain = float(pose_tracking_gain)
         self.device = device
         self.frame_dt = float(frame_dt)
@@ -210,16 +215,17 @@ class KinematicDriver:
                                           self.current, self.following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
-            self.alpha, self.kinematic_scale, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,
+            self.alpha, self.kinematic_scale, self.response_damping, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,
             self.recovery_velocity], device=dev)
 
     def substep_velocity(self, state, index: int, count: int, dt: float) -> None:
         """Renew ``v_k`` for substep ``index`` of ``count`` (of ``dt`` seconds) in the frame last
         ``update``d: the LBS displacement between the joints' transforms interpolated at
         ``index / count`` and ``(index + 1) / count`` of the way from ``current`` to ``following``
-        (``K.interpolate_transforms``: parent first, each child's local motion about its pivot), over ``dt``, plus the frame's pose-recovery velocity;
-        ``v += v_k,new - v_k,old``. Over the frame the displacements sum to the frame's ``v_k``
-        times ``frame_dt``. Two launches, no host synchronisation (graph-capturable)."""
+        (``K.interpolate_transforms``: parent first, each child's local motion about its pivot),
+        over ``dt``, plus the frame's pose-recovery velocity; ``v += v_k,new - v_k,old``. Over the
+        frame the displacements sum to the frame's ``v_k`` times ``frame_dt``. Two launches, no host
+        synchronisation (graph-capturable)."""
         dev = self.device
         wp.launch(K.interpolate_transforms, 1, inputs=[
             self.current, self.following, self.parents, self.pivots, self.num_joints, float(index) / count,

@@ -2,11 +2,14 @@
 
 Units: metres, seconds, kilograms, pascals. The substep is
 
-    clear grids -> P2G (physics grid + kinematic grids) -> grid update (ground, walls) -> G2P
+    [kinematic target of the substep] -> clear grids -> P2G (physics grid + kinematic grids)
+    -> grid update (ground, walls) -> G2P (F update, plastic return mapping, health check)
 
 and once per frame, before the substeps, the kinematic driver (``sim.kinematics``) recovers each
 avatar's bone transforms by Kabsch, applies the target's incremental transform, skins the next
-pose and injects the kinematic velocity.
+pose and injects the kinematic velocity (renewed per substep with
+``kinematic_interpolation="substep"``). G2P records the first particle of the frame with NaN/Inf
+or a speed above ``max_speed_mps`` on the device; the record is read once per frame.
 """
 
 from __future__ import annotations
@@ -144,7 +147,8 @@ class ParticleSet:
             self.yield_stress = np.zeros(n, np.float32)
         if self.labels is None:
             self.labels = np.full(n, -1, np.int32)
-        self.label_names = tuple(str(name) for name in np.asarray(self.label_names).reshape(-1))
+        names = () if self.label_names is None else np.asarray(self.label_names).reshape(-1)
+        self.label_names = tuple(str(name) for name in names)
         for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
                             ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
                             ("kinematic_field", (n,)), ("contact_field", (n,)), ("material", (n,)),
@@ -218,6 +222,9 @@ class SolverOptions:
             1 returns them onto their bone's rigid fit every frame.
         pose_tracking_gain: Fraction of the recovered skeleton's deviation from the target pose
             removed per frame (0 = deviations persist, as in the paper).
+        response_damping: Fraction of a driven particle's physical response (``v - v_k``: what
+            contacts and stress added to the commanded motion) removed at each frame's kinematic
+            update, in [0, 1); 0 = responses persist until stress undoes them (the paper).
         max_bone_deviation_deg: Largest rotation [deg] by which a recovered bone may differ from the
             rotation commanded for the frame just simulated (0 = unlimited).
         contact_friction: Coulomb friction coefficient between bodies of different contact fields.
@@ -252,6 +259,7 @@ class SolverOptions:
     pose_recovery_alpha: float = 0.0
     bone_pose_recovery_alpha: float | None = None
     pose_tracking_gain: float = 0.0
+    response_damping: float = 0.0
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
     exact_kinematics: bool = True
@@ -302,7 +310,8 @@ class SolverTiming:
 
 
 class MPMSolver:
-    """Explicit MLS-MPM (APIC, quadratic B-splines, fixed corotated) with decoupled kinematic driving.
+    """Explicit MLS-MPM (APIC, quadratic B-splines, per-particle materials incl. von Mises plasticity)
+    with decoupled kinematic driving.
 
     Args:
         particles: All particles of the scene.
@@ -325,6 +334,9 @@ class MPMSolver:
         if outside.any():
             i = int(np.argmax(outside))
             raise ValueError(f"particle {i} at {particles.positions[i]} lies outside the grid's box [{lo}, {hi}]")
+        if self.num_particles >= _INT_MAX // K.HEALTH_CODES:  # the health record keys particle * codes in int32
+            raise ValueError(f"at most {_INT_MAX // K.HEALTH_CODES - 1} particles are supported, "
+                             f"got {self.num_particles}")
         fields = particles.kinematic_field
         if np.any(fields >= len(rigs)) or np.any(fields < -1):
             raise ValueError(f"kinematic_field values must lie in [-1, {len(rigs) - 1}] (one per rig), got {np.unique(fields)}")
@@ -382,7 +394,7 @@ class MPMSolver:
         self._health_speed = wp.zeros(1, dtype=float, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
-                                      options.pose_tracking_gain) if rigs else None
+                                      options.pose_tracking_gain, options.response_damping) if rigs else None
         self._interpolate = self.driver is not None and options.kinematic_interpolation == "substep"
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).

@@ -36,7 +36,7 @@ def test_unknown_key_and_wrong_types_are_all_reported():
     assert "sim.dx_m: must be a number, got 'coarse'" in msg
     assert "sim.bogus: unknown key" in msg
     assert "render.width: must be an integer" in msg
-    assert "objects[0].type: must be one of 'sphere', 'box', got 'cone'" in msg
+    assert "objects[0].type: must be one of 'sphere', 'box', 'capsule', 'ply', got 'cone'" in msg
 
 
 def test_value_ranges_are_checked():

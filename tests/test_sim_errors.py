@@ -49,7 +49,7 @@ def test_labels_are_validated():
 
 def test_nan_injected_at_a_substep_names_frame_substep_particle_and_label():
     solver, ps = two_bodies()
-    victim, at_substep = 13, 3
+    victim, at_substep = 40, 3
     assert ps.label_names[ps.labels[victim]] == "left_arm"
     solver.advance_frame()  # frame 0 is clean
     original = solver.particles_to_grid
@@ -64,7 +64,7 @@ def test_nan_injected_at_a_substep_names_frame_substep_particle_and_label():
         original(dt)
 
     solver.particles_to_grid = poisoned
-    with pytest.raises(SimulationError, match=r"^frame 1: particle 13 \(label 'left_arm'\) has a non-finite position "
+    with pytest.raises(SimulationError, match=r"^frame 1: particle 40 \(label 'left_arm'\) has a non-finite position "
                                               r"after substep 3 of 5$"):
         solver.advance_frame()
     assert len(calls) == 5  # the frame ran to its end: the check reads the device once per frame
@@ -105,3 +105,36 @@ def test_unlabelled_particles_are_named_so():
         solver.advance_frame()
     with pytest.raises(SimulationError, match=r"frame 0: particle 5 \(label unlabelled\) has a non-finite"):
         solver.check_finite()  # the full scan agrees
+
+
+def test_labels_and_yield_stress_survive_a_saved_scene_and_old_files_get_defaults(tmp_path):
+    from pipeline.scene import Scene, load_scene, save_scene
+
+    _, ps = two_bodies()
+    ps.yield_stress[:3] = 5.0
+    path = save_scene(tmp_path / "s.npz", Scene(ps, GridSpec.from_bounds([-1, 0, -1], [1, 1, 1], 0.1), [], [], [], [],
+                                                 0.01, 3))
+    back = load_scene(path).particles
+    assert back.label_names == ps.label_names
+    np.testing.assert_array_equal(back.labels, ps.labels)
+    np.testing.assert_array_equal(back.yield_stress, ps.yield_stress)
+    with np.load(path) as z:  # a scene written before these fields existed
+        new_fields = ("particles.yield_stress", "particles.labels", "particles.label_names")
+        old = {k: z[k] for k in z.files if k not in new_fields}
+    np.savez(path, **old)
+    back = load_scene(path).particles
+    assert back.label_names == () and np.all(back.labels == -1) and not back.yield_stress.any()
+
+
+def test_sim_config_keys_reach_the_solver_options():
+    from pipeline.config import ConfigError, config_from_dict
+    from pipeline.run import solver_options
+
+    cfg = config_from_dict({"sim": {"kinematic_interpolation": "substep", "max_speed_mps": 50}})
+    opts = SolverOptions(**solver_options(cfg))
+    assert opts.kinematic_interpolation == "substep" and opts.max_speed_mps == 50.0
+    assert SolverOptions(**solver_options(config_from_dict({}))).kinematic_interpolation == "frame"
+    with pytest.raises(ConfigError, match=r"sim\.max_speed_mps: must be > 0, got 0"):
+        config_from_dict({"sim": {"max_speed_mps": 0}})
+    with pytest.raises(ConfigError, match=r"sim\.kinematic_interpolation: must be one of 'frame', 'substep'"):
+        config_from_dict({"sim": {"kinematic_interpolation": "linear"}})

@@ -170,3 +170,18 @@ def test_yield_stress_defaults_to_zero_and_is_validated():
         ParticleSet(*[getattr(ps, f) for f in ("positions", "velocities", "volumes", "densities", "youngs_modulus",
                                                "poisson_ratio", "gravity_scale", "kinematic_field")],
                     material=np.full(len(ps), 4, np.int32))
+
+
+def test_config_takes_von_mises_objects_and_regions_with_a_yield_stress():
+    from pipeline.config import ConfigError, config_from_dict
+
+    cfg = config_from_dict({"objects": [{"model": "von_mises", "yield_stress_pa": "1.5e3"}],
+                            "material": {"model": "von_mises",
+                                         "regions": {"torso": {"model": "von_mises", "yield_stress_pa": 200.0}}}})
+    assert cfg.objects[0].yield_stress_pa == 1500.0 and cfg.material.model == "von_mises"
+    with pytest.raises(ConfigError, match=r"objects\[0\]\.yield_stress_pa: must be >= 0, got -1"):
+        config_from_dict({"objects": [{"model": "von_mises", "yield_stress_pa": -1.0}]})
+    with pytest.raises(ConfigError, match=r"material\.regions\.torso\.yield_stress_pa: must be a valid non-negative"):
+        config_from_dict({"material": {"regions": {"torso": {"yield_stress_pa": -1.0}}}})
+    with pytest.raises(ConfigError, match=r"objects\[0\]\.model: must be one of .*'von_mises', got 'plastic'"):
+        config_from_dict({"objects": [{"model": "plastic"}]})

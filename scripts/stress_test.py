@@ -1,0 +1,20 @@
+#!/usr/bin/env python
+"""Numerical stability of a small avatar-ball scene (Young's modulus, Poisson ratio, density, impact
+speed, time-step safety factors); each run classified stable / escaped / exploded / nan / error.
+
+    python scripts/stress_test.py [--quick] [--out DIR] [--device auto|cpu|cuda]
+
+Writes DIR/stress.csv, stress.md and stress_heatmap.png (E x speed). ``--quick`` runs a handful of
+cases and exits 1 unless every case inside the documented stable envelope is stable; see
+pipeline/stress.py and the README's "Numerical stability" section.
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.cli import main_stress  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main_stress())
