@@ -19,13 +19,14 @@ sim:
   ground_friction: 0.5
   pose_recovery_alpha: 0.1
   pose_tracking_gain: 0.1
+  response_damping: 0.2       # the lagging belly's pull on the body decays instead of building up a drift
   domain_margin_m: 0.4
 material:
   youngs_modulus_pa: 1.0e5
   poisson_ratio: 0.35
   density_kgpm3: 1000.0
   regions:
-    belly: {youngs_modulus_pa: 1.0e4, kinematic_attenuation: 0.5}
+    belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}
 render:
   width: 512
   height: 512

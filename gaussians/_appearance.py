@@ -123,6 +123,7 @@ def avatar_colors(
     anny_data_dir: Path,
     outfit: bool = True,
     seed: int = 0,
+    segments_out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Colours of the avatar's surface Gaussians.
 
@@ -134,6 +135,8 @@ def avatar_colors(
         anny_data_dir: The ``anny/data`` folder.
         outfit: Add T-shirt, shorts, shoes and a hair cap.
         seed: Seed of the per-Gaussian colour noise.
+        segments_out: Optional int32 array (N,) that receives each Gaussian's garment
+            (``GARMENT_NAMES`` index: 0 none, then shirt, shorts, shoes, hair).
 
     Returns:
         Colours in [0, 1], shape (N, 3), float64.
@@ -167,11 +170,15 @@ def avatar_colors(
     rgb *= rng.normal(1.0, 0.025, size=(n, 1))
     names = rig.joint_names
     if outfit and all(name in names for name in ("Hips", "LowerBack", "Spine", "Neck", "Head", "LeftArm", "RightArm", "LeftUpLeg", "RightUpLeg")):
-        rgb = _outfit(points, rgb, lab, masks, dominant_joint, rig, rng)
+        rgb = _outfit(points, rgb, lab, masks, dominant_joint, rig, rng, segments_out)
     return np.clip(rgb, 0.0, 1.0)
 
 
-def _outfit(points, rgb, lab, masks, dominant_joint, rig: Rig, rng) -> np.ndarray:
+#: Garment labels of the outfit (``avatar_colors(segments_out=...)``); 0 = bare skin.
+GARMENT_NAMES: tuple[str, ...] = ("none", "shirt", "shorts", "shoes", "hair")
+
+
+def _outfit(points, rgb, lab, masks, dominant_joint, rig: Rig, rng, segments_out=None) -> np.ndarray:
     names = rig.joint_names
     y = points[:, 1]
     idx = {name: rig.index(name) for name in names}
@@ -216,4 +223,7 @@ def _outfit(points, rgb, lab, masks, dominant_joint, rig: Rig, rng) -> np.ndarra
     hair = lab["head"] & (top | back) & (ears < 0.3) & (np.asarray(face_like) < 0.3)
     hair_noise = rng.normal(1.0, 0.10, size=(len(points), 1))
     rgb = np.where(hair[:, None], HAIR_RGB * hair_noise, rgb)
+    if segments_out is not None:
+        for name, mask in (("shirt", shirt), ("shorts", shorts), ("shoes", feet), ("hair", hair)):
+            segments_out[mask] = GARMENT_NAMES.index(name)
     return rgb

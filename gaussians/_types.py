@@ -188,6 +188,9 @@ class Avatar:
         mesh_skin_indices: Per-vertex top-k joint indices, shape (V, k), int32, or None.
         mesh_skin_weights: Per-vertex weights, shape (V, k), float32, or None.
         name: A short name for logs and outputs.
+        garments: Optional garment label per Gaussian, shape (N,), int32, indexing
+            ``garment_names`` (0 = none); e.g. Anny's outfit (shirt, shorts, shoes, hair).
+        garment_names: Names of the garment labels.
     """
 
     cloud: GaussianCloud
@@ -199,9 +202,16 @@ class Avatar:
     mesh_skin_indices: np.ndarray | None = None
     mesh_skin_weights: np.ndarray | None = None
     name: str = "avatar"
+    garments: np.ndarray | None = None
+    garment_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         n = len(self.cloud)
+        if self.garments is not None:
+            _check("garments", self.garments, (n,), np.int32)
+            if len(self.garments) and (self.garments.min() < 0 or self.garments.max() >= len(self.garment_names)):
+                raise ValueError(f"garments must index garment_names {self.garment_names}, got range "
+                                 f"[{self.garments.min()}, {self.garments.max()}]")
         _check("skin_indices", self.skin_indices, (n, -1), np.int32)
         _check("skin_weights", self.skin_weights, (n, self.skin_indices.shape[1]), np.float32)
 

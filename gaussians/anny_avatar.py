@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._appearance import avatar_colors, visible_face_mask
+from ._appearance import GARMENT_NAMES, avatar_colors, visible_face_mask
 from ._geometry import mesh_volume, orthonormalize
 from ._types import Avatar, Rig
 from .sampling import sample_surface, surface_gaussians
@@ -146,7 +146,9 @@ def build_anny_avatar(
         g_uv = np.einsum("nk,nkd->nd", samples.barycentrics, uv[fuv[samples.face_ids]])
     else:  # faces were triangulated here; no matching UVs
         g_uv = np.zeros((num_gaussians, 2))
-    rgb = avatar_colors(samples.points, g_uv, np.argmax(gdense, axis=1), rig_out, data_dir, outfit=outfit, seed=seed)
+    garments = np.zeros(num_gaussians, np.int32)
+    rgb = avatar_colors(samples.points, g_uv, np.argmax(gdense, axis=1), rig_out, data_dir, outfit=outfit, seed=seed,
+                        segments_out=garments)
     cloud = surface_gaussians(samples.points, samples.normals, samples.spacing, rgb)
     avatar = Avatar(
         cloud=cloud,
@@ -158,6 +160,8 @@ def build_anny_avatar(
         mesh_skin_indices=mesh_idx,
         mesh_skin_weights=mesh_w,
         name=name,
+        garments=garments,
+        garment_names=GARMENT_NAMES,
     )
     logger.info(
         "Anny avatar %r: %d Gaussians (median spacing %.1f mm), %d vertices, %d triangles, height %.3f m, volume %.4f m^3, in %.2f s",

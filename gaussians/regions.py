@@ -7,13 +7,19 @@ for CMU-named rigs (Anny's ``cmu_mb``); a joint not listed falls into ``"other"`
 between the heights of the ``Hips`` and ``Spine1`` heads and in front of the spine (z greater than
 the mean z of the ``Hips``, ``LowerBack`` and ``Spine`` heads plus ``belly_margin_m``). It needs the
 particles' canonical positions and the rig's joint heads; without them no particle is belly.
+
+Garments (``"shirt"``, ``"shorts"``, ``"shoes"``, ``"hair"``) come from the avatar's own
+segmentation (``Avatar.garments``, e.g. Anny's outfit), not from the skeleton: a surface Gaussian
+has its own label, an interior particle takes the label of its nearest surface Gaussian when that
+one is within ``depth_m`` (a garment is a layer, not the body under it). ``garment_labels`` gives
+them; a config's garment entries override the body region's.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CMU_REGIONS", "REGION_NAMES", "label_regions"]
+__all__ = ["CMU_REGIONS", "REGION_NAMES", "BODY_REGIONS", "GARMENT_REGIONS", "label_regions", "garment_labels"]
 
 #: Region name -> joint names (CMU / Anny ``cmu_mb`` rig).
 CMU_REGIONS: dict[str, tuple[str, ...]] = {
@@ -27,7 +33,9 @@ CMU_REGIONS: dict[str, tuple[str, ...]] = {
 }
 
 #: Region names in index order; ``label_regions`` returns indices into this tuple.
-REGION_NAMES: tuple[str, ...] = tuple(CMU_REGIONS) + ("belly", "other")
+BODY_REGIONS: tuple[str, ...] = tuple(CMU_REGIONS) + ("belly", "other")
+GARMENT_REGIONS: tuple[str, ...] = ("shirt", "shorts", "shoes", "hair")
+REGION_NAMES: tuple[str, ...] = BODY_REGIONS + GARMENT_REGIONS
 
 
 def label_regions(skin_indices: np.ndarray, skin_weights: np.ndarray, joint_names: list[str],
@@ -62,3 +70,34 @@ def label_regions(skin_indices: np.ndarray, skin_weights: np.ndarray, joint_name
         belly = ((region == REGION_NAMES.index("torso")) & (x[:, 1] > hips[1]) & (x[:, 1] < chest[1]) & (x[:, 2] > front))
         region = np.where(belly, REGION_NAMES.index("belly"), region).astype(np.int32)
     return region
+
+
+def garment_labels(positions: np.ndarray, surface_means: np.ndarray, surface_garments: np.ndarray,
+                   garment_names: tuple[str, ...], depth_m: float, num_surface: int) -> np.ndarray:
+    """Region index (into ``REGION_NAMES``) of the garment each particle belongs to, -1 for none.
+
+    Args:
+        positions: Canonical particle positions [m], shape (P, 3); rows ``0 .. num_surface - 1``
+            are the surface Gaussians themselves.
+        surface_means: The surface Gaussians' centres [m], shape (N, 3).
+        surface_garments: Their garment labels (indices into ``garment_names``; 0 or a name not in
+            ``GARMENT_REGIONS`` = none), shape (N,).
+        garment_names: Names of the labels.
+        depth_m: Interior particles within this distance [m] of a garment Gaussian (their nearest
+            surface Gaussian) belong to that garment.
+        num_surface: N.
+
+    Returns:
+        Shape (P,), int32.
+    """
+    from scipy.spatial import cKDTree
+
+    to_region = np.array([REGION_NAMES.index(n) if n in GARMENT_REGIONS else -1 for n in garment_names], np.int32)
+    out = np.full(len(positions), -1, np.int32)
+    if len(to_region) == 0 or np.all(to_region < 0):
+        return out
+    out[:num_surface] = to_region[surface_garments[:num_surface]]
+    dist, nearest = cKDTree(np.asarray(surface_means, np.float64)).query(np.asarray(positions[num_surface:], np.float64))
+    inner = to_region[surface_garments[nearest]]
+    out[num_surface:] = np.where(dist <= depth_m, inner, -1)
+    return out

@@ -13,6 +13,8 @@ tails              (J, 3)       float32   rest bone tails [m]
 skin_indices       (N, k)       int32     top-k joint indices per Gaussian
 skin_weights       (N, k)       float32   matching weights, rows sum to 1
 name               ()           unicode   optional avatar name
+garments           (N,)         int32     optional garment label per Gaussian (0 = none)
+garment_names      (G,)         unicode   with ``garments``: the labels' names
 =================  ===========  ========  ====================================================
 
 Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.ply`` (see ``gaussians.ply``),
@@ -62,7 +64,8 @@ def _check_version(path: Path, data) -> None:
 
 
 def write_rig(
-    path: str | os.PathLike, rig: Rig, skin_indices: np.ndarray, skin_weights: np.ndarray, name: str = ""
+    path: str | os.PathLike, rig: Rig, skin_indices: np.ndarray, skin_weights: np.ndarray, name: str = "",
+    garments: np.ndarray | None = None, garment_names: tuple[str, ...] = (),
 ) -> Path:
     """Write a rig and per-Gaussian skinning weights as a ``.npz`` (format in the module docstring).
 
@@ -72,6 +75,7 @@ def write_rig(
         skin_indices: Joint indices, shape (N, k), int32, each in [0, J).
         skin_weights: Weights, shape (N, k), float32.
         name: Optional avatar name stored alongside.
+        garments: Optional garment label per Gaussian (N,) int32, stored with ``garment_names``.
 
     Returns:
         The path written.
@@ -93,6 +97,8 @@ def write_rig(
         skin_indices=skin_indices.astype(np.int32),
         skin_weights=skin_weights.astype(np.float32),
         name=np.str_(name),
+        **({} if garments is None else {"garments": garments.astype(np.int32),
+                                        "garment_names": np.array(garment_names, dtype=np.str_)}),
     )
     return path
 
@@ -130,7 +136,8 @@ def save_avatar(directory: str | os.PathLike, avatar: Avatar) -> Path:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     write_ply(directory / "gaussians.ply", avatar.cloud)
-    write_rig(directory / "rig.npz", avatar.rig, avatar.skin_indices, avatar.skin_weights, name=avatar.name)
+    write_rig(directory / "rig.npz", avatar.rig, avatar.skin_indices, avatar.skin_weights, name=avatar.name,
+              garments=avatar.garments, garment_names=avatar.garment_names)
     if avatar.mesh_vertices is not None:
         if avatar.mesh_faces is None or avatar.mesh_skin_indices is None or avatar.mesh_skin_weights is None:
             raise ValueError("avatar mesh_faces, mesh_skin_indices and mesh_skin_weights must be set with mesh_vertices, got None")
@@ -169,4 +176,8 @@ def load_avatar(directory: str | os.PathLike) -> Avatar:
                 mesh_skin_indices=data["skin_indices"].astype(np.int32),
                 mesh_skin_weights=data["skin_weights"].astype(np.float32),
             )
+    with np.load(directory / "rig.npz", allow_pickle=False) as data:
+        if "garments" in data:
+            mesh["garments"] = data["garments"].astype(np.int32)
+            mesh["garment_names"] = tuple(str(s) for s in data["garment_names"])
     return Avatar(cloud=cloud, rig=rig, skin_indices=idx, skin_weights=w, name=_read_name(directory / "rig.npz") or directory.name, **mesh)

@@ -52,13 +52,11 @@ def _code_digest() -> str:
 def scene_cache_key(cfg: Config) -> str:
     """A 16-hex-digit key of everything that shapes ``prepare_scene(cfg)``."""
     payload = {
-        "avatar": dataclasses.asdict(cfg.avatar), "motion": dataclasses.asdict(cfg.motion),
+        "avatars": [[dataclasses.asdict(a), dataclasses.asdict(m)] for a, m in cfg.avatar_entries()],
         "objects": [dataclasses.asdict(o) for o in cfg.objects], "material": dataclasses.asdict(cfg.material),
         "sim": {k: getattr(cfg.sim, k) for k in SCENE_KEYS},
-        "files": [_file_digest(cfg.avatar.path), _file_digest(cfg.motion.path)]
-        + ([_file_digest(cfg.avatar.bone_meshes)] if cfg.avatar.bone_meshes else [])
-        + ([_file_digest(cfg.avatar.template)] if cfg.avatar.template else [])
-        + ([_file_digest(cfg.avatar.model_path)] if cfg.avatar.model_path else []),
+        "files": [[_file_digest(p) for p in (a.path, m.path, a.bone_meshes, a.template, a.model_path)]
+                  for a, m in cfg.avatar_entries()],
         "object_files": [_file_digest(o.path) for o in cfg.objects],  # ply objects' files
         "code": _code_digest(),
     }

@@ -66,43 +66,91 @@ def main_simulate(argv: list[str] | None = None) -> int:
 
 
 def main_benchmark(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="benchmark.py", description="Time the MPM solver on a scene.")
-    parser.add_argument("scene", nargs="?", default=None, help="config YAML or prepared scene .npz (default: configs/default.yaml)")
+    parser = argparse.ArgumentParser(
+        prog="benchmark.py",
+        description="Time the MPM solver on a scene; with --avatars, Table 3 (per avatar count: basic and decoupled "
+                    "substep, kinematic velocity and grids, P2G, G2P, grid update, Kabsch, rendering, peak memory).")
+    parser.add_argument("scene", nargs="?", default=None,
+                        help="config YAML or prepared scene .npz (default: configs/default.yaml); with --avatars also "
+                             "prepared scenes as a path with {n} or a folder of scene_n<N>.npz")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
-    parser.add_argument("--method", choices=["decoupled", "basic"], default=None, help="default: the config's / decoupled")
+    parser.add_argument("--method", choices=["decoupled", "basic"], default=None,
+                        help="default: the config's / decoupled (with --avatars: whose regions, Kabsch and rendering)")
     parser.add_argument("--frames", type=int, default=5, help="timed frames")
     parser.add_argument("--warmup", type=int, default=1, help="untimed frames first")
     parser.add_argument("--substeps", type=int, default=None, help="fixed substeps per frame (default: automatic)")
-    parser.add_argument("--save-scene", default=None, help="write the prepared scene .npz here")
+    parser.add_argument("--save-scene", default=None,
+                        help="write the prepared scene .npz (and its .bench.json) here; with --avatars a path with {n} "
+                             "or a folder")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
-    parser.add_argument("--out", default=None, help="also write the result JSON here")
+    parser.add_argument("--out", default=None,
+                        help="also write the result JSON here (with --avatars: a folder for table3.md and table3.json)")
+    parser.add_argument("--avatars", default=None, help="Table 3 for these avatar counts, e.g. 1,4 (N side-by-side "
+                                                        "copies of the config's scene)")
+    parser.add_argument("--gap", type=float, default=None, help="--avatars: copy spacing along x [m] (default: the "
+                                                                "scene's width + 0.3 m)")
+    parser.add_argument("--prepare-only", action="store_true", help="--avatars with a config: write the scenes, time nothing")
+    parser.add_argument("--repeats", type=int, default=10, help="--avatars: repeats of each region, Kabsch and render")
+    parser.add_argument("--width", type=int, default=None, help="--avatars: render width [px] (default: the config's)")
+    parser.add_argument("--height", type=int, default=None, help="--avatars: render height [px] (default: the config's)")
+    parser.add_argument("--no-render", action="store_true", help="--avatars: skip the rendering column")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     _setup_warp()
     import warp as wp
 
-    from .benchmark import benchmark_simulation
-    from .scene import load_scene, save_scene
+    from . import benchmark as bench
 
     device = args.device
     if device == "auto":
         device = "cuda" if wp.is_cuda_available() else "cpu"
-    method = args.method
-    if args.scene is not None and args.scene.endswith(".npz"):
-        scene = load_scene(args.scene)
-        method = method or "decoupled"
-    else:
-        from .config import load_config
-        from .scene import prepare_scene
+    from_npz = args.scene is not None and (args.scene.endswith(".npz") or "{n}" in args.scene
+                                           or Path(args.scene).is_dir())
+    cfg = None
+    if not from_npz:
+        from .config import ConfigError, load_config
 
-        overrides = list(args.overrides) + [f"sim.frames={args.frames + args.warmup}"]
-        cfg = load_config(args.scene, overrides)
+        try:
+            cfg = load_config(args.scene, list(args.overrides) + [f"sim.frames={args.frames + args.warmup}"])
+        except ConfigError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    if args.avatars is not None:
+        try:
+            counts = bench.parse_counts(args.avatars)
+            if cfg is not None:
+                scenes = bench.prepare_copies(cfg, counts, args.save_scene, args.gap)
+            else:
+                scenes = {n: bench.load_bench_scene(p) for n, p in bench.scene_paths(args.scene, counts).items()}
+        except (ValueError, FileNotFoundError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if args.prepare_only:
+            return 0
+        method = args.method or (cfg.sim.method if cfg is not None else "decoupled")
+        result = bench.benchmark_table3(scenes, device=device, frames=args.frames, warmup_frames=args.warmup,
+                                        method=method, repeats=args.repeats, render=not args.no_render,
+                                        width=args.width, height=args.height)
+        print(bench.table3_markdown(result))
+        if args.out:
+            print("wrote " + ", ".join(str(p) for p in bench.write_table3(result, args.out)))
+        return 0
+    if cfg is not None:
+        from .scene import prepare_scene, save_scene
+
         scene = prepare_scene(cfg)
-        method = method or cfg.sim.method
-    if args.save_scene:
-        save_scene(args.save_scene, scene)
-    result = benchmark_simulation(scene, method=method, device=device, frames=args.frames,
-                                  warmup_frames=args.warmup, substeps=args.substeps)
+        settings = bench.bench_settings(cfg, scene)
+        if args.save_scene:
+            save_scene(args.save_scene, scene)
+            bench.compress_npz(args.save_scene)
+            bench.save_bench_settings(args.save_scene, settings)
+        method = args.method or cfg.sim.method
+    else:
+        scene, settings = bench.load_bench_scene(args.scene)
+        method = args.method or "decoupled"
+    result = bench.benchmark_simulation(scene, method=method, device=device, frames=args.frames,
+                                        warmup_frames=args.warmup, substeps=args.substeps,
+                                        options=settings.get("solver_options"))
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -19,7 +19,7 @@ from typing import Any, Literal, Optional, Union
 import yaml
 
 __all__ = [
-    "AvatarConfig", "MotionConfig", "ObjectConfig", "SimConfig", "MaterialConfig", "CameraConfig",
+    "AvatarConfig", "AvatarEntryConfig", "MotionConfig", "ObjectConfig", "SimConfig", "MaterialConfig", "CameraConfig",
     "RenderConfig", "EvalConfig", "Config", "ConfigError", "load_config", "config_from_dict", "config_to_dict",
     "apply_overrides",
 ]
@@ -192,6 +192,11 @@ class SimConfig:
     pose_tracking_gain: float = 0.0
     """Fraction of the recovered skeleton's deviation from the target pose removed per frame, in [0, 1]
     (0 = impacts change the pose for good, as in the paper; e.g. 0.1 pulls it back within ~1 s)."""
+    ground_on_response: bool = True
+    """(decoupled) The ground acts on the physical response of driven mass (its velocity minus the
+    commanded one), not on the commanded motion itself: a foot that lands where its pose puts it is
+    not stopped early by the ground nodes under it. False = the plain velocity meets the ground (the
+    reference implementation)."""
     response_damping: float = 0.0
     """Fraction of a driven particle's physical response (its velocity minus the commanded one: what an
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
@@ -235,9 +240,11 @@ class MaterialConfig:
     """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3``,
     ``yield_stress_pa`` (for ``von_mises``; see ``ObjectConfig``) and ``kinematic_attenuation``
     (0..1: the drive of that region is weakened so it follows by stress, the paper's soft belly)
-    (regions: torso, head, left_arm, right_arm, left_leg, right_leg, belly, other; a particle's region
-    is its most-weighted joint's, and ``belly`` is the front of the torso between the hips and the chest,
-    ``gaussians.regions``; ``torso`` covers the belly too unless ``belly`` has its own entry), e.g. ``{belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}}``.
+    (regions: torso, head, left_arm, right_arm, left_leg, right_leg, belly, other: a particle's region
+    is its most-weighted joint's, and ``belly`` is the front of the torso between the hips and the chest;
+    ``torso`` covers the belly too unless ``belly`` has its own entry; garments: shirt, shorts, shoes,
+    hair, from the avatar's own segmentation (Anny's outfit), the surface Gaussians and the filling within
+    1.5 fill spacings under them, overriding the body region's entry; ``gaussians.regions``), e.g. ``{belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}}``.
     Bone particles keep the bone modulus."""
 
 
@@ -312,16 +319,33 @@ class EvalConfig:
 
 
 @dataclass
+class AvatarEntryConfig:
+    """One avatar of a scene with several: its body and its motion (the ``avatar`` and ``motion``
+    sections, nested)."""
+
+    avatar: AvatarConfig = field(default_factory=AvatarConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+
+
+@dataclass
 class Config:
     name: Optional[str] = None
     """Run name (default: the config file's stem)."""
     avatar: AvatarConfig = field(default_factory=AvatarConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
+    avatars: list[AvatarEntryConfig] = field(default_factory=list)
+    """Several avatars, each ``{avatar: {...}, motion: {...}}`` with its own kinematic grid (place them
+    apart with ``avatar.position_m`` / ``yaw_deg``); when given, the ``avatar`` and ``motion`` sections
+    must be left out. Empty = the one avatar of ``avatar`` + ``motion``."""
     objects: list[ObjectConfig] = field(default_factory=list)
     sim: SimConfig = field(default_factory=SimConfig)
     material: MaterialConfig = field(default_factory=MaterialConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def avatar_entries(self) -> list[tuple[AvatarConfig, MotionConfig]]:
+        """``(avatar, motion)`` of every avatar of the scene (``avatars``, or the one ``avatar`` + ``motion``)."""
+        return [(e.avatar, e.motion) for e in self.avatars] if self.avatars else [(self.avatar, self.motion)]
 
     def eval_frames(self) -> list[int]:
         """The frames (0..sim.frames) at which metrics are computed."""
@@ -429,6 +453,50 @@ def _build(cls, data: dict, prefix: str, errors: list[str]):
         return None
 
 
+def _validate_motion(m: MotionConfig, key: str, errors: list[str]) -> None:
+    for kind, what in (("bvh", "a .bvh file"), ("amass", "an AMASS .npz")):
+        if m.type == kind and not m.path:
+            errors.append(f"{key}.path: required for {key}.type '{kind}' ({what})")
+        elif m.type == kind and not Path(m.path).is_file():
+            errors.append(f"{key}.path: {m.path} does not exist")
+
+
+def _validate_avatar(a: AvatarConfig, key: str, errors: list[str], positive) -> None:
+    positive(f"{key}.num_gaussians", a.num_gaussians)
+    positive(f"{key}.bone_spacing_m", a.bone_spacing_m)
+    positive(f"{key}.bone_radius_cap_m", a.bone_radius_cap_m)
+    if a.type == "smplx" and not a.model_path:
+        errors.append(f"{key}.model_path: required for avatar.type 'smplx' (your SMPL-X model file or folder)")
+    elif a.type == "smplx" and not Path(a.model_path).exists():
+        errors.append(f"{key}.model_path: {a.model_path} does not exist")
+    if a.type == "ply":
+        for name in ("path", "template"):
+            value = getattr(a, name)
+            if value is None:
+                errors.append(f"{key}.{name}: must be set for avatar.type 'ply', got None")
+            elif not Path(value).exists():
+                errors.append(f"{key}.{name}: {value} does not exist")
+        if a.path is not None and not str(a.path).lower().endswith(".ply"):
+            errors.append(f"{key}.path: must be a .ply file for avatar.type 'ply', got {a.path}")
+    if a.ply_transform is not None:
+        m = a.ply_transform
+        if len(m) != 4 or any(len(row) != 4 for row in m):
+            errors.append(f"{key}.ply_transform: must be a 4x4 matrix (4 rows of 4 numbers), got {m}")
+    if not 0.0 <= a.fill_min_opacity < 1.0:
+        errors.append(f"{key}.fill_min_opacity: must be in [0, 1), got {a.fill_min_opacity}")
+    if a.bone_downsample < 1:
+        errors.append(f"{key}.bone_downsample: must be an integer >= 1, got {a.bone_downsample}")
+    if a.bone_meshes is not None and not Path(a.bone_meshes).exists():
+        errors.append(f"{key}.bone_meshes: {a.bone_meshes} does not exist (a folder of per-bone meshes or a .glb)")
+
+
+def _entries_with_keys(cfg: Config) -> list[tuple[str, AvatarConfig, MotionConfig]]:
+    """``(key prefix, avatar, motion)`` of every avatar: ``("", avatar, motion)`` or ``("avatars[i].", ...)``."""
+    if not cfg.avatars:
+        return [("", cfg.avatar, cfg.motion)]
+    return [(f"avatars[{i}].", e.avatar, e.motion) for i, e in enumerate(cfg.avatars)]
+
+
 def _validate(cfg: Config, errors: list[str]) -> None:
     def positive(key: str, value, strict=True):
         if value is not None and (value <= 0 if strict else value < 0):
@@ -464,14 +532,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("material.bone_youngs_modulus_pa", m.bone_youngs_modulus_pa, strict=False)
     if not 0.0 <= m.poisson_ratio < 0.5:
         errors.append(f"material.poisson_ratio: must lie in [0, 0.5), got {m.poisson_ratio}")
-    if cfg.motion.type == "bvh" and not cfg.motion.path:
-        errors.append("motion.path: required for motion.type 'bvh' (a .bvh file)")
-    if cfg.motion.type == "bvh" and cfg.motion.path and not Path(cfg.motion.path).is_file():
-        errors.append(f"motion.path: {cfg.motion.path} does not exist")
-    if cfg.motion.type == "amass" and not cfg.motion.path:
-        errors.append("motion.path: required for motion.type 'amass' (an AMASS .npz)")
-    if cfg.motion.type == "amass" and cfg.motion.path and not Path(cfg.motion.path).is_file():
-        errors.append(f"motion.path: {cfg.motion.path} does not exist")
+    for prefix, _, motion in _entries_with_keys(cfg):
+        _validate_motion(motion, prefix + "motion", errors)
     region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
                    "kinematic_attenuation": float, "yield_stress_pa": float}
     from gaussians.regions import REGION_NAMES as region_names
@@ -499,32 +561,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
                 errors.append(f"{key}.{k}: must be a valid non-negative number (poisson_ratio < 0.5, density > 0), got {v!r}")
             elif k == "kinematic_attenuation" and v > 1:
                 errors.append(f"{key}.kinematic_attenuation: must lie in [0, 1], got {v!r}")
-    positive("avatar.num_gaussians", cfg.avatar.num_gaussians)
-    positive("avatar.bone_spacing_m", cfg.avatar.bone_spacing_m)
-    positive("avatar.bone_radius_cap_m", cfg.avatar.bone_radius_cap_m)
-    if cfg.avatar.type == "smplx" and not cfg.avatar.model_path:
-        errors.append("avatar.model_path: required for avatar.type 'smplx' (your SMPL-X model file or folder)")
-    elif cfg.avatar.type == "smplx" and not Path(cfg.avatar.model_path).exists():
-        errors.append(f"avatar.model_path: {cfg.avatar.model_path} does not exist")
-    if cfg.avatar.type == "ply":
-        for key in ("path", "template"):
-            value = getattr(cfg.avatar, key)
-            if value is None:
-                errors.append(f"avatar.{key}: must be set for avatar.type 'ply', got None")
-            elif not Path(value).exists():
-                errors.append(f"avatar.{key}: {value} does not exist")
-        if cfg.avatar.path is not None and not str(cfg.avatar.path).lower().endswith(".ply"):
-            errors.append(f"avatar.path: must be a .ply file for avatar.type 'ply', got {cfg.avatar.path}")
-    if cfg.avatar.ply_transform is not None:
-        m = cfg.avatar.ply_transform
-        if len(m) != 4 or any(len(row) != 4 for row in m):
-            errors.append(f"avatar.ply_transform: must be a 4x4 matrix (4 rows of 4 numbers), got {m}")
-    if not 0.0 <= cfg.avatar.fill_min_opacity < 1.0:
-        errors.append(f"avatar.fill_min_opacity: must be in [0, 1), got {cfg.avatar.fill_min_opacity}")
-    if cfg.avatar.bone_downsample < 1:
-        errors.append(f"avatar.bone_downsample: must be an integer >= 1, got {cfg.avatar.bone_downsample}")
-    if cfg.avatar.bone_meshes is not None and not Path(cfg.avatar.bone_meshes).exists():
-        errors.append(f"avatar.bone_meshes: {cfg.avatar.bone_meshes} does not exist (a folder of per-bone meshes or a .glb)")
+    for prefix, avatar, _ in _entries_with_keys(cfg):
+        _validate_avatar(avatar, prefix + "avatar", errors, positive)
     for i, o in enumerate(cfg.objects):
         positive(f"objects[{i}].mass_kg", o.mass_kg)
         positive(f"objects[{i}].radius_m", o.radius_m)
@@ -588,7 +626,11 @@ def _validate(cfg: Config, errors: list[str]) -> None:
 def config_from_dict(data: dict | None, source: str = "<dict>") -> Config:
     """Build and validate a ``Config``; raises ``ConfigError`` listing every problem."""
     errors: list[str] = []
-    cfg = _build(Config, data or {}, "", errors)
+    data = data or {}
+    if isinstance(data, dict) and data.get("avatars") and ("avatar" in data or "motion" in data):
+        errors.append("avatars: give either the avatar and motion sections (one avatar) or avatars (a list of "
+                      "{avatar, motion}), got both")
+    cfg = _build(Config, data, "", errors)
     if not errors:
         _validate(cfg, errors)
     if errors:
@@ -608,7 +650,12 @@ def config_to_dict(cfg: Config) -> dict:
             return {k: plain(x) for k, x in v.items()}
         return v
 
-    return plain(dataclasses.asdict(cfg))
+    out = plain(dataclasses.asdict(cfg))
+    if cfg.avatars:  # one way of giving the avatars only (see Config.avatars)
+        del out["avatar"], out["motion"]
+    else:
+        del out["avatars"]
+    return out
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
@@ -658,6 +705,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         node = data.get(section)  # relative asset paths are taken from the config's folder
         if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
             node[key] = str((path.parent / node[key]).resolve())
+    for entry in data.get("avatars") or []:  # avatars[i].avatar.path, avatars[i].motion.path, ...
+        for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
+                             ("avatar", "model_path")):
+            node = entry.get(section) if isinstance(entry, dict) else None
+            if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
+                node[key] = str((path.parent / node[key]).resolve())
     for node in data.get("objects") or []:  # objects[i].path (ply objects), from the config's folder too
         if isinstance(node, dict) and isinstance(node.get("path"), str) and not Path(node["path"]).is_absolute():
             node["path"] = str((path.parent / node["path"]).resolve())

@@ -57,6 +57,7 @@ def solver_options(cfg: Config) -> dict:
         ground_y=0.0 if s.ground else float("-inf"),
         pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
         pose_tracking_gain=s.pose_tracking_gain, response_damping=s.response_damping,
+        ground_on_response=s.ground_on_response,
         max_bone_deviation_deg=s.max_bone_deviation_deg,
         contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics,
         kinematic_interpolation=s.kinematic_interpolation, max_speed_mps=s.max_speed_mps)

@@ -22,7 +22,7 @@ from ._io import atomic_open
 
 
 if TYPE_CHECKING:  # the config (and its YAML dependency) is not needed to load and simulate a saved scene
-    from .config import Config, ObjectConfig
+    from .config import AvatarConfig, Config, MotionConfig, ObjectConfig
 
 __all__ = ["RenderGroup", "AvatarTrack", "ObjectTrack", "Scene", "prepare_scene", "save_scene", "load_scene"]
 
@@ -107,10 +107,9 @@ def _yaw_transform(position_m, yaw_deg: float) -> np.ndarray:
     return W
 
 
-def _build_avatar(cfg: "Config"):
+def _build_avatar(a: "AvatarConfig", key: str = "avatar"):
     import gaussians
 
-    a = cfg.avatar
     if a.type == "ply":
         transform = np.asarray(a.ply_transform, np.float64) if a.ply_transform is not None else None
         return gaussians.build_ply_avatar(a.path, a.template, transform=transform)
@@ -120,33 +119,32 @@ def _build_avatar(cfg: "Config"):
     if a.path is not None:
         path = Path(a.path)
         if not path.is_dir():
-            raise ValueError(f"avatar.path: {path} is not a folder holding gaussians.ply and rig.npz")
+            raise ValueError(f"{key}.path: {path} is not a folder holding gaussians.ply and rig.npz")
         return gaussians.load_avatar(path)
     return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
 
 
-def _fill_mode(cfg: "Config") -> str:
+def _fill_mode(a: "AvatarConfig") -> str:
     """``avatar.fill`` resolved: ``auto`` is the Gaussians for PLY avatars, the mesh otherwise."""
-    if cfg.avatar.fill != "auto":
-        return cfg.avatar.fill
-    return "gaussians" if cfg.avatar.type == "ply" else "auto"
+    if a.fill != "auto":
+        return a.fill
+    return "gaussians" if a.type == "ply" else "auto"
 
 
-def _interior_group(particles, rows: np.ndarray, cloud, spacing: float) -> RenderGroup:
+def _interior_group(particles, rows: np.ndarray, cloud, spacing: float, start: int, rig: int) -> RenderGroup:
     """Rendered interior particles: the SH and opacity of the nearest surface Gaussian (canonical
     space), an isotropic standard deviation of half the fill spacing."""
     from scipy.spatial import cKDTree
 
     _, nearest = cKDTree(cloud.means.astype(np.float64)).query(particles.positions[rows].astype(np.float64), workers=-1)
     cov = np.tile((0.5 * spacing) ** 2 * np.eye(3, dtype=np.float32), (len(rows), 1, 1))
-    return RenderGroup(rows, cov, cloud.sh[nearest], cloud.opacities[nearest], rig=0,
+    return RenderGroup(rows + start, cov, cloud.sh[nearest], cloud.opacities[nearest], rig=rig,
                        skin_indices=particles.skin_indices[rows], skin_weights=particles.skin_weights[rows])
 
 
-def _build_motion(cfg: "Config", rig):
+def _build_motion(cfg: "Config", m: "MotionConfig", rig, key: str = "motion"):
     import gaussians
 
-    m = cfg.motion
     try:
         if m.type == "procedural":
             return gaussians.procedural_motion(m.name, rig, **m.params)
@@ -158,8 +156,8 @@ def _build_motion(cfg: "Config", rig):
         if m.type == "amass":
             return gaussians.amass_motion(m.path, rig, fps=1.0 / cfg.sim.frame_dt_s, **m.params)
     except TypeError as e:  # an unknown entry in motion.params
-        raise ValueError(f"motion.params: {e}") from None
-    raise ValueError(f"motion.type: {m.type!r} is not supported; allowed: procedural, bvh, anny_walk, amass")
+        raise ValueError(f"{key}.params: {e}") from None
+    raise ValueError(f"{key}.type: {m.type!r} is not supported; allowed: procedural, bvh, anny_walk, amass")
 
 
 def _ply_object_cloud(o: "ObjectConfig", index: int):
@@ -225,24 +223,35 @@ def _body_region_labels(particles, rig) -> dict:
                 label_names=REGION_NAMES)
 
 
-def prepare_scene(cfg: "Config") -> Scene:
-    """Build the avatar, its particles and bones, its motion targets per frame, and the objects."""
+@dataclass
+class _PreparedAvatar:
+    particles: ParticleSet
+    rig: KinematicRig
+    groups: list[RenderGroup]
+    track: AvatarTrack
+    swept: np.ndarray
+    rig_model: object
+    motion: object
+    world: np.ndarray
+
+
+def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index: int, start: int, prefix: str,
+                    spacing: float) -> _PreparedAvatar:
+    """Avatar ``index`` (its particles starting at global row ``start``): particles, materials, rig, render groups."""
     import gaussians
     from gaussians.skinning import lbs_numpy
 
     s = cfg.sim
-    spacing = s.fill_spacing_m or s.dx_m / 2.0
-    avatar = _build_avatar(cfg)
-    bone_meshes = gaussians.read_bone_meshes(cfg.avatar.bone_meshes, avatar.rig) if cfg.avatar.bone_meshes else None
-    particles = gaussians.fill_avatar(avatar, spacing_m=spacing, bone_spacing_m=cfg.avatar.bone_spacing_m or spacing,
-                                      bone_radius_cap_m=cfg.avatar.bone_radius_cap_m, bone_meshes=bone_meshes,
-                                      bone_downsample=cfg.avatar.bone_downsample, interior=_fill_mode(cfg),
-                                      fill_min_opacity=cfg.avatar.fill_min_opacity,
-                                      render_interior=cfg.avatar.render_interior)
-    motion = _build_motion(cfg, avatar.rig)
+    avatar = _build_avatar(a, prefix + "avatar")
+    bone_meshes = gaussians.read_bone_meshes(a.bone_meshes, avatar.rig) if a.bone_meshes else None
+    particles = gaussians.fill_avatar(avatar, spacing_m=spacing, bone_spacing_m=a.bone_spacing_m or spacing,
+                                      bone_radius_cap_m=a.bone_radius_cap_m, bone_meshes=bone_meshes,
+                                      bone_downsample=a.bone_downsample, interior=_fill_mode(a),
+                                      fill_min_opacity=a.fill_min_opacity, render_interior=a.render_interior)
+    motion = _build_motion(cfg, mc, avatar.rig, prefix + "motion")
 
     # Motion targets per frame, placed in the world: S'(t) = W S(t).
-    W = _yaw_transform(cfg.avatar.position_m, cfg.avatar.yaw_deg)
+    W = _yaw_transform(a.position_m, a.yaw_deg)
     times = np.arange(s.frames + 1) * s.frame_dt_s
     targets = np.einsum("ij,tnjk->tnik", W, motion.sample(times).astype(np.float64)).astype(np.float32)
 
@@ -264,14 +273,26 @@ def prepare_scene(cfg: "Config") -> Scene:
     kinematic_scale = np.ones(n_av, np.float32)
     yield_stress = np.zeros(n_av, np.float32)
     if m.regions:
-        from gaussians.regions import REGION_NAMES, label_regions
+        from gaussians.regions import GARMENT_REGIONS, REGION_NAMES, garment_labels, label_regions
 
         region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names,
                                positions=particles.positions, heads=avatar.rig.heads)
-        # The torso includes the belly; a belly entry, applied after the torso's, overrides it there.
-        for name, values in sorted(m.regions.items(), key=lambda item: item[0] == "belly"):
-            ids = [REGION_NAMES.index(name)] + ([REGION_NAMES.index("belly")] if name == "torso" else [])
-            sel = np.isin(region, ids) & ~is_bone
+        garment = np.full(n_av, -1, np.int32)
+        if avatar.garments is not None:
+            garment = garment_labels(particles.positions, avatar.cloud.means, avatar.garments, avatar.garment_names,
+                                     depth_m=1.5 * spacing, num_surface=len(avatar.cloud))
+        # The torso includes the belly; a belly entry, applied after the torso's, overrides it there;
+        # garment entries (shirt, shorts, shoes, hair) come last and override the body region's.
+        order = {name: (name in GARMENT_REGIONS, name == "belly") for name in m.regions}
+        for name, values in sorted(m.regions.items(), key=lambda item: order[item[0]]):
+            if name in GARMENT_REGIONS:
+                sel = (garment == REGION_NAMES.index(name)) & ~is_bone
+                if avatar.garments is None:
+                    log.warning("material.regions.%s: avatar %r has no garment labels; the entry selects nothing",
+                                name, avatar.name)
+            else:
+                ids = [REGION_NAMES.index(name)] + ([REGION_NAMES.index("belly")] if name == "torso" else [])
+                sel = np.isin(region, ids) & ~is_bone
             E[sel] = values.get("youngs_modulus_pa", E[sel])
             poisson[sel] = values.get("poisson_ratio", poisson[sel])
             densities[sel] = values.get("density_kgpm3", densities[sel])
@@ -284,22 +305,25 @@ def prepare_scene(cfg: "Config") -> Scene:
         positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,
         densities=densities, youngs_modulus=E, poisson_ratio=poisson,
         gravity_scale=np.full(n_av, 1.0 if s.avatar_gravity else 0.0, np.float32),
-        kinematic_field=np.zeros(n_av, np.int32), material=model, yield_stress=yield_stress,
+        kinematic_field=np.full(n_av, index, np.int32),
+        contact_field=np.full(n_av, index if s.contact == "multi_field" else 0, np.int32), material=model,
+        yield_stress=yield_stress,
         **_body_region_labels(particles, avatar.rig))
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
-        driven_particles=np.arange(n_av, dtype=np.int32), canonical=particles.positions,
+        driven_particles=start + np.arange(n_av, dtype=np.int32), canonical=particles.positions,
         skin_indices=particles.skin_indices, skin_weights=particles.skin_weights,
         parents=avatar.rig.parents, bone_particles=bone_rows, bone_joints=particles.bone_ids[bone_rows],
         targets=targets, heads=avatar.rig.heads.astype(np.float32),
         kinematic_scale=kinematic_scale if m.regions else None)
     n_surface = len(avatar.cloud)
     cloud = avatar.cloud
-    groups = [RenderGroup(np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities, rig=0,
+    groups = [RenderGroup(start + np.arange(n_surface, dtype=np.int32), cloud.covariances(), cloud.sh, cloud.opacities,
+                          rig=index,
                           skin_indices=avatar.skin_indices, skin_weights=avatar.skin_weights)]
     shown = np.flatnonzero(particles.visible[n_surface:]).astype(np.int32) + n_surface
     if len(shown):
-        groups.append(_interior_group(particles, shown, cloud, spacing))
+        groups.append(_interior_group(particles, shown, cloud, spacing, start, index))
 
     # Path of the motion (for the domain and the camera): skinned surface samples at every frame.
     sample = x0[:n_surface][:: max(1, n_surface // 2000)]
@@ -308,14 +332,42 @@ def prepare_scene(cfg: "Config") -> Scene:
                                       particles.skin_weights[sample_idx], targets[f])
                             for f in range(0, s.frames + 1, max(1, s.frames // 20))] + [sample])
 
-    parts = [avatar_set]
+    log.info("avatar %d %r: %d particles (%d surface, %d bone)", index, avatar.name, n_av, n_surface, len(bone_rows))
+    return _PreparedAvatar(avatar_set, rig, groups, AvatarTrack(avatar.name, index, n_surface), swept, avatar.rig, motion, W)
+
+
+def prepare_scene(cfg: "Config") -> Scene:
+    """Build the avatars (particles, bones, motion targets per frame) and the objects."""
+    import gaussians
+
+    s = cfg.sim
+    spacing = s.fill_spacing_m or s.dx_m / 2.0
+    entries = cfg.avatar_entries()
+    prepared: list[_PreparedAvatar] = []
+    start = 0
+    for index, (a, mc) in enumerate(entries):
+        prefix = f"avatars[{index}]." if cfg.avatars else ""
+        prepared.append(_prepare_avatar(cfg, a, mc, index, start, prefix, spacing))
+        start += len(prepared[-1].particles)
+    n_av = start
+    names = [p.track.name for p in prepared]
+    for i, p in enumerate(prepared):  # metrics and cameras name avatars: keep the names apart
+        if names.count(p.track.name) > 1:
+            p.track.name = f"{p.track.name}{i}"
+    first = prepared[0]
+    avatar_rig, motion, W = first.rig_model, first.motion, first.world
+    groups = [g for p in prepared for g in p.groups]
+    swept = np.concatenate([p.swept for p in prepared])
+    n_fields = len(prepared) if s.contact == "multi_field" else 1
+
+    parts = [p.particles for p in prepared]
     objects: list[ObjectTrack] = []
     start = n_av
     object_points = []
     for i, o in enumerate(cfg.objects):
         ply_cloud = _ply_object_cloud(o, i) if o.type == "ply" else None
         if o.position_m is None:  # on the ground (centre at the half-height) in front of the kicking foot
-            contact = np.asarray(gaussians.kick_contact_point(avatar.rig, motion), np.float64)
+            contact = np.asarray(gaussians.kick_contact_point(avatar_rig, motion), np.float64)
             contact_world = W[:3, :3] @ contact + W[:3, 3]
             forward = W[:3, :3] @ np.array([0.0, 0.0, 1.0])
             half = _object_half_extents(o, ply_cloud)
@@ -331,7 +383,7 @@ def prepare_scene(cfg: "Config") -> Scene:
             youngs_modulus=np.full(k, o.youngs_modulus_pa, np.float32),
             poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
             kinematic_field=np.full(k, -1, np.int32),
-            contact_field=np.full(k, i + 1 if s.contact == "multi_field" else 0, np.int32),
+            contact_field=np.full(k, n_fields + i if s.contact == "multi_field" else 0, np.int32),
             material=material_codes(o.model, k), yield_stress=np.full(k, o.yield_stress_pa, np.float32),
             labels=np.zeros(k, np.int32), label_names=(o.name or f"{o.type}{i}",)))
         surf = np.flatnonzero(is_surface).astype(np.int32)
@@ -347,10 +399,10 @@ def prepare_scene(cfg: "Config") -> Scene:
     lower = np.array([lo[0] - margin, 0.0 if s.ground else lo[1] - margin, lo[2] - margin])
     upper = np.array([hi[0] + margin, hi[1] + margin, hi[2] + margin])
     grid = GridSpec.from_bounds(lower, upper, s.dx_m)
-    log.info("scene: %d avatar particles (%d surface, %d bone), %d object particles, grid %s",
-             n_av, n_surface, len(bone_rows), len(all_particles) - n_av, grid.shape)
+    log.info("scene: %d avatar(s) with %d particles, %d object particles, grid %s",
+             len(prepared), n_av, len(all_particles) - n_av, grid.shape)
     camera_points = np.concatenate([swept] + object_points).astype(np.float32)
-    return Scene(all_particles, grid, [rig], groups, [AvatarTrack(avatar.name, 0, n_surface)], objects,
+    return Scene(all_particles, grid, [p.rig for p in prepared], groups, [p.track for p in prepared], objects,
                  s.frame_dt_s, s.frames, camera_points)
 
 

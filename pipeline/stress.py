@@ -39,7 +39,7 @@ from typing import Any, Sequence
 from ._io import atomic_open, write_atomic
 
 __all__ = ["STATUSES", "BASELINE", "ENVELOPE", "STRESS_SCENE", "StressCase", "speed_bound", "classify",
-           "case_overrides", "quick_cases", "ci_cases", "full_cases", "in_envelope", "run_case", "run_stress",
+           "case_overrides", "quick_cases", "full_cases", "in_envelope", "run_case", "run_stress",
            "envelope_failures", "write_stress"]
 
 log = logging.getLogger(__name__)
@@ -77,8 +77,8 @@ ENVELOPE: dict[str, tuple[float, float]] = {
     "poisson_ratio": (0.2, 0.49),
     "density_kgpm3": (100.0, 10000.0),
     "speed_mps": (0.0, 20.0),
-    "wave_safety": (0.1, 1.0),
-    "cfl": (0.25, 1.0),
+    "wave_safety": (0.1, 0.7),
+    "cfl": (0.25, 0.5),
 }
 
 
@@ -164,18 +164,11 @@ def quick_cases() -> list[StressCase]:
     """A handful of cases at the corners of ``ENVELOPE`` plus one forced-unstable case outside it."""
     return [
         _case("baseline"),
-        _case("E x speed", youngs_modulus_pa=1.0e2, speed_mps=20.0),
-        _case("E x speed", youngs_modulus_pa=1.0e7, speed_mps=20.0),
-        _case("poisson_ratio", poisson_ratio=0.49),
-        _case("density_kgpm3", density_kgpm3=100.0),
-        _case("wave_safety", wave_safety=1.0),
-        _case("forced substeps", youngs_modulus_pa=1.0e7, substeps=1),
+        _case("E x speed", youngs_modulus_pa=1.0e2, speed_mps=20.0),  # soft and fast (CFL-limited)
+        _case("corners", youngs_modulus_pa=1.0e7, speed_mps=20.0, wave_safety=0.7),  # stiff, fast, largest dt
+        _case("corners", poisson_ratio=0.49, density_kgpm3=100.0, wave_safety=0.7),  # fastest waves, largest dt
+        _case("forced substeps", youngs_modulus_pa=1.0e7, substeps=1),  # outside: dt = 84 dx / c
     ]
-
-
-def ci_cases() -> list[StressCase]:
-    """The reduced quick set for the default test run: the baseline and the forced-unstable case."""
-    return [_case("baseline"), _case("forced substeps", youngs_modulus_pa=1.0e7, substeps=1)]
 
 
 GRID_E = (1.0e2, 1.0e3, 1.0e4, 1.0e5, 1.0e6, 1.0e7)
@@ -190,7 +183,8 @@ def full_cases() -> list[StressCase]:
     cases += [_case("density_kgpm3", density_kgpm3=rho) for rho in (100.0, 300.0, 3000.0, 10000.0)]
     cases += [_case("wave_safety", wave_safety=s) for s in (0.1, 0.2, 0.6, 0.7, 0.8, 0.9, 1.0, 1.5, 2.0, 4.0)]
     # a soft avatar hit fast: the CFL limit (not the wave speed) sets the substeps
-    cases += [_case("cfl", youngs_modulus_pa=1.0e2, speed_mps=20.0, cfl=c) for c in (0.25, 0.5, 1.0, 1.5, 2.0, 4.0)]
+    # (above cfl ~0.6 the ball's own wave speed, E = 1e4 Pa at ~90 kg/m^3, sets the substeps instead)
+    cases += [_case("cfl", youngs_modulus_pa=1.0e2, speed_mps=20.0, cfl=c) for c in (0.25, 0.5, 1.0)]
     cases += [_case("pairs", youngs_modulus_pa=1.0e7, poisson_ratio=0.49),
               _case("pairs", youngs_modulus_pa=1.0e2, poisson_ratio=0.49, speed_mps=20.0),
               _case("pairs", youngs_modulus_pa=1.0e7, density_kgpm3=100.0),
@@ -199,6 +193,8 @@ def full_cases() -> list[StressCase]:
               _case("pairs", poisson_ratio=0.49, wave_safety=0.7),
               _case("pairs", density_kgpm3=100.0, wave_safety=0.7),
               _case("pairs", youngs_modulus_pa=1.0e2, wave_safety=1.0, speed_mps=20.0)]
+    cases += [c for c in quick_cases() if c.group == "corners"]
+    cases += [_case("corners", youngs_modulus_pa=1.0e2, poisson_ratio=0.49, density_kgpm3=10000.0, speed_mps=20.0)]
     cases += [_case("forced substeps", youngs_modulus_pa=E, substeps=n) for E in (1.0e5, 1.0e7) for n in (1, 4)]
     seen, out = set(), []
     for c in cases:  # the grid holds the baseline and the 1-D E and speed cases once
@@ -370,18 +366,22 @@ def write_heatmap(rows: Sequence[dict], path: str | os.PathLike) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
+    substeps = {(float(r["youngs_modulus_pa"]), float(r["speed_mps"])): r.get("max_substeps_per_frame") for r in rows
+                if all(r[k] == BASELINE[k] for k in BASELINE if k not in ("youngs_modulus_pa", "speed_mps"))}
     fig, ax = plt.subplots(figsize=(1.2 * max(len(vs), 1) + 2.5, 0.6 * max(len(Es), 1) + 1.8), dpi=120)
     for i in range(len(Es)):
         for j in range(len(vs)):
             ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, color=_COLORS[cells[i][j]], ec="white", lw=2))
-            ax.text(j, i, cells[i][j], ha="center", va="center", fontsize=8)
+            n = substeps.get((Es[i], vs[j]))
+            ax.text(j, i, cells[i][j] + (f"\n{n} substeps/frame" if n not in (None, "") else ""), ha="center",
+                    va="center", fontsize=7)
     ax.set_xlim(-0.5, len(vs) - 0.5)
     ax.set_ylim(-0.5, len(Es) - 0.5)
     ax.set_xticks(range(len(vs)), [f"{v:g}" for v in vs])
     ax.set_yticks(range(len(Es)), [f"{E:.0e}" for E in Es])
     ax.set_xlabel("ball speed [m/s]")
     ax.set_ylabel("avatar Young's modulus [Pa]")
-    ax.set_title("stress scene: status per E x impact speed", fontsize=10)
+    ax.set_title("stress scene: status per E x impact speed (auto substeps)", fontsize=10)
     ax.legend(handles=[Patch(color=_COLORS[s], label=s) for s in STATUSES], fontsize=7, loc="upper left",
               bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()

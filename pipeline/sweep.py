@@ -329,6 +329,9 @@ def _plot(result: SweepResult, path: Path) -> Path:
         ax.annotate(_label(keys), (rows[i]["sim_s"], rows[i]["mean_m"]), textcoords="offset points", xytext=(4, 4),
                     fontsize=7)
     frame = next((r["eval_frame"] for r in rows if r["eval_frame"] is not None), None)
+    times = [rows[i]["sim_s"] for i in ok]
+    if times and min(times) > 0 and max(times) / min(times) > 5:
+        ax.set_xscale("log")  # run times a grid apart differ by factors
     ax.set_xlabel("simulation time [s]")
     ax.set_ylabel(f"mean distance at frame {frame} [m]" if frame is not None else "mean distance [m]")
     ax.set_title(f"sweep of {Path(result.config).name}: run time vs tracking error", fontsize=10)

@@ -59,6 +59,30 @@ def avatar_like_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
     return tuple(a.astype(np.float32) for a in (means, covariances, colors, opacities))
 
 
+def bench_inputs(gaussians: int, width: int, height: int, ground: float = 0.0) -> tuple:
+    """The benchmark's Gaussians and camera: an avatar-like cloud (plus a checkerboard ground of
+    half-size ``ground`` [m], its Gaussians counted in ``gaussians``) framed by the camera.
+
+    Returns:
+        ``(means (N, 3), covariances (N, 3, 3), colors (N, 3), opacities (N,), camera, num_ground)``,
+        float32 host arrays.
+    """
+    parts = []
+    if ground > 0.0:
+        parts.append(ground_checkerboard(ground, 0.5))
+    num_ground = sum(len(p[0]) for p in parts)
+    num_avatar = gaussians - num_ground
+    if num_avatar <= 0:
+        raise ValueError(f"gaussians must exceed the {num_ground} ground Gaussians, got {gaussians}")
+    parts.insert(0, avatar_like_cloud(num_avatar))
+    means, covariances, colors, opacities = concatenate_gaussians(*parts)
+    if ground > 0.0:
+        camera = orbit_camera((0.0, 0.9, 0.0), 3.0, 30.0, 15.0, 45.0, width, height)
+    else:
+        camera = frame_points(parts[0][0], width=width, height=height)
+    return means, covariances, colors, opacities, camera, num_ground
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--gaussians", type=int, default=25000, help="total, ground included")
@@ -79,18 +103,12 @@ def main() -> None:
     wp.config.quiet = True
     device = wp.get_device(args.device)
     width, height = args.width or args.size, args.height or args.size
-    parts = []
-    if args.ground > 0.0:
-        parts.append(ground_checkerboard(args.ground, 0.5))
-    num_avatar = args.gaussians - sum(len(p[0]) for p in parts)
-    if num_avatar <= 0:
-        raise SystemExit(f"--gaussians must exceed the {args.gaussians - num_avatar} ground Gaussians")
-    parts.insert(0, avatar_like_cloud(num_avatar))
-    means, covariances, colors, opacities = concatenate_gaussians(*parts)
-    if args.ground > 0.0:
-        camera = orbit_camera((0.0, 0.9, 0.0), 3.0, 30.0, 15.0, 45.0, width, height)
-    else:
-        camera = frame_points(parts[0][0], width=width, height=height)
+    try:
+        means, covariances, colors, opacities, camera, num_ground = bench_inputs(args.gaussians, width, height,
+                                                                                 args.ground)
+    except ValueError as e:
+        raise SystemExit(f"--{e}") from None
+    num_avatar = len(means) - num_ground
     inputs = [wp.array(means, dtype=wp.vec3, device=device), wp.array(covariances, dtype=wp.mat33, device=device),
               wp.array(colors, dtype=wp.vec3, device=device), wp.array(opacities, dtype=float, device=device)]
     out = rasterize(*inputs, camera, device=device, antialiased=args.antialiased)  # compile / load

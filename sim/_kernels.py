@@ -292,8 +292,19 @@ def grid_update(
     ground_mode: int,
     wall_cells: int,
     contact_friction: float,
+    kinematic_body: wp.array(dtype=int),
+    ground_on_response: int,
 ):
     """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
+
+    Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
+    velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
+    over the kinematic fields ``g`` whose particles belong to body ``f`` (``kinematic_body[g] ==
+    f``; undriven mass counts with a commanded velocity of 0). A foot landing on the ground as its
+    pose commands is then not stopped a cell early by the ground nodes under it (that stop became
+    a lasting upward response), while anything the simulation adds that would push into the ground
+    is still removed, with Coulomb friction on the tangential part. Without it (or with no
+    kinematic grids) the plain velocity meets the ground.
 
     With several physics fields (multi-field contact), a node where two or more bodies have mass
     resolves each body's velocity against the centre-of-mass velocity along the body's outward
@@ -315,6 +326,9 @@ def grid_update(
             total_momentum += grid_momentum[f, i, j, k]
             occupied += 1
     on_ground = origin[1] + dx * float(j) <= ground_y
+    num_kinematic = int(0)
+    if ground_on_response != 0:
+        num_kinematic = num_kinematic_fields
     total_gradient = wp.vec3()
     if occupied > 1:
         for f in range(num_bodies):
@@ -342,7 +356,11 @@ def grid_update(
                             tangential = tangential * ((t_len - contact_friction * approach) / t_len)
                         vel = v_cm + tangential
             if on_ground:
-                vel = ground_contact(vel, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
+                v_ref = wp.vec3()
+                for kf in range(num_kinematic):
+                    if kinematic_body[kf] == f:
+                        v_ref += kinematic_momentum[kf, i, j, k] / m
+                vel = v_ref + ground_contact(vel - v_ref, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
             grid_momentum[f, i, j, k] = wall_contact(vel, i, j, k, shape, wall_cells)
     for f in range(num_kinematic_fields):
         mk = kinematic_mass[f, i, j, k]

@@ -222,6 +222,10 @@ class SolverOptions:
             1 returns them onto their bone's rigid fit every frame.
         pose_tracking_gain: Fraction of the recovered skeleton's deviation from the target pose
             removed per frame (0 = deviations persist, as in the paper).
+        ground_on_response: (decoupled) the ground acts on a node's velocity minus the commanded
+            velocity of the driven mass there (``K.grid_update``), so commanded contact with the
+            ground (a foot landing where its pose puts it) is not resisted; False = the plain
+            velocity meets the ground, as the reference implementation.
         response_damping: Fraction of a driven particle's physical response (``v - v_k``: what
             contacts and stress added to the commanded motion) removed at each frame's kinematic
             update, in [0, 1); 0 = responses persist until stress undoes them (the paper).
@@ -260,6 +264,7 @@ class SolverOptions:
     bone_pose_recovery_alpha: float | None = None
     pose_tracking_gain: float = 0.0
     response_damping: float = 0.0
+    ground_on_response: bool = True
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
     exact_kinematics: bool = True
@@ -382,6 +387,16 @@ class MPMSolver:
         self.contact_field = wp.array(particles.contact_field.astype(np.int32), dtype=int, device=dev)
         self.grid_mass = wp.zeros((self.num_bodies, *shape), dtype=float, device=dev)
         self.grid_momentum = wp.zeros((self.num_bodies, *shape), dtype=wp.vec3, device=dev)
+        # The physics-grid body that each kinematic field's particles belong to (for the ground).
+        kinematic_body = np.full(max(self.num_fields, 1), -1, np.int32)
+        for g in range(self.num_fields):
+            bodies, counts = np.unique(particles.contact_field[fields == g], return_counts=True)
+            if len(bodies):
+                kinematic_body[g] = bodies[np.argmax(counts)]
+            if len(bodies) > 1:
+                log.warning("kinematic field %d spans contact fields %s; the ground's commanded velocity uses field %d",
+                            g, bodies.tolist(), kinematic_body[g])
+        self.kinematic_body = wp.array(kinematic_body, dtype=int, device=dev)
         kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
         self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
         self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
@@ -444,7 +459,8 @@ class MPMSolver:
         wp.launch(K.grid_update, g.shape, device=self.device, inputs=[
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
             self._origin, g.dx, o.ground_y, o.ground_friction,
-            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction])
+            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction,
+            self.kinematic_body, int(o.ground_on_response)])
 
     def grid_to_particles(self, dt: float, index: int = 0) -> None:
         """G2P: velocity, affine velocity, F update (decoupled or basic), plastic return mapping,

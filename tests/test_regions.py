@@ -150,3 +150,34 @@ def test_response_damping_removes_a_fraction_of_the_physical_response_per_frame(
                                    atol=1e-6)
     with pytest.raises(ValueError, match=r"response_damping must lie in \[0, 1\), got 1.0"):
         KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), response_damping=1.0)
+
+
+def test_garments_come_from_the_outfit_and_reach_the_particles_under_them():
+    from gaussians.anny_avatar import cached_anny_avatar
+    from gaussians.regions import GARMENT_REGIONS, garment_labels
+
+    av = cached_anny_avatar()
+    names = av.garment_names
+    counts = {n: int(np.sum(av.garments == names.index(n))) for n in GARMENT_REGIONS}
+    assert all(c > 100 for c in counts.values()), counts
+    y = av.cloud.means[:, 1]
+    assert np.median(y[av.garments == names.index("shoes")]) < 0.1  # on the feet
+    assert np.median(y[av.garments == names.index("hair")]) > 1.45  # on the head
+    shirt_y = np.median(y[av.garments == names.index("shirt")])
+    shorts_y = np.median(y[av.garments == names.index("shorts")])
+    assert shirt_y > shorts_y + 0.3
+    cfg = load_config(overrides=["avatar.num_gaussians=15000", "sim.dx_m=0.05", "sim.frames=2", "eval.frames=[2]",
+                                 "material.regions={torso: {youngs_modulus_pa: 3.0e4}, shirt: {youngs_modulus_pa: 5.0e3, "
+                                 "density_kgpm3: 300.0}}"])
+    scene = prepare_scene(cfg)
+    p = scene.particles
+    n = len(scene.rigs[0].driven_particles)
+    shirt = np.isclose(p.youngs_modulus[:n], 5.0e3)
+    assert np.all(np.isclose(p.densities[:n][shirt], 300.0))
+    assert shirt[: len(av.cloud)].sum() == counts["shirt"]  # every shirt Gaussian (same sampling, seed 0)
+    interior_shirt = shirt[len(av.cloud):].sum()
+    assert 0 < interior_shirt < shirt[: len(av.cloud)].sum()  # a layer under it, not the whole chest
+    assert np.any(np.isclose(p.youngs_modulus[:n], 3.0e4))  # the torso under the shirt keeps the torso's entry
+    # an interior particle deep inside is in no garment
+    deep = garment_labels(np.float32([[0.0, 1.2, 0.0]]), av.cloud.means, av.garments, names, 0.02, 0)
+    assert deep[0] == -1

@@ -489,3 +489,38 @@ def test_block_on_a_slope_stays_below_the_friction_angle_and_slides_above(slope_
         assert abs(moved / expected - 1.0) < 0.3, (moved, expected)
     else:
         assert abs(moved) < 0.005, moved
+
+
+def _landing_block(ground_on_response: bool, frames: int = 12):
+    """A driven block that comes down at 2 m/s and stops with its base exactly on the ground at
+    frame 5, then stands still (the kinematic target never goes below the ground)."""
+    ps = block([-0.05, 0.21, -0.05], [0.1, 0.1, 0.1], 0.02, E=1e5, gravity=0.0, field=0)
+    n = len(ps)
+    frame_dt = 0.02
+    drop = np.minimum(np.arange(frames + 1), 5) * (2.0 * frame_dt)  # 0.2 m over 5 frames
+    targets = np.tile(np.eye(4, dtype=np.float32), (frames + 1, 1, 1, 1))
+    targets[:, 0, 1, 3] = -drop
+    rig = KinematicRig(np.arange(n, dtype=np.int32), ps.positions.copy(), np.zeros((n, 1), np.int32),
+                       np.ones((n, 1), np.float32), np.array([-1], np.int32), np.arange(n, dtype=np.int32),
+                       np.zeros(n, np.int32), targets)
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.3, 0.5, 0.3], 0.025)
+    opts = SolverOptions(method="decoupled", frame_dt=frame_dt, substeps=20, gravity=(0.0, 0.0, 0.0), ground_y=0.0,
+                         ground_on_response=ground_on_response)
+    solver = MPMSolver(ps, grid, opts, [rig], device="cpu")
+    errors = []
+    for f in range(1, frames + 1):
+        solver.advance_frame()
+        target = ps.positions + np.float32([0.0, -drop[f], 0.0])
+        errors.append(float(np.linalg.norm(solver.positions() - target, axis=1).mean()))
+    return np.array(errors), solver.positions()
+
+
+def test_a_driven_body_landing_as_commanded_is_not_stopped_early_by_the_ground():
+    """The block lands (lowest particle centres at y = 0.02) exactly when commanded. With the
+    ground acting on the physical response only, it tracks the landing; with the plain velocity
+    meeting the ground nodes under it, it is stopped early and keeps an error afterwards."""
+    on_response, x = _landing_block(True)
+    plain, _ = _landing_block(False)
+    assert on_response.max() < 1e-3
+    assert plain[-1] > 5 * max(on_response[-1], 1e-4)
+    assert x[:, 1].min() >= 0.0  # and nothing goes below the ground

@@ -1,5 +1,5 @@
 """Run time vs error sweeps and the stability stress test: grid parsing, Pareto logic, the classifier,
-a real tiny sweep and the stress runs (a reduced quick set here; the full ``--quick`` run is ``slow``)."""
+a real tiny sweep and ``scripts/stress_test.py --quick`` itself."""
 
 from __future__ import annotations
 
@@ -15,9 +15,8 @@ import pytest
 
 from pipeline.cli import main_sweep
 from pipeline.config import ConfigError
-from pipeline.stress import (BASELINE, ENVELOPE, StressCase, case_overrides, ci_cases, classify, envelope_failures,
-                             full_cases, heatmap_grid, in_envelope, quick_cases, run_stress, speed_bound,
-                             write_heatmap)
+from pipeline.stress import (BASELINE, ENVELOPE, StressCase, case_overrides, classify, envelope_failures, full_cases,
+                             heatmap_grid, in_envelope, quick_cases, speed_bound, write_heatmap)
 from pipeline.sweep import ALIASES, cheapest_within, expand_grid, pareto_front, parse_grid, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
@@ -205,29 +204,24 @@ def test_heatmap_without_matplotlib_draws_numpy_cells(tmp_path, monkeypatch):
 # ------------------------------------------------------------------------------------ stress runs
 
 
-def test_reduced_quick_set_baseline_stable_and_forced_substeps_unstable(tmp_path):
-    """The CI set through the same function as ``--quick``: a stiff avatar (E = 1e7 Pa) with one
-    substep per frame (dt 20x past the wave-speed limit) must be caught, the baseline must not."""
-    rows = run_stress(ci_cases(), tmp_path, device="cpu", progress=False)
-    base, forced = rows
-    assert base["status"] == "stable" and base["in_envelope"], base
-    assert base["escaped_updates"] == 0 and base["max_substeps_per_frame"] >= 10 and math.isfinite(base["mean_m"])
-    assert forced["status"] in ("exploded", "nan") and not forced["in_envelope"], forced
-    assert envelope_failures(rows) == []
-    assert envelope_failures([{**forced, "in_envelope": True}]) != []
-    table = (tmp_path / "stress.md").read_text()
-    assert "every case inside the envelope is stable" in table and "| baseline |" in table
-    got = list(csv.DictReader((tmp_path / "stress.csv").open()))
-    assert [r["status"] for r in got] == [base["status"], forced["status"]]
-    assert (tmp_path / "stress_heatmap.png").read_bytes()[:4] == b"\x89PNG"
-
-
-@pytest.mark.slow
 def test_stress_quick_command(tmp_path):
+    """``stress_test.py --quick`` as CI runs it (~35 s on the 2-core CPU): every case inside the envelope
+    is stable, and the forced case outside it (E = 1e7 Pa, one substep per frame: dt = 84 dx / c, c the
+    elastic wave speed) is caught as unstable."""
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "stress_test.py"), "--quick", "--device", "cpu",
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "every case inside the stable envelope is stable" in proc.stdout
-    rows = list(csv.DictReader((tmp_path / "stress.csv").open()))
-    assert len(rows) == len(quick_cases())
-    assert all(r["status"] == "stable" for r in rows if r["in_envelope"] == "True")
+    rows = {r["case"]: r for r in csv.DictReader((tmp_path / "stress.csv").open())}
+    assert list(rows) == [c.name for c in quick_cases()]
+    inside = [r for r in rows.values() if r["in_envelope"] == "True"]
+    assert len(inside) >= 4 and all(r["status"] == "stable" and r["escaped_updates"] == "0" for r in inside), inside
+    base = rows["baseline"]
+    assert int(base["max_substeps_per_frame"]) >= 10 and math.isfinite(float(base["mean_m"]))
+    forced = rows["E1e+07_substeps1"]
+    assert forced["in_envelope"] == "False" and forced["status"] in ("exploded", "nan"), forced
+    assert "speed above max_speed_mps" in forced["detail"] or "non-finite" in forced["detail"]
+    table = (tmp_path / "stress.md").read_text()
+    assert "every case inside the envelope is stable" in table and "| baseline |" in table
+    assert (tmp_path / "stress_heatmap.png").read_bytes()[:4] == b"\x89PNG"
+    assert envelope_failures([{"in_envelope": True, "status": forced["status"]}]) != []
