@@ -60,7 +60,8 @@ def solver_options(cfg: Config) -> dict:
         ground_on_response=s.ground_on_response,
         max_bone_deviation_deg=s.max_bone_deviation_deg,
         contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics,
-        kinematic_interpolation=s.kinematic_interpolation, max_speed_mps=s.max_speed_mps)
+        kinematic_interpolation=s.kinematic_interpolation, max_speed_mps=s.max_speed_mps,
+        active_region=s.active_region)
 
 
 _AUTO_DIRECTION = (0.9, 0.35, 1.0)  # scene-to-camera direction of automatic cameras (front right, above)
@@ -158,7 +159,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     import warp as wp
     from tqdm import tqdm
 
-    from sim import MPMSolver, SolverOptions
+    from sim import MPMSolver, SimulationError, SolverOptions
 
     from .cache import prepare_scene_cached
     from .deform import GaussianDeformer
@@ -232,7 +233,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             x = solver.positions()
             record(frame, x, solver.velocities())
             if do_render:
-                from render import colors_from_sh, concatenate_gaussians, rasterize, to_uint8, write_png
+                from render import colors_from_sh, concatenate_gaussians, rasterize, write_png
 
                 tr = time.perf_counter()
                 g = deformer(x)
@@ -242,8 +243,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
                     parts = [(g.means, covariances, colors_from_sh(g.sh, g.means, cam.position, rot), g.opacities)]
                     if ground is not None:
                         parts.append(ground)
-                    img = rasterize(*concatenate_gaussians(*parts), cam, cfg.render.background, device=device)
-                    frame_rgb = to_uint8(img.rgb)
+                    # only the uint8 frame leaves the device (converted there exactly as render.to_uint8)
+                    frame_rgb = rasterize(*concatenate_gaussians(*parts), cam, cfg.render.background, device=device,
+                                          outputs=("rgb8",)).rgb8
                     writer.append(frame_rgb)
                     if cfg.render.save_frames:
                         write_png(out / "frames" / name / f"{frame:05d}.png", frame_rgb)
@@ -261,12 +263,30 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             from render import gallery
 
             gallery({name: w.path for name, w in zip(cameras.names, writers)}, out / "gallery.png")
+    except SimulationError as e:  # keep what was written: the video so far and the metrics recorded so far
+        for w in writers:
+            w.close() if w.num_frames else w.abort()
+        _write_metrics(out, cfg, device, scene, solver, per_frame, objects, avatars, t_render, t_scene, cache_hit,
+                       t_first_frame, time.perf_counter() - t_start, error=str(e))
+        log.error("simulation stopped: %s; kept %s and metrics.json", e,
+                  ", ".join(f"{w.path.name} ({w.num_frames} frames)" for w in writers if w.num_frames) or "no video")
+        raise
     except BaseException:
         for w in writers:
             w.abort()
         raise
     wp.synchronize_device(device)
-    t_total = time.perf_counter() - t_start
+    metrics = _write_metrics(out, cfg, device, scene, solver, per_frame, objects, avatars, t_render, t_scene, cache_hit,
+                             t_first_frame, time.perf_counter() - t_start)
+
+    videos = [w.path for w in writers]
+    return RunResult(out, metrics, videos)
+
+
+def _write_metrics(out: Path, cfg: Config, device: str, scene, solver, per_frame, objects, avatars, t_render: float,
+                   t_scene: float, cache_hit: bool, t_first_frame, t_total: float, error: str | None = None) -> dict:
+    """Write ``metrics.json`` (atomically) from what the run recorded; ``error`` = why it stopped early."""
+    s = cfg.sim
     timing = solver.timing
     metrics = {
         "method": s.method,
@@ -295,6 +315,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             "escaped_particle_updates": solver.escaped_count,
         },
     }
+    if error is not None:
+        metrics["error"] = error
+        metrics["frames_completed"] = timing.frames
     write_atomic(out / "metrics.json", json.dumps(metrics, indent=2))
-    videos = [w.path for w in writers]
-    return RunResult(out, metrics, videos)
+    return metrics

@@ -4,6 +4,14 @@ Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--devic
 ``--width 1920 --height 1080 --ground 5 --antialiased`` for a full-HD frame with a checkerboard ground
 of half-size 5 m (its Gaussians count towards ``--gaussians``); ``--threads N`` composites on N CPU
 threads (default: all usable cores). Logs per-stage medians.
+
+``--modes host8,full,rgb8,device`` times what the frame returns, interleaved frame by frame: ``full``
+(float RGB, alpha and depth to the host; the default, and the only mode unless asked), ``host8``
+(``full`` plus ``render.video.to_uint8`` of the RGB on the host: the video frame as ``pipeline.run``
+made it before ``outputs=``), ``rgb8`` (only the uint8 RGB, converted on the device: the video frame
+as ``pipeline.run`` makes it now), ``device`` (the uint8 RGB left on the device, no download). Each
+mode's frame ends with a device synchronisation; one line per mode, its stage split included
+(``host8`` adds ``host_to_uint8_ms`` to it and to ``total_ms``).
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from .camera import frame_points
 from .camera_paths import orbit_camera
 from .ground import concatenate_gaussians, ground_checkerboard
 from .rasterize import rasterize
+from .video import to_uint8
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +92,36 @@ def bench_inputs(gaussians: int, width: int, height: int, ground: float = 0.0) -
     return means, covariances, colors, opacities, camera, num_ground
 
 
+#: ``--modes``: name -> ``rasterize`` keywords (``host8`` also converts the float RGB on the host).
+MODES = {
+    "full": {},
+    "host8": {},
+    "rgb8": {"outputs": ("rgb8",)},
+    "device": {"outputs": ("rgb8",), "device_arrays": True},
+}
+
+
+def _frame(mode: str, inputs: list, camera, device, antialiased: bool, stats: dict | None = None) -> None:
+    """One frame of ``mode`` (see the module docstring), ending with a device synchronisation."""
+    out = rasterize(*inputs, camera, device=device, antialiased=antialiased, stats=stats, **MODES[mode])
+    if mode == "host8":
+        t0 = time.perf_counter()
+        to_uint8(out.rgb)
+        if stats is not None:
+            total = stats.pop("total_ms")  # keep total_ms the last stage
+            stats["host_to_uint8_ms"] = 1e3 * (time.perf_counter() - t0)
+            stats["total_ms"] = total + stats["host_to_uint8_ms"]
+    wp.synchronize_device(device)
+
+
+def _modes(text: str) -> list[str]:
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in names if m not in MODES]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"must be distinct names from {', '.join(MODES)}, got {text!r}")
+    return names
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--gaussians", type=int, default=25000, help="total, ground included")
@@ -94,6 +133,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--device", default=None)
     parser.add_argument("--threads", type=int, default=None, help="CPU compositing threads (default: all cores)")
+    parser.add_argument("--modes", type=_modes, default=["full"],
+                        help=f"comma-separated outputs to time, from {', '.join(MODES)} (default: full)")
     args = parser.parse_args()
     if args.threads is not None:
         if args.threads < 1:
@@ -112,23 +153,33 @@ def main() -> None:
     inputs = [wp.array(means, dtype=wp.vec3, device=device), wp.array(covariances, dtype=wp.mat33, device=device),
               wp.array(colors, dtype=wp.vec3, device=device), wp.array(opacities, dtype=float, device=device)]
     out = rasterize(*inputs, camera, device=device, antialiased=args.antialiased)  # compile / load
-    times, stages = [], []
+    if any("outputs" in MODES[m] for m in args.modes):
+        rgb8 = rasterize(*inputs, camera, device=device, antialiased=args.antialiased, outputs="rgb8").rgb8
+        logger.info("rgb8 from the device equals to_uint8(rgb) on the host: %s",
+                    bool(np.array_equal(rgb8, to_uint8(out.rgb))))
+    times = {m: [] for m in args.modes}
+    stages = {m: [] for m in args.modes}
     for _ in range(args.frames):
-        t0 = time.perf_counter()
-        out = rasterize(*inputs, camera, device=device, antialiased=args.antialiased)
-        times.append(time.perf_counter() - t0)
+        for m in args.modes:
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            _frame(m, inputs, camera, device, args.antialiased)
+            times[m].append(time.perf_counter() - t0)
     for _ in range(args.frames):
-        stages.append({})
-        rasterize(*inputs, camera, device=device, antialiased=args.antialiased, stats=stages[-1])
+        for m in args.modes:
+            stages[m].append({})
+            _frame(m, inputs, camera, device, args.antialiased, stats=stages[m][-1])
     logger.info(
         "%s (%s compositing threads): %d Gaussians (%d ground; %d rendered, %d tile intersections), %dx%d, "
-        "coverage %.0f%%: median %.1f ms/frame, min %.1f ms over %d frames",
+        "coverage %.0f%%",
         device, os.environ.get("PIAVATAR_RENDER_THREADS", "all") if device.is_cpu else "-", len(means),
         len(means) - num_avatar, out.num_rendered, out.num_intersections, width, height,
-        100.0 * float((out.alpha > 0.5).mean()), 1e3 * np.median(times), 1e3 * min(times), args.frames,
+        100.0 * float((out.alpha > 0.5).mean()),
     )
-    logger.info("stage medians [ms] (synchronised): %s",
-                ", ".join(f"{k} {np.median([s[k] for s in stages]):.1f}" for k in stages[0]))
+    for m in args.modes:
+        logger.info("%-6s median %.1f ms/frame, min %.1f ms over %d frames; stage medians [ms] (synchronised): %s",
+                    m, 1e3 * np.median(times[m]), 1e3 * min(times[m]), args.frames,
+                    ", ".join(f"{k} {np.median([s[k] for s in stages[m]]):.2f}" for k in stages[m][0]))
 
 
 if __name__ == "__main__":

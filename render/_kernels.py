@@ -12,6 +12,8 @@ Pipeline, one kernel per step (see ``render.rasterize``):
 7. ``find_tile_ranges``    [start, end) of every tile's list.
 8. ``pack_splats``         per intersection: the compositing inputs of its Gaussian, contiguous.
 9. ``composite_pixels``    one thread per pixel, front-to-back alpha compositing.
+10. ``rgb_to_uint8``       (only when asked) float RGB -> uint8 RGB on the device, exactly as
+                           ``render.video.to_uint8`` does it on the host.
 
 Cutoffs shared with the NumPy twin ``render.reference`` (keep them in sync):
 near plane, low-pass, 3-sigma extent, alpha clamp, alpha floor, transmittance floor.
@@ -275,3 +277,25 @@ def composite_pixels(
         depth[py, px] = depth_sum / weight_sum
     else:
         depth[py, px] = 0.0
+
+
+@wp.func
+def unit_to_byte(v: float) -> int:
+    """``render.video.to_uint8`` of one float32 value, bit for bit: NaN -> 0, clamp to [0, 1],
+    ``trunc(float32(float32(v * 255) + 0.5))``.
+
+    Checked on every float32 in [0, 1]: the result is the same whether or not the compiler fuses
+    the multiply-add into one FMA (one rounding instead of two), so CPU and CUDA builds agree.
+    """
+    if wp.isnan(v):
+        v = 0.0
+    return int(wp.clamp(v, 0.0, 1.0) * 255.0 + 0.5)
+
+
+@wp.kernel
+def rgb_to_uint8(rgb: wp.array2d(dtype=wp.vec3), rgb8: wp.array3d(dtype=wp.uint8)):
+    """rgb8[y, x, c] = unit_to_byte(rgb[y, x][c]): the video frame, converted where the image is."""
+    y, x = wp.tid()
+    color = rgb[y, x]
+    for c in range(3):
+        rgb8[y, x, c] = wp.uint8(unit_to_byte(color[c]))

@@ -20,7 +20,9 @@ every pixel of those tiles and clamps alpha at 0.999.
 Timings (medians over ``--frames`` after a warm-up that compiles both): ours as one
 ``render.rasterize`` call on device-resident inputs (it returns host images, so it includes the
 download of RGB, alpha and depth), ours without the download (the stage-timed run's total minus
-its download stage; stages synchronised at their edges), our per-stage split, and gsplat on device
+its download stage; stages synchronised at their edges), ours with RGB and alpha left on the device
+(``device_arrays=True``, then a device synchronisation: like gsplat's timing), ours downloading only
+the uint8 RGB (``outputs=("rgb8",)``, as ``pipeline.run``), our per-stage split, and gsplat on device
 tensors between ``torch.cuda.synchronize()`` calls (and with ``.cpu()`` of its RGB and alpha).
 Prints one JSON line; exit status 2 when gsplat or a CUDA device for it is missing.
 """
@@ -86,7 +88,7 @@ def scene_inputs(path: str, width: int, height: int) -> tuple:
 
 def time_ours(means, covariances, colors, opacities, camera: Camera, background, device, frames: int) -> dict:
     """Our rasterizer on device-resident Warp arrays: image, median ms per frame with and without
-    the host download, and the stage split (see the module docstring)."""
+    the host download, with the uint8 RGB only, and the stage split (see the module docstring)."""
     device = wp.get_device(device)
     inputs = [wp.array(means, dtype=wp.vec3, device=device), wp.array(covariances, dtype=wp.mat33, device=device),
               wp.array(colors, dtype=wp.vec3, device=device), wp.array(opacities, dtype=float, device=device)]
@@ -97,6 +99,16 @@ def time_ours(means, covariances, colors, opacities, camera: Camera, background,
         t0 = time.perf_counter()
         out = rasterize(*inputs, camera, background, device=device)
         times.append(time.perf_counter() - t0)
+    on_device, rgb8 = [], []
+    for _ in range(frames):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        rasterize(*inputs, camera, background, device=device, outputs=("rgb", "alpha"), device_arrays=True)
+        wp.synchronize_device(device)
+        on_device.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        rasterize(*inputs, camera, background, device=device, outputs=("rgb8",))
+        rgb8.append(time.perf_counter() - t0)
     stages = []
     for _ in range(frames):
         stages.append({})
@@ -105,6 +117,7 @@ def time_ours(means, covariances, colors, opacities, camera: Camera, background,
         "image": out.rgb, "alpha": out.alpha,
         "ms": 1e3 * float(np.median(times)),
         "no_download_ms": float(np.median([s["total_ms"] - s["download_ms"] for s in stages])),
+        "device_ms": 1e3 * float(np.median(on_device)), "rgb8_ms": 1e3 * float(np.median(rgb8)),
         "stages_ms": {name: float(np.median([s[name] for s in stages])) for name in stages[0]},
         "num_rendered": int(out.num_rendered), "num_intersections": int(out.num_intersections),
     }
@@ -200,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "source": source, "gaussians": int(len(means)), "width": width, "height": height, "frames": args.frames,
         "device": str(device), "warp": wp.__version__,
-        "ours_ms": ours["ms"], "ours_no_download_ms": ours["no_download_ms"], "ours_stages_ms": ours["stages_ms"],
+        "ours_ms": ours["ms"], "ours_no_download_ms": ours["no_download_ms"], "ours_device_ms": ours["device_ms"],
+        "ours_rgb8_ms": ours["rgb8_ms"], "ours_stages_ms": ours["stages_ms"],
         "ours_num_rendered": ours["num_rendered"], "ours_num_intersections": ours["num_intersections"],
     }
     if gs is not None:
@@ -214,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
             "psnr_rgb_db": psnr(ours["image"], theirs["image"]), "psnr_alpha_db": psnr(ours["alpha"], theirs["alpha"]),
             "max_abs_diff": float(diff.max()), "mean_abs_diff": float(diff.mean()),
             "ours_no_download_over_gsplat": ours["no_download_ms"] / theirs["ms"],
+            "ours_device_over_gsplat": ours["device_ms"] / theirs["ms"],
         })
     line = json.dumps(result)
     print(line)

@@ -20,8 +20,9 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
@@ -30,13 +31,18 @@ from . import _kernels as k
 from .camera import Camera
 from .sh import colors_from_sh
 
-__all__ = ["RenderOutput", "rasterize", "render_cloud", "TILE_SIZE"]
+__all__ = ["RenderOutput", "rasterize", "render_cloud", "TILE_SIZE", "OUTPUT_NAMES", "DEFAULT_OUTPUTS"]
 
 logger = logging.getLogger(__name__)
 
 #: Side of a screen tile [px].
 TILE_SIZE = 16
 _PIXELS_PER_TILE = TILE_SIZE * TILE_SIZE
+
+#: Images ``rasterize`` can return (``outputs=``): float RGB, uint8 RGB, alpha, depth.
+OUTPUT_NAMES = ("rgb", "rgb8", "alpha", "depth")
+#: What ``rasterize`` returns unless told otherwise.
+DEFAULT_OUTPUTS = ("rgb", "alpha", "depth")
 
 _TAILS = {wp.vec3: (3,), wp.mat33: (3, 3), wp.float32: ()}
 _SHAPE_TEXT = {wp.vec3: "(N, 3)", wp.mat33: "(N, 3, 3)", wp.float32: "(N,)"}
@@ -47,23 +53,47 @@ _pool_lock = threading.Lock()
 
 @dataclass(frozen=True, eq=False)
 class RenderOutput:
-    """One rendered frame, on the host.
+    """One rendered frame: host NumPy arrays, or Warp arrays on the render device when
+    ``rasterize(..., device_arrays=True)``; an image not asked for (``outputs=``) is None.
 
     Attributes:
-        rgb: Composited colour over the background, shape (H, W, 3), float32.
+        rgb: Composited colour over the background, shape (H, W, 3), float32 (as a Warp array:
+            ``wp.vec3`` of shape (H, W)).
         alpha: Accumulated opacity ``1 - T_final``, shape (H, W), float32, in [0, 1).
         depth: Expected camera depth ``sum(w_i z_i) / sum(w_i)`` [m], shape (H, W), float32;
             0 where nothing was composited.
         num_rendered: Gaussians that survived culling (in front of the near plane, bounding box
             of the 3-sigma ellipse overlapping a pixel centre of the image).
         num_intersections: (tile, Gaussian) pairs composited.
+        rgb8: ``rgb`` as a video frame, shape (H, W, 3), uint8: ``render.video.to_uint8(rgb)``
+            bit for bit (NaN -> 0, clipped to [0, 1], ``* 255 + 0.5`` truncated), converted on the device.
     """
 
-    rgb: np.ndarray
-    alpha: np.ndarray
-    depth: np.ndarray
+    rgb: np.ndarray | wp.array | None
+    alpha: np.ndarray | wp.array | None
+    depth: np.ndarray | wp.array | None
     num_rendered: int
     num_intersections: int
+    rgb8: np.ndarray | wp.array | None = None
+
+    def numpy(self) -> RenderOutput:
+        """This frame with every Warp array copied to the host (NumPy arrays and None kept as they are)."""
+        images = {name: getattr(self, name) for name in OUTPUT_NAMES}
+        return replace(self, **{name: a.numpy() for name, a in images.items() if isinstance(a, wp.array)})
+
+
+def _output_set(outputs) -> frozenset[str]:
+    """The names in ``outputs`` (one name, or an iterable of names from ``OUTPUT_NAMES``)."""
+    if isinstance(outputs, str):
+        outputs = (outputs,)
+    if not isinstance(outputs, Iterable):
+        raise TypeError(f"outputs must be a name or a sequence of names from {OUTPUT_NAMES}, "
+                        f"got {type(outputs).__name__}")
+    names = tuple(outputs)
+    unknown = [n for n in names if n not in OUTPUT_NAMES]
+    if unknown:
+        raise ValueError(f"outputs must be names from {OUTPUT_NAMES}, got unknown {unknown}")
+    return frozenset(names)
 
 
 def _resolve_device(device, arrays) -> wp.context.Device:
@@ -174,6 +204,8 @@ def rasterize(
     device=None,
     antialiased: bool = False,
     stats: dict | None = None,
+    outputs: str | Iterable[str] = DEFAULT_OUTPUTS,
+    device_arrays: bool = False,
 ) -> RenderOutput:
     """Render 3D Gaussians with the tile rasterizer.
 
@@ -195,11 +227,18 @@ def rasterize(
             sub-pixel Gaussians fade instead of growing to the low-pass size.
         stats: If a dict, it receives wall times [ms] of the stages: ``upload_ms`` (host inputs to
             the device), ``projection_ms``, ``binning_sort_ms`` (depth sort, tile counts, scan,
-            intersections, tile sort, ranges, packing), ``composite_ms``, ``download_ms`` (images to
-            the host) and ``total_ms``. The device is synchronised at each stage edge only then.
+            intersections, tile sort, ranges, packing), ``composite_ms``, ``to_uint8_ms`` (only when
+            ``rgb8`` is asked for), ``download_ms`` (the asked-for images to the host) and ``total_ms``.
+            The device is synchronised at each stage edge only then.
+        outputs: The images to return, names from ``OUTPUT_NAMES``: ``"rgb"`` (float), ``"rgb8"``
+            (uint8 video frame converted on the device), ``"alpha"``, ``"depth"``; the others are
+            None and never leave the device. Default: rgb, alpha, depth. E.g. ``outputs=("rgb8",)``
+            downloads 3 bytes per pixel instead of 20 (float RGB, alpha, depth).
+        device_arrays: Return the asked-for images as Warp arrays on ``device`` without any host
+            copy (``RenderOutput.numpy()`` makes one later); the compositing may still be running.
 
     Returns:
-        The frame on the host (``RenderOutput``).
+        The frame (``RenderOutput``): host NumPy arrays, or Warp arrays with ``device_arrays``.
     """
     if not isinstance(camera, Camera):
         raise TypeError(f"camera must be a render.Camera, got {type(camera).__name__}")
@@ -208,6 +247,7 @@ def rasterize(
         raise ValueError(f"background must have shape (3,), got {bg.shape}")
     if stats is not None and not isinstance(stats, dict):
         raise TypeError(f"stats must be a dict or None, got {type(stats).__name__}")
+    wanted = _output_set(outputs)
     device = _resolve_device(device, (means, covariances, colors, opacities))
     timer = _StageTimer(device, stats)
 
@@ -284,7 +324,14 @@ def rasterize(
             outputs=[rgb, alpha, depth],
         )
         timer.lap("composite_ms")
-        out = RenderOutput(rgb.numpy(), alpha.numpy(), depth.numpy(), num_visible, total)
+        images = {"rgb": rgb, "alpha": alpha, "depth": depth}
+        if "rgb8" in wanted:
+            images["rgb8"] = wp.empty((height, width, 3), dtype=wp.uint8)
+            wp.launch(k.rgb_to_uint8, dim=(height, width), inputs=[rgb], outputs=[images["rgb8"]])
+            timer.lap("to_uint8_ms")
+        returned = {name: (images[name] if device_arrays else images[name].numpy()) if name in wanted else None
+                    for name in OUTPUT_NAMES}
+        out = RenderOutput(num_rendered=num_visible, num_intersections=total, **returned)
         timer.lap("download_ms")
         timer.finish()
     logger.debug("rasterized %d/%d Gaussians, %d tile intersections, %dx%d", num_visible, n, total, width, height)
@@ -292,7 +339,8 @@ def rasterize(
 
 
 def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None, antialiased: bool = False,
-                 stats: dict | None = None) -> RenderOutput:
+                 stats: dict | None = None, outputs: str | Iterable[str] = DEFAULT_OUTPUTS,
+                 device_arrays: bool = False) -> RenderOutput:
     """Render a ``gaussians.GaussianCloud`` (stored form) with view-dependent SH colours.
 
     Args:
@@ -303,7 +351,9 @@ def render_cloud(cloud, camera: Camera, background=(1.0, 1.0, 1.0), device=None,
         device: Warp device, as in ``rasterize``.
         antialiased: As in ``rasterize``.
         stats: As in ``rasterize``.
+        outputs: As in ``rasterize``.
+        device_arrays: As in ``rasterize``.
     """
     colors = colors_from_sh(cloud.sh, cloud.means, camera.position)
     return rasterize(cloud.means, cloud.covariances(), colors, cloud.opacities, camera, background, device,
-                     antialiased=antialiased, stats=stats)
+                     antialiased=antialiased, stats=stats, outputs=outputs, device_arrays=device_arrays)

@@ -29,6 +29,15 @@ HEALTH_DEFORMATION = 3  # non-finite F
 HEALTH_SPEED = 4  # |v| above the speed bound
 HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
 
+# Active grid region: boxes of grid nodes, one row of six ints each, ``(lo_i, lo_j, lo_k, hi_i, hi_j,
+# hi_k)`` inclusive; a box with ``hi < lo`` is empty (reset: lo = REGION_EMPTY_LO, hi = REGION_EMPTY_HI).
+REGION_PHYSICS = 0  # row of the nodes the latest P2G wrote on the physics grid (grid work is limited to it)
+REGION_KINEMATIC = 1  # row of the nodes the latest P2G that fed the kinematic grids wrote on them
+REGION_ROWS = 2
+REGION_SLOTS = 64  # P2G folds particle p into slot p % REGION_SLOTS first (spreads the atomics' contention)
+REGION_EMPTY_LO = 2147483647
+REGION_EMPTY_HI = -1
+
 
 @wp.func
 def quadratic_weights(fx: wp.vec3) -> wp.mat33:
@@ -184,6 +193,8 @@ def p2g(
     grid_momentum: wp.array4d(dtype=wp.vec3),
     kinematic_mass: wp.array4d(dtype=float),
     kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    track_region: int,
+    region_slots: wp.array2d(dtype=int),
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
 
@@ -193,7 +204,11 @@ def p2g(
     of the kinematic grid particle ``p`` feeds, or -1.
     Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
     A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
-    reports it.
+    reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
+    is not evaluated (nor its F read).
+    With ``track_region`` the particle's stencil box (base node + 0..2 per axis, clamped to the
+    grid) is folded into ``region_slots[p % slots]`` by atomic min/max (``region_reduce`` then
+    combines the slots into the active region).
     """
     p = wp.tid()
     if not wp.isfinite(x[p]):
@@ -203,9 +218,17 @@ def p2g(
     base = stencil_base(xg)
     fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     w = quadratic_weights(fx)
+    if track_region != 0:
+        slot = p % region_slots.shape[0]
+        for d in range(3):
+            top = grid_mass.shape[d + 1] - 1
+            wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
+            wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
 
     m = mass[p]
-    tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
+    tau = wp.mat33()
+    if mu[p] != 0.0 or lam[p] != 0.0:
+        tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
     affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
     if apic != 0:
         affine = affine + m * C[p]
@@ -232,6 +255,70 @@ def p2g(
                 if field >= 0:
                     wp.atomic_add(kinematic_momentum, field, i, j, k, (weight * m) * (vk + Ck * dpos))
                     wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+
+
+@wp.kernel
+def region_reset(num_kinematic_fields: int, region: wp.array2d(dtype=int)):
+    """Empty the physics row of ``region`` (and the kinematic row when the kinematic grids are in
+    use); one thread, launched after the grids were cleared inside these rows."""
+    for d in range(3):
+        region[REGION_PHYSICS, d] = REGION_EMPTY_LO
+        region[REGION_PHYSICS, d + 3] = REGION_EMPTY_HI
+        if num_kinematic_fields > 0:
+            region[REGION_KINEMATIC, d] = REGION_EMPTY_LO
+            region[REGION_KINEMATIC, d + 3] = REGION_EMPTY_HI
+
+
+@wp.kernel
+def region_reduce(region_slots: wp.array2d(dtype=int), num_kinematic_fields: int, region: wp.array2d(dtype=int)):
+    """Fold slot ``s`` of P2G's per-slot boxes into the physics row of ``region`` (and the
+    kinematic row when P2G fed the kinematic grids), then empty the slot. One thread per slot."""
+    s = wp.tid()
+    if region_slots[s, 3] >= region_slots[s, 0]:
+        for d in range(3):
+            wp.atomic_min(region, REGION_PHYSICS, d, region_slots[s, d])
+            wp.atomic_max(region, REGION_PHYSICS, d + 3, region_slots[s, d + 3])
+            if num_kinematic_fields > 0:
+                wp.atomic_min(region, REGION_KINEMATIC, d, region_slots[s, d])
+                wp.atomic_max(region, REGION_KINEMATIC, d + 3, region_slots[s, d + 3])
+    for d in range(3):
+        region_slots[s, d] = REGION_EMPTY_LO
+        region_slots[s, d + 3] = REGION_EMPTY_HI
+
+
+@wp.func
+def in_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -> bool:
+    """Whether node ``(i, j, k)`` lies in the box ``region[row]`` (never for an empty box)."""
+    return (region[row, 0] <= i and i <= region[row, 3] and region[row, 1] <= j and j <= region[row, 4]
+            and region[row, 2] <= k and k <= region[row, 5])
+
+
+@wp.kernel
+def clear_region(
+    region: wp.array2d(dtype=int),
+    offset: wp.vec3i,
+    num_kinematic_fields: int,
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+):
+    """Zero every physics field at node ``offset + tid`` if it lies in the physics box, and every
+    kinematic field (with kinematic grids) if it lies in the kinematic box. Launched over the whole
+    grid (``offset`` 0) or over a box holding both."""
+    a, b, c = wp.tid()
+    i = a + offset[0]
+    j = b + offset[1]
+    k = c + offset[2]
+    if in_region(region, REGION_PHYSICS, i, j, k):
+        for f in range(grid_mass.shape[0]):
+            grid_mass[f, i, j, k] = 0.0
+            grid_momentum[f, i, j, k] = wp.vec3()
+    if num_kinematic_fields > 0:
+        if in_region(region, REGION_KINEMATIC, i, j, k):
+            for f in range(num_kinematic_fields):
+                kinematic_mass[f, i, j, k] = 0.0
+                kinematic_momentum[f, i, j, k] = wp.vec3()
 
 
 @wp.func
@@ -294,8 +381,15 @@ def grid_update(
     contact_friction: float,
     kinematic_body: wp.array(dtype=int),
     ground_on_response: int,
+    offset: wp.vec3i,
+    check_region: int,
+    region: wp.array2d(dtype=int),
 ):
     """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
+
+    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in the
+    physics box ``region[REGION_PHYSICS]`` (the nodes the latest P2G wrote): every node outside it
+    has no mass on either grid, where this update would do nothing.
 
     Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
     velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
@@ -313,7 +407,13 @@ def grid_update(
     freely, so there is no tension between bodies. The kinematic grids get no boundary conditions:
     they carry the commanded motion only.
     """
-    i, j, k = wp.tid()
+    a, b, c = wp.tid()
+    i = a + offset[0]
+    j = b + offset[1]
+    k = c + offset[2]
+    if check_region != 0:
+        if not in_region(region, REGION_PHYSICS, i, j, k):
+            return
     num_bodies = grid_mass.shape[0]
     shape = wp.vec3i(grid_mass.shape[1], grid_mass.shape[2], grid_mass.shape[3])
     total_mass = float(0.0)

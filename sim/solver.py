@@ -10,6 +10,12 @@ avatar's bone transforms by Kabsch, applies the target's incremental transform, 
 pose and injects the kinematic velocity (renewed per substep with
 ``kinematic_interpolation="substep"``). G2P records the first particle of the frame with NaN/Inf
 or a speed above ``max_speed_mps`` on the device; the record is read once per frame.
+
+With ``SolverOptions.active_region`` (the default) the grid work is limited to the nodes particles
+occupy: P2G records the bounding box of its particles' stencils on the device (atomic min/max), the
+grid update visits only that box and the next substep's clearing zeroes only what was written (no
+host synchronisation, so the substeps stay graph-capturable). Particles with Young's modulus 0 get
+no stress evaluation, and a scene without rigs gets no driver and a 1-node kinematic grid.
 """
 
 from __future__ import annotations
@@ -247,6 +253,11 @@ class SolverOptions:
             v or F) stops the run with ``SimulationError`` naming the frame, substep, particle and
             its label. Checked on the device in every substep's G2P and read once per frame.
             ``math.inf`` disables the speed bound.
+        active_region: Limit the grid work to the nodes particles occupy: P2G records the bounding
+            box of its particles' stencils (base node + 0..2 per axis) on the device, the grid
+            update (contact, ground, walls) visits only that box and the next clearing zeroes only
+            the nodes written (``MPMSolver.grid_region``). Results equal the whole-grid version
+            (False: every node is cleared and updated every substep).
     """
 
     method: str = "decoupled"
@@ -270,6 +281,7 @@ class SolverOptions:
     exact_kinematics: bool = True
     kinematic_interpolation: str = "frame"
     max_speed_mps: float = 100.0
+    active_region: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -401,6 +413,20 @@ class MPMSolver:
         self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
         self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
 
+        # Active grid region (K.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
+        # start empty (the grids are zero); without active_region the physics row stays the whole
+        # grid and the grids are cleared whole.
+        self._active_region = bool(options.active_region)
+        empty = np.array([K.REGION_EMPTY_LO] * 3 + [K.REGION_EMPTY_HI] * 3, np.int32)
+        whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
+        rows = np.tile(empty if self._active_region else whole, (K.REGION_ROWS, 1))
+        self.region = wp.array(rows, dtype=int, device=dev)
+        self._region_slots = wp.array(np.tile(empty, (K.REGION_SLOTS, 1)), dtype=int, device=dev)
+        # On the CPU launches run synchronously in this thread, so the box is read from host memory
+        # (a view, no copy) to size the grid launches; on CUDA they cover the whole grid (threads
+        # outside the box return at once) and the box is never read back.
+        self._region_host = self.region.numpy() if dev.is_cpu else None
+
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
@@ -437,30 +463,71 @@ class MPMSolver:
         self.grid_to_particles(dt, index)
 
     def clear_grids(self) -> None:
-        self.grid_mass.zero_()
-        self.grid_momentum.zero_()
-        if self.num_fields:
-            self.kinematic_mass.zero_()
-            self.kinematic_momentum.zero_()
+        """Zero the grids before P2G: with ``active_region`` only the nodes the latest P2G wrote
+        (the physics box, and the kinematic box when the kinematic grids are in use), then empty
+        those boxes; else every node."""
+        if not self._active_region:
+            self.grid_mass.zero_()
+            self.grid_momentum.zero_()
+            if self.num_fields:
+                self.kinematic_mass.zero_()
+                self.kinematic_momentum.zero_()
+            return
+        rows = (K.REGION_PHYSICS, K.REGION_KINEMATIC) if self.num_fields else (K.REGION_PHYSICS,)
+        dim, offset = self._region_launch(rows)
+        wp.launch(K.clear_region, dim, device=self.device, inputs=[
+            self.region, offset, self.num_fields, self.grid_mass, self.grid_momentum, self.kinematic_mass,
+            self.kinematic_momentum])
+        wp.launch(K.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
 
     def particles_to_grid(self, dt: float) -> None:
-        """P2G: mass, momentum and stress into the physics grid; kinematic velocity into the kinematic grids."""
+        """P2G: mass, momentum and stress into the physics grid; kinematic velocity into the kinematic
+        grids; with ``active_region`` the box of the nodes written (``grid_region``)."""
         s = self.state
         wp.launch(K.p2g, self.num_particles, device=self.device, inputs=[
             s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
             self.material, int(self.options.transfer == "apic"),
             self.contact_field, self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
             self._origin, 1.0 / self.grid.dx, dt, self._gravity,
-            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum])
+            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum,
+            int(self._active_region), self._region_slots])
+        if self._active_region:
+            wp.launch(K.region_reduce, K.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
+                      device=self.device)
 
     def update_grid(self) -> None:
-        """Momentum to velocity on both grids; ground and walls on the physics grid."""
+        """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
+        the physics box only (the whole grid without ``active_region``)."""
         g, o = self.grid, self.options
-        wp.launch(K.grid_update, g.shape, device=self.device, inputs=[
+        dim, offset = self._region_launch((K.REGION_PHYSICS,))
+        wp.launch(K.grid_update, dim, device=self.device, inputs=[
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
             self._origin, g.dx, o.ground_y, o.ground_friction,
             K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction,
-            self.kinematic_body, int(o.ground_on_response)])
+            self.kinematic_body, int(o.ground_on_response), offset, int(self._active_region), self.region])
+
+    def _region_launch(self, rows) -> tuple[tuple[int, int, int], wp.vec3i]:
+        """Launch dimensions and node offset of a grid kernel that works inside the boxes ``rows``
+        of ``self.region``: on the CPU with ``active_region`` the box holding them (read from host
+        memory: CPU launches run synchronously, so this is no synchronisation), else (CUDA, a
+        graph being captured, or no active region) the whole grid, the kernel skipping the nodes
+        outside the boxes on the device."""
+        if not self._active_region or self._region_host is None or self.device.is_capturing:
+            return self.grid.shape, wp.vec3i(0, 0, 0)
+        box = self._region_host[list(rows)]
+        lo, hi = box[:, :3].min(0), box[:, 3:].max(0)
+        if np.any(hi < lo):
+            return (0, 0, 0), wp.vec3i(0, 0, 0)
+        return tuple(int(n) for n in hi - lo + 1), wp.vec3i(*(int(v) for v in lo))
+
+    def grid_region(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The physics grid's node box written by the latest P2G, ``(lo, hi)`` inclusive node indices,
+        each shape (3,), int; None when empty. With ``active_region`` off: the whole grid. Reads the
+        device (a host synchronisation; diagnostics and tests)."""
+        box = self.region.numpy()[K.REGION_PHYSICS].astype(np.int64)
+        if np.any(box[3:] < box[:3]):
+            return None
+        return box[:3].copy(), box[3:].copy()
 
     def grid_to_particles(self, dt: float, index: int = 0) -> None:
         """G2P: velocity, affine velocity, F update (decoupled or basic), plastic return mapping,

@@ -50,3 +50,22 @@ def test_small_walk_evaluation_writes_tables_and_decoupled_wins(tmp_path):
     t2 = json.loads((tmp_path / "table2.json").read_text())["methods"]
     assert t2["decoupled"]["rows"][-1]["root_rot_deg"] < t2["basic"]["rows"][-1]["root_rot_deg"]
     assert "| decoupled | mean_m |" in (tmp_path / "table1.md").read_text()
+
+
+@pytest.mark.slow
+def test_full_400_frame_walk_decoupled_beats_basic_on_every_metric_and_the_gap_grows(tmp_path):
+    """The paper's protocol at full size (400 frames, the shipped config): ~20 min on the 2-core CPU,
+    so it is marked slow (``pytest -m slow``); the reduced run above covers the same code in CI."""
+    cfg = load_config("configs/eval_walk.yaml")
+    scene = prepare_scene(cfg)
+    frames = cfg.eval.frames
+    result = evaluate_methods(scene, ["basic", "decoupled"], frames, device="cpu", progress=False,
+                              solver_options={"ground_y": float("-inf")})
+    write_tables(result, tmp_path)
+    rows = {m: result["methods"][m]["table1"] for m in ("basic", "decoupled")}
+    gaps = []
+    for b, d in zip(rows["basic"], rows["decoupled"]):
+        assert d["mean_m"] < b["mean_m"] and d["rmse_m"] < b["rmse_m"] and d["pck_2cm"] >= b["pck_2cm"]
+        gaps.append(b["mean_m"] - d["mean_m"])
+    assert all(later > earlier for earlier, later in zip(gaps, gaps[1:]))
+    assert rows["decoupled"][-1]["mean_m"] <= 0.01 and rows["decoupled"][-1]["pck_2cm"] >= 0.95

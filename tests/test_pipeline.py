@@ -80,3 +80,24 @@ def test_every_config_simulates_two_frames(name, tmp_path):
     result = run(cfg, tmp_path, render=False, progress=False)
     assert result.metrics["per_frame"][0]["frame"] == 2
     assert np.isfinite(result.metrics["per_frame"][0]["mean_m"])
+
+
+def test_a_run_that_blows_up_keeps_its_video_and_metrics_so_far(tmp_path):
+    """An error stops the run (SimulationError) but the frames and metrics before it are kept."""
+    import json
+
+    from pipeline.config import load_config
+    from pipeline.run import run
+    from render.video import probe_video
+    from sim import SimulationError
+
+    # A ball thrown far faster than the speed bound allows: the bound trips in the third frame.
+    cfg = load_config(overrides=["avatar.num_gaussians=2000", "sim.dx_m=0.05", "sim.frames=6", "eval.frames=[6]",
+                                 "render.width=64", "render.height=64", "render.gallery=false",
+                                 "objects.0.position_m=[0.0, 0.6, 1.2]", "objects.0.velocity_mps=[0.0, 0.0, 12.0]",
+                                 "sim.max_speed_mps=11.0", "sim.substeps=40"])
+    with pytest.raises(SimulationError, match="speed"):
+        run(cfg, tmp_path, progress=False)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert "speed" in metrics["error"] and metrics["frames_completed"] == 0
+    assert (tmp_path / "video.mp4").is_file()

@@ -1,0 +1,314 @@
+"""What a scene does not need is skipped (CPU, small scenes): no kinematic grid or driver without
+rigs, no stress for particles with E = 0, grid work limited to the nodes particles occupy
+(``SolverOptions.active_region``), with results equal to the whole-grid version."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
+
+
+def block(lower, size, spacing, E=1e4, gravity=1.0, field=-1, contact=0) -> ParticleSet:
+    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
+    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
+    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
+    n = len(x)
+    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
+                       np.full(n, 1000.0, np.float32), np.full(n, E, np.float32), np.full(n, 0.3, np.float32),
+                       np.full(n, gravity, np.float32), np.full(n, field, np.int32),
+                       contact_field=np.full(n, contact, np.int32))
+
+
+def translating_rig(ps: ParticleSet, frames: int, frame_dt: float, velocity) -> KinematicRig:
+    """One joint, every particle of ``ps`` a driven bone particle, translating at ``velocity`` [m/s]."""
+    n = len(ps)
+    targets = np.tile(np.eye(4, dtype=np.float32), (frames + 1, 1, 1, 1))
+    targets[:, 0, :3, 3] = np.outer(frame_dt * np.arange(frames + 1), velocity)
+    return KinematicRig(np.arange(n, dtype=np.int32), ps.positions.copy(), np.zeros((n, 1), np.int32),
+                        np.ones((n, 1), np.float32), np.array([-1], np.int32), np.arange(n, dtype=np.int32),
+                        np.zeros(n, np.int32), targets)
+
+
+# ------------------------------------------------------------------------------ nothing driven
+
+
+def test_a_solver_without_rigs_has_no_driver_and_a_trivial_kinematic_grid():
+    ps = block([-0.05, 0.2, -0.05], [0.1, 0.1, 0.1], 0.025)
+    grid = GridSpec.from_bounds([-0.2, 0.0, -0.2], [0.2, 0.4, 0.2], 0.05)
+    solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=2), device="cpu")
+    assert solver.driver is None and solver.num_fields == 0
+    assert solver.kinematic_mass.shape == (1, 1, 1, 1) and solver.kinematic_momentum.shape == (1, 1, 1, 1)
+    solver.advance_frame()
+    assert solver.timing.frames == 1 and np.all(np.isfinite(solver.positions()))
+
+
+def test_the_basic_method_drives_without_a_kinematic_grid():
+    ps = block([-0.05, 0.2, -0.05], [0.1, 0.1, 0.1], 0.025, gravity=0.0, field=0)
+    grid = GridSpec.from_bounds([-0.2, 0.0, -0.2], [0.3, 0.4, 0.2], 0.05)
+    rig = translating_rig(ps, 2, 0.01, (1.0, 0.0, 0.0))
+    solver = MPMSolver(ps, grid, SolverOptions(method="basic", frame_dt=0.01, substeps=2), [rig], device="cpu")
+    assert solver.driver is not None and solver.num_fields == 0
+    assert solver.kinematic_mass.shape == (1, 1, 1, 1)
+
+
+# ------------------------------------------------------------------------------ E = 0: no stress
+
+
+def sheared_block(E: float, gamma: float = 2.0) -> MPMSolver:
+    """A block with the shear velocity field ``v_x = gamma (y - y_c)`` and ``C = grad v`` (APIC then
+    carries the linear field exactly), no gravity, no ground, fixed substeps."""
+    ps = block([-0.05, 0.25, -0.05], [0.1, 0.1, 0.1], 0.0125, E=E, gravity=0.0)
+    ps.velocities[:, 0] = gamma * (ps.positions[:, 1] - 0.3)
+    grid = GridSpec.from_bounds([-0.2, 0.1, -0.2], [0.2, 0.5, 0.2], 0.025)
+    opts = SolverOptions(frame_dt=0.005, substeps=10, gravity=(0.0, 0.0, 0.0), ground_y=-np.inf)
+    solver = MPMSolver(ps, grid, opts, device="cpu")
+    C = np.zeros((len(ps), 3, 3), np.float32)
+    C[:, 0, 1] = gamma
+    solver.state.C.assign(C)
+    return solver
+
+
+def run_frames(solver: MPMSolver, frames: int) -> dict:
+    for _ in range(frames):
+        solver.advance_frame()
+    s = solver.state
+    return {"x": s.x.numpy(), "v": s.v.numpy(), "F": s.F.numpy(), "C": s.C.numpy()}
+
+
+def test_particles_with_zero_youngs_modulus_deform_without_restoring_force():
+    gamma, frames = 2.0, 4
+    free = sheared_block(0.0, gamma)
+    v0 = free.velocities()
+    out = run_frames(free, frames)
+    t = frames * 0.005
+    # no stress: F shears at gamma per second and the velocity field stays as it was
+    np.testing.assert_allclose(out["F"][:, 0, 1], gamma * t, rtol=1e-4)
+    F_rest = out["F"].copy()
+    F_rest[:, 0, 1] = 0.0
+    np.testing.assert_allclose(F_rest, np.broadcast_to(np.eye(3), F_rest.shape), atol=1e-5)
+    np.testing.assert_allclose(out["v"], v0, atol=1e-5)
+    # the same run with stress switched off another way (E > 0, every rest volume set to 0: the
+    # stress is evaluated but scaled by zero in P2G) gives the same numbers
+    zeroed = sheared_block(1e4, gamma)
+    zeroed.volume.zero_()
+    other = run_frames(zeroed, frames)
+    for name in out:
+        assert np.array_equal(out[name], other[name]), name
+    # and with stress the shear is resisted
+    elastic = run_frames(sheared_block(1e4, gamma), frames)
+    assert np.abs(elastic["v"] - v0).max() > 1e-3
+    assert elastic["F"][:, 0, 1].mean() < 0.99 * gamma * t
+
+
+def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
+    """P2G never reads F of a particle with E = 0: a NaN F there leaves the grid finite (with
+    E > 0 the same NaN reaches the grid through the stress)."""
+    for E, finite in [(0.0, True), (1e4, False)]:
+        solver = sheared_block(E)
+        F = solver.deformation_gradients()
+        F[:] = np.nan
+        solver.state.F.assign(F)
+        solver.clear_grids()
+        solver.particles_to_grid(1e-4)
+        assert np.all(np.isfinite(solver.grid_momentum.numpy())) == finite, E
+
+
+# ------------------------------------------------------------------------------ active grid region
+
+
+def contact_scene(active_region: bool, frames: int = 8, frame_dt: float = 0.01, device="cpu") -> MPMSolver:
+    """A driven block (kinematic rig, contact field 0) sweeping along x into a free elastic block
+    (contact field 1) that falls onto the ground: particles cross cells, two contact fields meet,
+    the ground and a kinematic grid are in use."""
+    pusher = block([-0.2, 0.05, -0.05], [0.1, 0.1, 0.1], 0.0125, E=5e4, gravity=0.0, field=0, contact=0)
+    target = block([-0.06, 0.1, -0.04], [0.08, 0.08, 0.08], 0.0125, E=2e4, gravity=1.0, contact=1)
+    ps = ParticleSet.concatenate([pusher, target])
+    rig = translating_rig(pusher, frames, frame_dt, (1.5, 0.0, 0.0))
+    grid = GridSpec.from_bounds([-0.3, 0.0, -0.2], [0.4, 0.4, 0.2], 0.025)
+    opts = SolverOptions(frame_dt=frame_dt, substeps=10, contact_friction=0.2, active_region=active_region)
+    return MPMSolver(ps, grid, opts, [rig], device=device)
+
+
+def snapshot(solver: MPMSolver) -> dict:
+    s = solver.state
+    return {"x": s.x.numpy().copy(), "v": s.v.numpy().copy(), "C": s.C.numpy().copy(), "F": s.F.numpy().copy(),
+            "kinematic_velocity": s.kinematic_velocity.numpy().copy(),
+            "grid_mass": solver.grid_mass.numpy().copy(), "grid_momentum": solver.grid_momentum.numpy().copy(),
+            "kinematic_mass": solver.kinematic_mass.numpy().copy(),
+            "kinematic_momentum": solver.kinematic_momentum.numpy().copy()}
+
+
+def record(solver: MPMSolver, frames: int) -> tuple[list[dict], list]:
+    states, boxes = [], []
+
+    def keep(_):
+        states.append(snapshot(solver))
+        boxes.append(solver.grid_region())
+
+    for _ in range(frames):
+        solver.advance_frame(on_substep=keep)
+    return states, boxes
+
+
+def test_the_active_region_gives_the_whole_grid_results_bit_for_bit():
+    on, off = contact_scene(True), contact_scene(False)
+    assert on.num_fields == 1 and on.num_bodies == 2
+    # the launches as on CUDA: over the whole grid, nodes outside the box skipped on the device
+    as_on_cuda = contact_scene(True)
+    as_on_cuda._region_host = None
+    states_on, boxes = record(on, 8)
+    states_off, _ = record(off, 8)
+    states_cuda_like, _ = record(as_on_cuda, 8)
+    assert len(states_on) == 80
+    for step, (a, b, c) in enumerate(zip(states_on, states_off, states_cuda_like)):
+        for name in a:
+            assert np.array_equal(a[name], b[name]) and np.array_equal(a[name], c[name]), (step, name)
+    # the scene did what it should: the blocks met, the box moved and stayed well inside the grid
+    x = states_on[-1]["x"]
+    n = len(on.driver.driven.numpy())
+    assert np.abs(states_on[-1]["v"][n:, 0]).max() > 0.3
+    lows = np.array([lo for lo, _ in boxes])
+    assert len({tuple(lo) for lo in lows}) > 3 and lows[:, 0].max() > lows[:, 0].min()
+    size = np.array([hi - lo + 1 for lo, hi in boxes]).prod(1)
+    assert size.max() < 0.5 * on.grid.num_nodes
+    assert x[:, 1].min() >= 0.0
+
+
+def test_the_grids_outside_the_active_region_stay_zero():
+    solver = contact_scene(True, frames=3)
+
+    def check(_):
+        lo, hi = solver.grid_region()
+        inside = np.zeros(solver.grid.shape, bool)
+        inside[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] = True
+        assert not np.any(solver.grid_mass.numpy()[:, ~inside])
+        assert not np.any(solver.grid_momentum.numpy()[:, ~inside])
+        assert not np.any(solver.kinematic_mass.numpy()[:, ~inside])
+        assert np.any(solver.grid_mass.numpy()[:, inside] > 0)
+
+    for _ in range(3):
+        solver.advance_frame(on_substep=check)
+
+
+def test_the_active_region_is_the_box_of_the_particles_stencils():
+    solver = contact_scene(True)
+    solver.begin_frame()
+    x = solver.positions()
+    solver.substep(1e-4)
+    g = solver.grid
+    xg = (x - np.asarray(g.origin, np.float32)) * np.float32(1.0 / g.dx)
+    base = np.floor(xg - np.float32(0.5)).astype(int)
+    lo, hi = solver.grid_region()
+    np.testing.assert_array_equal(lo, np.clip(base.min(0), 0, np.asarray(g.shape) - 1))
+    np.testing.assert_array_equal(hi, np.clip(base.max(0) + 2, 0, np.asarray(g.shape) - 1))
+    whole = contact_scene(False)
+    np.testing.assert_array_equal(np.concatenate(whole.grid_region()), [0, 0, 0, *(np.asarray(g.shape) - 1)])
+
+
+def test_captured_substeps_replay_with_the_box_found_on_the_device():
+    """A frame's substeps captured once as a graph (Warp's CPU capture; the solver captures on
+    CUDA) and replayed every frame: the launches cover the whole grid and the box is found anew
+    on the device in each substep, so the results equal the uncaptured run."""
+    import warp as wp
+
+    plain, captured = contact_scene(True), contact_scene(True)
+    frames, n = 4, 10
+    for _ in range(frames):
+        plain.advance_frame()
+    graph = None
+    for _ in range(frames):
+        captured.begin_frame()
+        if graph is None:
+            with wp.ScopedCapture(device=captured.device) as capture:
+                for i in range(n):
+                    captured.substep(captured.options.frame_dt / n, i, n)
+            graph = capture.graph
+        wp.capture_launch(graph)
+        captured.frame += 1
+    a, b = snapshot(plain), snapshot(captured)
+    assert not np.array_equal(a["x"], contact_scene(True).positions())  # it moved
+    for name in a:
+        assert np.array_equal(a[name], b[name]), name
+
+
+def test_switching_the_kinematic_grids_off_for_a_substep_leaves_them_consistent():
+    """The benchmark's ablation (``kinematic_field = -1``, ``num_fields = 0`` for some substeps):
+    the kinematic grids keep the box they were last written in and are cleared there next time."""
+    import warp as wp
+
+    results = []
+    for active in (True, False):
+        solver = contact_scene(active)
+        no_fields = wp.full(solver.num_particles, -1, dtype=int, device=solver.device)
+        solver.begin_frame()
+        for i in range(12):
+            ablate = i % 3 == 1
+            saved = solver.kinematic_field, solver.num_fields
+            if ablate:
+                solver.kinematic_field, solver.num_fields = no_fields, 0
+            solver.substep(2e-3, i, 12)
+            solver.kinematic_field, solver.num_fields = saved
+        results.append(snapshot(solver))
+    for name in results[0]:
+        assert np.array_equal(results[0][name], results[1][name]), name
+
+
+def test_active_region_is_a_config_key():
+    from pipeline.config import config_from_dict
+    from pipeline.run import solver_options
+
+    assert SolverOptions().active_region is True
+    assert SolverOptions(**solver_options(config_from_dict({}))).active_region is True
+    assert SolverOptions(**solver_options(config_from_dict({"sim": {"active_region": False}}))).active_region is False
+
+
+@pytest.mark.parametrize("active_region", [True, False])
+def test_a_scene_without_particles_runs(active_region):
+    empty = ParticleSet(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), *[np.zeros(0, np.float32)] * 5,
+                        np.zeros(0, np.int32))
+    grid = GridSpec.from_bounds([-0.1, 0.0, -0.1], [0.1, 0.2, 0.1], 0.05)
+    solver = MPMSolver(empty, grid, SolverOptions(frame_dt=0.01, substeps=2, active_region=active_region),
+                       device="cpu")
+    solver.advance_frame()
+    assert (solver.grid_region() is None) == active_region
+
+
+# ------------------------------------------------------------------------------ CUDA (skipped without)
+
+
+def _cuda_available() -> bool:
+    import warp as wp
+
+    return wp.is_cuda_available()
+
+
+cuda_only = pytest.mark.skipif(not _cuda_available(), reason="needs a CUDA device")
+
+
+@cuda_only
+def test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box():
+    """On CUDA (substeps graph-captured): the box equals the stencil box exactly (integer atomics),
+    and the state equals the whole-grid run up to float atomics' summation order (which also makes
+    two runs of the same solver differ); a stale or missed node would differ by far more."""
+    runs = {}
+    for name, active in [("on", True), ("on_again", True), ("off", False)]:
+        solver = contact_scene(active, device="cuda:0")
+        for _ in range(4):
+            solver.advance_frame()
+        runs[name] = snapshot(solver)
+        if active:
+            g = solver.grid
+            x = solver.positions()
+            solver.begin_frame()
+            solver.substep(1e-4)
+            xg = (x - np.asarray(g.origin, np.float32)) * np.float32(1.0 / g.dx)
+            base = np.floor(xg - np.float32(0.5)).astype(int)
+            lo, hi = solver.grid_region()
+            np.testing.assert_array_equal(lo, np.clip(base.min(0), 0, np.asarray(g.shape) - 1))
+            np.testing.assert_array_equal(hi, np.clip(base.max(0) + 2, 0, np.asarray(g.shape) - 1))
+    for name, atol in [("x", 1e-4), ("v", 1e-3), ("F", 1e-4), ("C", 1e-1)]:
+        noise = np.abs(runs["on"][name] - runs["on_again"][name]).max()
+        diff = np.abs(runs["on"][name] - runs["off"][name]).max()
+        assert diff < atol, (name, diff, noise)
