@@ -351,6 +351,23 @@ def _check_speed_duration(duration_s: float, speed: float, busy_s: float) -> Non
 # ----------------------------------------------------------------------------------------------
 # Punch
 # ----------------------------------------------------------------------------------------------
+def _extend_hold_retract_keys(pose: Callable[[float], dict], t_ready: float, t_start: float, t_end: float,
+                              t_hold: float, t_back: float, duration: float) -> list:
+    """Keyframes of a strike: rest -> ``pose(0)`` by ``t_ready``, held to ``t_start``; extend along
+    ``pose(w)`` (w eased 0 -> 1, ~120 keys/s) to ``t_end``; hold ``pose(1)`` to ``t_hold``; retract
+    back to ``pose(0)`` by ``t_back``; rest at ``duration``."""
+    keys = [(0.0, {}, None), (t_ready, pose(0.0), None), (t_start, pose(0.0), None)]
+    for t0, t1, forward in ((t_start, t_end, True), (t_hold, t_back, False)):
+        n = max(12, int(round((t1 - t0) * 120)))
+        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
+            w = float(_smooth5(u)) if forward else 1.0 - float(_smooth5(u))
+            keys.append((t0 + u * (t1 - t0), pose(w), None))
+        if forward:
+            keys.append((t_hold, pose(1.0), None))
+    keys.append((duration, {}, None))
+    return keys
+
+
 def punch_motion(
     rig: Rig, side: str = "right", duration_s: float = 1.5, speed: float = 1.0, reach: float | None = None
 ) -> KeyframedMotion:
@@ -426,15 +443,7 @@ def punch_motion(
     t_hit = t_s + 0.15 / v
     t_hold = t_hit + 0.08 / v
     t_back = t_hold + 0.25 / v
-    keys = [(0.0, {}, None), (t_c, pose(0.0), None), (t_s, pose(0.0), None)]
-    for t0, t1, forward in ((t_s, t_hit, True), (t_hold, t_back, False)):
-        n = max(12, int(round((t1 - t0) * 120)))
-        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
-            w = float(_smooth5(u)) if forward else 1.0 - float(_smooth5(u))
-            keys.append((t0 + u * (t1 - t0), pose(w), None))
-        if forward:
-            keys.append((t_hold, pose(1.0), None))
-    keys.append((D, {}, None))
+    keys = _extend_hold_retract_keys(pose, t_c, t_s, t_hit, t_hold, t_back, D)
     logger.info("punch (%s): strike at t = %.3f s, wrist %.3f m forward of rest", side_l, t_hit, reach)
     return KeyframedMotion(
         rig, keys, interpolation="catmull_rom",
@@ -496,15 +505,7 @@ def push_motion(rig: Rig, duration_s: float = 2.4, speed: float = 1.0, lean_deg:
     t_ext = t_p + 0.35 / v
     t_hold = t_ext + 0.12 / v
     t_back = t_hold + 0.35 / v
-    keys = [(0.0, {}, None), (t_r, pose(0.0), None), (t_p, pose(0.0), None)]
-    for t0, t1, forward in ((t_p, t_ext, True), (t_hold, t_back, False)):
-        n = max(12, int(round((t1 - t0) * 120)))
-        for u in np.linspace(0.0, 1.0, n + 1)[1:]:
-            w = float(_smooth5(u)) if forward else 1.0 - float(_smooth5(u))
-            keys.append((t0 + u * (t1 - t0), pose(w), None))
-        if forward:
-            keys.append((t_hold, pose(1.0), None))
-    keys.append((D, {}, None))
+    keys = _extend_hold_retract_keys(pose, t_r, t_p, t_ext, t_hold, t_back, D)
     return KeyframedMotion(
         rig, keys, interpolation="catmull_rom",
         meta={"kind": "push", "hand_joints": ["LeftHand", "RightHand"], "extend_time_s": t_ext},

@@ -55,6 +55,23 @@ def euler_xyz_matrix(rotation_deg) -> np.ndarray:
     return rz @ ry @ rx
 
 
+def _check_round_object(center_m, radius_m: float, num_surface_gaussians: int, fill_spacing_m: float,
+                        pattern: str) -> np.ndarray:
+    """Validate the arguments spheres and capsules share; returns the centre (3,) float64."""
+    center = np.asarray(center_m, dtype=np.float64).reshape(-1)
+    if center.shape != (3,) or not np.all(np.isfinite(center)):
+        raise ValueError(f"center_m must be 3 finite values [m], got {center_m}")
+    if not (np.isfinite(radius_m) and radius_m > 0):
+        raise ValueError(f"radius_m must be > 0, got {radius_m}")
+    if num_surface_gaussians < 12:
+        raise ValueError(f"num_surface_gaussians must be >= 12, got {num_surface_gaussians}")
+    if not (np.isfinite(fill_spacing_m) and 0 < fill_spacing_m < radius_m):
+        raise ValueError(f"fill_spacing_m must be in (0, radius_m={radius_m}), got {fill_spacing_m}")
+    if pattern not in ("octants", "stripe", "none"):
+        raise ValueError(f"pattern must be 'octants', 'stripe' or 'none', got {pattern!r}")
+    return center
+
+
 def make_sphere(
     radius_m: float,
     center_m,
@@ -84,17 +101,7 @@ def make_sphere(
         rest volumes [m^3] (P,) float32 from each particle's share of its cell's inside fraction
         (total ~ 4/3 pi r^3); surface mask (P,) bool.
     """
-    center = np.asarray(center_m, dtype=np.float64).reshape(-1)
-    if center.shape != (3,) or not np.all(np.isfinite(center)):
-        raise ValueError(f"center_m must be 3 finite values [m], got {center_m}")
-    if not (np.isfinite(radius_m) and radius_m > 0):
-        raise ValueError(f"radius_m must be > 0, got {radius_m}")
-    if num_surface_gaussians < 12:
-        raise ValueError(f"num_surface_gaussians must be >= 12, got {num_surface_gaussians}")
-    if not (np.isfinite(fill_spacing_m) and 0 < fill_spacing_m < radius_m):
-        raise ValueError(f"fill_spacing_m must be in (0, radius_m={radius_m}), got {fill_spacing_m}")
-    if pattern not in ("octants", "stripe", "none"):
-        raise ValueError(f"pattern must be 'octants', 'stripe' or 'none', got {pattern!r}")
+    center = _check_round_object(center_m, radius_m, num_surface_gaussians, fill_spacing_m, pattern)
     r = float(radius_m)
     s = float(fill_spacing_m)
     dirs = fibonacci_sphere(num_surface_gaussians)
@@ -260,22 +267,12 @@ def make_capsule(
         ``(cloud, positions (P, 3) float32, volumes (P,) float32, is_surface (P,) bool)``; particle
         i < S' is Gaussian i (S' the actual count); total volume ~ pi r^2 L + 4/3 pi r^3.
     """
-    center = np.asarray(center_m, dtype=np.float64).reshape(-1)
-    if center.shape != (3,) or not np.all(np.isfinite(center)):
-        raise ValueError(f"center_m must be 3 finite values [m], got {center_m}")
+    center = _check_round_object(center_m, radius_m, num_surface_gaussians, fill_spacing_m, pattern)
     direction = np.asarray(axis, dtype=np.float64).reshape(-1)
     if direction.shape != (3,) or not np.all(np.isfinite(direction)) or np.linalg.norm(direction) < 1e-9:
         raise ValueError(f"axis must be 3 finite values, not all zero, got {axis}")
-    if not (np.isfinite(radius_m) and radius_m > 0):
-        raise ValueError(f"radius_m must be > 0, got {radius_m}")
     if not (np.isfinite(length_m) and length_m >= 0):
         raise ValueError(f"length_m must be >= 0 (the cylinder part) [m], got {length_m}")
-    if num_surface_gaussians < 12:
-        raise ValueError(f"num_surface_gaussians must be >= 12, got {num_surface_gaussians}")
-    if not (np.isfinite(fill_spacing_m) and 0 < fill_spacing_m < radius_m):
-        raise ValueError(f"fill_spacing_m must be in (0, radius_m={radius_m}), got {fill_spacing_m}")
-    if pattern not in ("octants", "stripe", "none"):
-        raise ValueError(f"pattern must be 'octants', 'stripe' or 'none', got {pattern!r}")
     r, length, s = float(radius_m), float(length_m), float(fill_spacing_m)
     a = direction / np.linalg.norm(direction)
     t1, t2, _ = frames_from_normals(a[None])[0].T

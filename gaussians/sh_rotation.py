@@ -7,22 +7,24 @@ Each band ``l`` of the real SH basis is closed under rotation, so ``Y_l(R^T e) =
 fit (exact up to rounding: the system is consistent) of ``Y_l(R^T e_i) = Y_l(e_i) M_l^T`` over 64
 evenly spread unit directions ``e_i`` (well over the ``2 (2l + 1)`` needed).
 
-The basis is the INRIA 3DGS one, the same constants and band order as ``render.sh.eval_sh`` (kept
-here so that ``gaussians`` does not import ``render``; ``tests/test_objects_more.py`` checks the two
-agree through ``eval_sh``). NumPy only.
+The basis is the INRIA 3DGS one (constants and band order); this module is its one home, and
+``render.sh.eval_sh`` evaluates colours with ``sh_basis`` (``gaussians`` does not import ``render``).
+NumPy only.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rotate_sh", "sh_basis", "band_rotation_matrices"]
+from ._types import SH_C0
+from .objects import fibonacci_sphere
 
-_C0 = 0.28209479177387814
-_C1 = 0.4886025119029199
-_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
-_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
-       1.445305721320277, -0.5900435899266435)
+__all__ = ["rotate_sh", "sh_basis", "band_rotation_matrices", "SH_C0", "SH_C1", "SH_C2", "SH_C3"]
+
+SH_C1 = 0.4886025119029199
+SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
+         1.445305721320277, -0.5900435899266435)
 
 #: Fit directions per band fit (> 2 * (2 * 3 + 1) = 14 for degree 3).
 _FIT_DIRECTIONS = 64
@@ -44,32 +46,23 @@ def sh_basis(dirs: np.ndarray, k: int) -> np.ndarray:
     if d.ndim != 2 or d.shape[1] != 3:
         raise ValueError(f"dirs must have shape (N, 3), got {d.shape}")
     x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    basis = [np.full_like(x, _C0)]
+    basis = [np.full_like(x, SH_C0)]
     if k > 1:
-        basis += [-_C1 * y, _C1 * z, -_C1 * x]
+        basis += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
     if k > 4:
         xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
-        basis += [_C2[0] * xy, _C2[1] * yz, _C2[2] * (2.0 * zz - xx - yy), _C2[3] * xz, _C2[4] * (xx - yy)]
+        basis += [SH_C2[0] * xy, SH_C2[1] * yz, SH_C2[2] * (2.0 * zz - xx - yy), SH_C2[3] * xz, SH_C2[4] * (xx - yy)]
     if k > 9:
         basis += [
-            _C3[0] * y * (3.0 * xx - yy),
-            _C3[1] * xy * z,
-            _C3[2] * y * (4.0 * zz - xx - yy),
-            _C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
-            _C3[4] * x * (4.0 * zz - xx - yy),
-            _C3[5] * z * (xx - yy),
-            _C3[6] * x * (xx - 3.0 * yy),
+            SH_C3[0] * y * (3.0 * xx - yy),
+            SH_C3[1] * xy * z,
+            SH_C3[2] * y * (4.0 * zz - xx - yy),
+            SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
+            SH_C3[4] * x * (4.0 * zz - xx - yy),
+            SH_C3[5] * z * (xx - yy),
+            SH_C3[6] * x * (xx - 3.0 * yy),
         ]
     return np.stack(basis, axis=1)
-
-
-def _fit_directions(n: int) -> np.ndarray:
-    """``n`` evenly spread unit vectors (Fibonacci lattice), shape (n, 3), float64."""
-    i = np.arange(n, dtype=np.float64)
-    y = 1.0 - 2.0 * (i + 0.5) / n
-    r = np.sqrt(np.clip(1.0 - y * y, 0.0, None))
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    return np.stack([r * np.cos(phi), y, r * np.sin(phi)], axis=1)
 
 
 def band_rotation_matrices(rotation: np.ndarray, degree: int) -> list[np.ndarray]:
@@ -84,7 +77,7 @@ def band_rotation_matrices(rotation: np.ndarray, degree: int) -> list[np.ndarray
     """
     r = np.asarray(rotation, dtype=np.float64)
     k = (degree + 1) ** 2
-    e = _fit_directions(_FIT_DIRECTIONS)
+    e = fibonacci_sphere(_FIT_DIRECTIONS)
     a = sh_basis(e, k)  # Y(e_i)
     b = sh_basis(e @ r, k)  # Y(R^T e_i): row i is (R^T e_i)^T = e_i^T R
     out = [np.ones((1, 1))]

@@ -495,9 +495,7 @@ def _validate_avatar(a: AvatarConfig, key: str, errors: list[str], positive) -> 
 
 def _entries_with_keys(cfg: Config) -> list[tuple[str, AvatarConfig, MotionConfig]]:
     """``(key prefix, avatar, motion)`` of every avatar: ``("", avatar, motion)`` or ``("avatars[i].", ...)``."""
-    if not cfg.avatars:
-        return [("", cfg.avatar, cfg.motion)]
-    return [(f"avatars[{i}].", e.avatar, e.motion) for i, e in enumerate(cfg.avatars)]
+    return [(f"avatars[{i}]." if cfg.avatars else "", a, m) for i, (a, m) in enumerate(cfg.avatar_entries())]
 
 
 def _validate(cfg: Config, errors: list[str]) -> None:

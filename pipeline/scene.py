@@ -214,15 +214,6 @@ def _object_particles(o: "ObjectConfig", index: int, center: np.ndarray, spacing
     return cloud, positions, volumes, is_surface
 
 
-def _body_region_labels(particles, rig) -> dict:
-    """``ParticleSet`` labels of avatar particles: their body region (``gaussians.regions``), which
-    solver errors name."""
-    from gaussians.regions import REGION_NAMES, label_regions
-
-    return dict(labels=label_regions(particles.skin_indices, particles.skin_weights, rig.joint_names),
-                label_names=REGION_NAMES)
-
-
 @dataclass
 class _PreparedAvatar:
     particles: ParticleSet
@@ -272,11 +263,12 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
     model = material_codes(m.model, n_av)
     kinematic_scale = np.ones(n_av, np.float32)
     yield_stress = np.zeros(n_av, np.float32)
-    if m.regions:
-        from gaussians.regions import GARMENT_REGIONS, REGION_NAMES, garment_labels, label_regions
+    from gaussians.regions import GARMENT_REGIONS, REGION_NAMES, garment_labels, label_regions
 
-        region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names,
-                               positions=particles.positions, heads=avatar.rig.heads)
+    # Body region of every particle: for region materials, and named by solver errors.
+    region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names,
+                           positions=particles.positions, heads=avatar.rig.heads)
+    if m.regions:
         garment = np.full(n_av, -1, np.int32)
         if avatar.garments is not None:
             garment = garment_labels(particles.positions, avatar.cloud.means, avatar.garments, avatar.garment_names,
@@ -308,7 +300,7 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
         kinematic_field=np.full(n_av, index, np.int32),
         contact_field=np.full(n_av, index if s.contact == "multi_field" else 0, np.int32), material=model,
         yield_stress=yield_stress,
-        **_body_region_labels(particles, avatar.rig))
+        labels=region, label_names=REGION_NAMES)
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
         driven_particles=start + np.arange(n_av, dtype=np.int32), canonical=particles.positions,

@@ -6,47 +6,9 @@ import numpy as np
 
 __all__ = ["SH_C0", "SH_C1", "SH_C2", "SH_C3", "eval_sh", "colors_from_sh"]
 
-SH_C0 = 0.28209479177387814
-SH_C1 = 0.4886025119029199
-SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
-SH_C3 = (
-    -0.5900435899266435,
-    2.890611442640554,
-    -0.4570457994644658,
-    0.3731763325901154,
-    -0.4570457994644658,
-    1.445305721320277,
-    -0.5900435899266435,
-)
-
-
-def _sh_basis(dirs: np.ndarray, k: int) -> np.ndarray:
-    """The first ``k`` real SH basis values of unit ``dirs`` (N, 3) in 3DGS band order, shape (N, k)."""
-    x, y, z = dirs[:, 0], dirs[:, 1], dirs[:, 2]
-    basis = [np.full_like(x, SH_C0)]
-    if k > 1:
-        basis += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
-    if k > 4:
-        xx, yy, zz = x * x, y * y, z * z
-        xy, yz, xz = x * y, y * z, x * z
-        basis += [
-            SH_C2[0] * xy,
-            SH_C2[1] * yz,
-            SH_C2[2] * (2.0 * zz - xx - yy),
-            SH_C2[3] * xz,
-            SH_C2[4] * (xx - yy),
-        ]
-    if k > 9:
-        basis += [
-            SH_C3[0] * y * (3.0 * xx - yy),
-            SH_C3[1] * xy * z,
-            SH_C3[2] * y * (4.0 * zz - xx - yy),
-            SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
-            SH_C3[4] * x * (4.0 * zz - xx - yy),
-            SH_C3[5] * z * (xx - yy),
-            SH_C3[6] * x * (xx - 3.0 * yy),
-        ]
-    return np.stack(basis, axis=1)
+# The one home of the basis and its constants (gaussians imports nothing from render).
+from gaussians.sh_rotation import SH_C0, SH_C1, SH_C2, SH_C3  # noqa: E402
+from gaussians.sh_rotation import sh_basis as _sh_basis  # noqa: E402
 
 
 def eval_sh(sh, dirs) -> np.ndarray:

@@ -810,6 +810,13 @@ def lbs(
     out[p] = blend(transforms, skin_indices, skin_weights, p, canonical[p])
 
 
+@wp.func
+def driven_velocity(v: wp.vec3, vk_old: wp.vec3, vk_new: wp.vec3, scale: float, damping: float) -> wp.vec3:
+    """A driven particle's velocity after its commanded velocity changes from ``vk_old`` to ``vk_new``:
+    the physical response ``v - vk_old`` kept (less the fraction ``damping``), plus ``scale`` of the change."""
+    return vk_old + (1.0 - damping) * (v - vk_old) + scale * (vk_new - vk_old)
+
+
 @wp.kernel
 def kinematic_velocity_update(
     current: wp.array(dtype=wp.mat44),
@@ -845,8 +852,7 @@ def kinematic_velocity_update(
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
     a = pose_recovery_alpha[d]
     vk = (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
-    vk_old = kinematic_velocity[p]
-    v[p] = vk_old + (1.0 - response_damping) * (v[p] - vk_old) + kinematic_scale[d] * (vk - vk_old)
+    v[p] = driven_velocity(v[p], kinematic_velocity[p], vk, kinematic_scale[d], response_damping)
     kinematic_velocity[p] = vk
     recovery_velocity[d] = (a * inv_frame_dt) * (x_now - x[p])
 
@@ -920,7 +926,7 @@ def kinematic_velocity_substep(
     x0 = blend(start, skin_indices, skin_weights, d, canonical[d])
     x1 = blend(end, skin_indices, skin_weights, d, canonical[d])
     vk = inv_dt * (x1 - x0) + recovery_velocity[d]
-    v[p] = v[p] + kinematic_scale[d] * (vk - kinematic_velocity[p])
+    v[p] = driven_velocity(v[p], kinematic_velocity[p], vk, kinematic_scale[d], 0.0)
     kinematic_velocity[p] = vk
 
 
