@@ -12,6 +12,10 @@ made it before ``outputs=``), ``rgb8`` (only the uint8 RGB, converted on the dev
 as ``pipeline.run`` makes it now), ``device`` (the uint8 RGB left on the device, no download). Each
 mode's frame ends with a device synchronisation; one line per mode, its stage split included
 (``host8`` adds ``host_to_uint8_ms`` to it and to ``total_ms``).
+
+``--kernel-times`` (CUDA) adds, per mode, the GPU time of every kernel, sort, scan, copy and memset
+of one frame (``wp.timing_begin``: CUDA events around each activity, averaged over the frames),
+their sum, and the frame's wall time in the same frames: the difference is host-side launch work.
 """
 
 from __future__ import annotations
@@ -133,6 +137,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--device", default=None)
     parser.add_argument("--threads", type=int, default=None, help="CPU compositing threads (default: all cores)")
+    parser.add_argument("--kernel-times", action="store_true",
+                        help="CUDA: GPU time per kernel / memcpy / memset of a frame (wp.timing_begin)")
     parser.add_argument("--modes", type=_modes, default=["full"],
                         help=f"comma-separated outputs to time, from {', '.join(MODES)} (default: full)")
     args = parser.parse_args()
@@ -180,6 +186,27 @@ def main() -> None:
         logger.info("%-6s median %.1f ms/frame, min %.1f ms over %d frames; stage medians [ms] (synchronised): %s",
                     m, 1e3 * np.median(times[m]), 1e3 * min(times[m]), args.frames,
                     ", ".join(f"{k} {np.median([s[k] for s in stages[m]]):.2f}" for k in stages[m][0]))
+    if args.kernel_times and device.is_cuda:
+        for m in args.modes:
+            log_kernel_times(m, inputs, camera, device, args.antialiased, args.frames)
+
+
+def log_kernel_times(mode: str, inputs: list, camera, device, antialiased: bool, frames: int) -> dict[str, float]:
+    """Log and return the mean GPU time [ms] per frame of each activity of ``mode``'s frame (CUDA)."""
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        _frame(mode, inputs, camera, device, antialiased)
+    wall_ms = 1e3 * (time.perf_counter() - t0) / frames
+    results = wp.timing_end()
+    per_activity: dict[str, float] = {}
+    for r in results:
+        per_activity[r.name] = per_activity.get(r.name, 0.0) + r.elapsed / frames
+    gpu_ms = sum(per_activity.values())
+    logger.info("%-6s GPU activities per frame (ms): %s; sum %.3f ms, wall %.3f ms (timed with events)", mode,
+                ", ".join(f"{name} {ms:.3f}" for name, ms in sorted(per_activity.items(), key=lambda x: -x[1])),
+                gpu_ms, wall_ms)
+    return per_activity
 
 
 if __name__ == "__main__":

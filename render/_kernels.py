@@ -5,15 +5,19 @@ Pipeline, one kernel per step (see ``render.rasterize``):
 1. ``project_gaussians``   per Gaussian: camera depth, pixel centre, inverse 2D covariance, tile rectangle,
                            effective opacity (times the antialiasing compensation when asked).
 2. (host) ``radix_sort_pairs`` of the depths -> Gaussians in front-to-back order.
-3. ``gather_tile_counts``  tile counts in depth order (+ number of visible Gaussians).
+3. ``gather_tile_counts``  tile counts in depth order (+ number of visible Gaussians, by bisection).
 4. (host) ``array_scan``   exclusive offsets; one host read of the intersection total.
 5. ``write_intersections`` one (tile id, Gaussian id) pair per overlapped tile, in depth order.
 6. (host) stable ``radix_sort_pairs`` by tile id: depth order is kept inside every tile.
-7. ``find_tile_ranges``    [start, end) of every tile's list.
+7. ``find_tile_bounds``    start of every tile's list (bisection), so tile t owns [bounds[t], bounds[t+1]).
 8. ``pack_splats``         per intersection: the compositing inputs of its Gaussian, contiguous.
-9. ``composite_pixels``    one thread per pixel, front-to-back alpha compositing.
-10. ``rgb_to_uint8``       (only when asked) float RGB -> uint8 RGB on the device, exactly as
-                           ``render.video.to_uint8`` does it on the host.
+9. ``composite_pixels``    one thread per pixel, front-to-back alpha compositing; also writes the
+                           uint8 video frame when asked, exactly as ``render.video.to_uint8`` does it.
+   (CUDA: ``composite_pixels_batched``, the same per pixel, with each tile's list staged through
+   shared memory in batches; the same image bit for bit.)
+
+No step needs a zeroed buffer, so the rasterizer reuses its scratch arrays from frame to frame.
+``rgb_to_uint8`` converts a float image on its own (the same rule, for tests and tools).
 
 Cutoffs shared with the NumPy twin ``render.reference`` (keep them in sync):
 near plane, low-pass, 3-sigma extent, alpha clamp, alpha floor, transmittance floor.
@@ -27,6 +31,8 @@ wp.set_module_options({"enable_backward": False})
 
 #: Side of a square screen tile [px].
 TILE_SIZE = wp.constant(16)
+#: Pixels of a tile = threads of a compositing block = splats per shared-memory batch.
+PIXELS_PER_TILE = wp.constant(256)
 #: Gaussians with camera depth below this are culled [m].
 NEAR_PLANE = wp.constant(0.01)
 #: Added to the diagonal of every projected covariance (anti-aliasing low-pass) [px^2].
@@ -131,19 +137,51 @@ def project_gaussians(
     effective_opacities[i] = opacity
 
 
+@wp.func
+def count_below_int(keys: wp.array(dtype=int), count: int, value: int) -> int:
+    """Number of entries of the ascending ``keys[:count]`` that are < ``value`` (bisection)."""
+    lo = int(0)
+    hi = count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < value:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@wp.func
+def count_below_float(keys: wp.array(dtype=float), count: int, value: float) -> int:
+    """Number of entries of the ascending ``keys[:count]`` that are < ``value`` (bisection)."""
+    lo = int(0)
+    hi = count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < value:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @wp.kernel
 def gather_tile_counts(
     order: wp.array(dtype=int),
     tile_counts: wp.array(dtype=int),
+    sorted_depth_keys: wp.array(dtype=float),
+    count: int,
     sorted_counts: wp.array(dtype=int),
     num_visible: wp.array(dtype=int),
 ):
-    """sorted_counts[r] = tile count of the r-th nearest Gaussian; count the visible ones."""
+    """sorted_counts[r] = tile count of the r-th nearest Gaussian, sorted_counts[count] = 0 (so an
+    exclusive scan of count + 1 entries ends with the total); num_visible[0] = Gaussians not culled
+    (culled ones have the key ``CULLED_DEPTH`` and sort last)."""
     r = wp.tid()
-    n = tile_counts[order[r]]
-    sorted_counts[r] = n
-    if n > 0:
-        wp.atomic_add(num_visible, 0, 1)
+    sorted_counts[r] = tile_counts[order[r]]
+    if r == 0:
+        sorted_counts[count] = 0
+        num_visible[0] = count_below_float(sorted_depth_keys, count, CULLED_DEPTH)
 
 
 @wp.kernel
@@ -168,23 +206,15 @@ def write_intersections(
 
 
 @wp.kernel
-def find_tile_ranges(
+def find_tile_bounds(
     tile_keys: wp.array(dtype=int),
     count: int,
-    tile_starts: wp.array(dtype=int),
-    tile_ends: wp.array(dtype=int),
+    tile_bounds: wp.array(dtype=int),
 ):
-    """Mark [start, end) of every tile's run in the tile-sorted intersection list."""
-    i = wp.tid()
-    t = tile_keys[i]
-    if i == 0:
-        tile_starts[t] = 0
-    elif tile_keys[i - 1] != t:
-        tile_starts[t] = i
-    if i == count - 1:
-        tile_ends[t] = count
-    elif tile_keys[i + 1] != t:
-        tile_ends[t] = i + 1
+    """tile_bounds[t] = first index of tile t in the tile-sorted ``tile_keys[:count]`` (for t in
+    [0, num_tiles]): tile t's list is [tile_bounds[t], tile_bounds[t + 1]), empty tiles included."""
+    t = wp.tid()
+    tile_bounds[t] = count_below_int(tile_keys, count, t)
 
 
 @wp.kernel
@@ -214,71 +244,6 @@ def pack_splats(
     splat_color_depth[j] = wp.vec4(c[0], c[1], c[2], depths[g])
 
 
-@wp.kernel
-def composite_pixels(
-    tile_offset: int,
-    tile_starts: wp.array(dtype=int),
-    tile_ends: wp.array(dtype=int),
-    splat_geometry: wp.array(dtype=wp.vec4),
-    splat_conic_opacity: wp.array(dtype=wp.vec2),
-    splat_color_depth: wp.array(dtype=wp.vec4),
-    background: wp.vec3,
-    width: int,
-    height: int,
-    tiles_x: int,
-    rgb: wp.array2d(dtype=wp.vec3),
-    alpha: wp.array2d(dtype=float),
-    depth: wp.array2d(dtype=float),
-):
-    """Front-to-back alpha compositing of one pixel over its tile's depth-sorted splat list.
-
-    Threads are tile-major (256 consecutive threads = one 16x16 tile), so a CUDA block and a CPU
-    chunk walk one list together. ``tile_offset`` shifts the launch to a range of tiles.
-    """
-    tid = wp.tid()
-    tile = tile_offset + tid // (TILE_SIZE * TILE_SIZE)
-    local = tid % (TILE_SIZE * TILE_SIZE)
-    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
-    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
-    if px >= width or py >= height:
-        return
-    pxf = float(px) + 0.5
-    pyf = float(py) + 0.5
-    max_mahalanobis = EXTENT_SIGMA * EXTENT_SIGMA
-
-    transmittance = float(1.0)
-    color = wp.vec3(0.0, 0.0, 0.0)
-    weight_sum = float(0.0)
-    depth_sum = float(0.0)
-    for j in range(tile_starts[tile], tile_ends[tile]):
-        geometry = splat_geometry[j]
-        dx = pxf - geometry[0]
-        dy = pyf - geometry[1]
-        conic_opacity = splat_conic_opacity[j]
-        mahalanobis = geometry[2] * dx * dx + geometry[3] * dx * dy + conic_opacity[0] * dy * dy
-        if mahalanobis > max_mahalanobis:
-            continue
-        a = wp.min(ALPHA_MAX, conic_opacity[1] * wp.exp(-0.5 * mahalanobis))
-        if a < ALPHA_MIN:
-            continue
-        next_transmittance = transmittance * (1.0 - a)
-        if next_transmittance < TRANSMITTANCE_MIN:
-            break
-        w = a * transmittance
-        color_depth = splat_color_depth[j]
-        color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
-        weight_sum += w
-        depth_sum += w * color_depth[3]
-        transmittance = next_transmittance
-
-    rgb[py, px] = color + transmittance * background
-    alpha[py, px] = 1.0 - transmittance
-    if weight_sum > 0.0:
-        depth[py, px] = depth_sum / weight_sum
-    else:
-        depth[py, px] = 0.0
-
-
 @wp.func
 def unit_to_byte(v: float) -> int:
     """``render.video.to_uint8`` of one float32 value, bit for bit: NaN -> 0, clamp to [0, 1],
@@ -290,6 +255,181 @@ def unit_to_byte(v: float) -> int:
     if wp.isnan(v):
         v = 0.0
     return int(wp.clamp(v, 0.0, 1.0) * 255.0 + 0.5)
+
+
+@wp.func
+def splat_alpha(pxf: float, pyf: float, geometry: wp.vec4, conic_opacity: wp.vec2) -> float:
+    """Alpha of one splat at the pixel centre (pxf, pyf): ``min(ALPHA_MAX, opacity exp(-m / 2))``,
+    m the squared Mahalanobis distance; 0 outside the 3-sigma ellipse and below ``ALPHA_MIN``.
+
+    Rows as ``pack_splats`` writes them: geometry (u, v, conic_xx, 2 conic_xy), conic_opacity
+    (conic_yy, opacity).
+    """
+    dx = pxf - geometry[0]
+    dy = pyf - geometry[1]
+    mahalanobis = geometry[2] * dx * dx + geometry[3] * dx * dy + conic_opacity[0] * dy * dy
+    if mahalanobis > EXTENT_SIGMA * EXTENT_SIGMA:
+        return 0.0
+    a = wp.min(ALPHA_MAX, conic_opacity[1] * wp.exp(-0.5 * mahalanobis))
+    if a < ALPHA_MIN:
+        return 0.0
+    return a
+
+
+@wp.func
+def write_pixel(
+    px: int,
+    py: int,
+    color: wp.vec3,
+    transmittance: float,
+    weight_sum: float,
+    depth_sum: float,
+    background: wp.vec3,
+    write_rgb8: int,
+    rgb: wp.array2d(dtype=wp.vec3),
+    alpha: wp.array2d(dtype=float),
+    depth: wp.array2d(dtype=float),
+    rgb8: wp.array3d(dtype=wp.uint8),
+):
+    """Write one composited pixel: colour over the background, alpha, expected depth (0 where nothing
+    was composited) and, with ``write_rgb8`` != 0, the uint8 frame (``unit_to_byte`` per channel)."""
+    final = color + transmittance * background
+    rgb[py, px] = final
+    if write_rgb8 != 0:
+        for c in range(3):
+            rgb8[py, px, c] = wp.uint8(unit_to_byte(final[c]))
+    alpha[py, px] = 1.0 - transmittance
+    if weight_sum > 0.0:
+        depth[py, px] = depth_sum / weight_sum
+    else:
+        depth[py, px] = 0.0
+
+
+@wp.kernel
+def composite_pixels(
+    tile_offset: int,
+    tile_bounds: wp.array(dtype=int),
+    splat_geometry: wp.array(dtype=wp.vec4),
+    splat_conic_opacity: wp.array(dtype=wp.vec2),
+    splat_color_depth: wp.array(dtype=wp.vec4),
+    background: wp.vec3,
+    width: int,
+    height: int,
+    tiles_x: int,
+    write_rgb8: int,
+    rgb: wp.array2d(dtype=wp.vec3),
+    alpha: wp.array2d(dtype=float),
+    depth: wp.array2d(dtype=float),
+    rgb8: wp.array3d(dtype=wp.uint8),
+):
+    """Front-to-back alpha compositing of one pixel over its tile's depth-sorted splat list, read
+    straight from the packed rows (the CPU kernel: a CPU thread walks one tile's pixels in turn, so
+    the rows stay in cache).
+
+    Threads are tile-major (256 consecutive threads = one 16x16 tile); ``tile_offset`` shifts the
+    launch to a range of tiles.
+    """
+    tid = wp.tid()
+    tile = tile_offset + tid // PIXELS_PER_TILE
+    local = tid % PIXELS_PER_TILE
+    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
+    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
+    if px >= width or py >= height:
+        return
+    pxf = float(px) + 0.5
+    pyf = float(py) + 0.5
+    transmittance = float(1.0)
+    color = wp.vec3(0.0, 0.0, 0.0)
+    weight_sum = float(0.0)
+    depth_sum = float(0.0)
+    for j in range(tile_bounds[tile], tile_bounds[tile + 1]):
+        a = splat_alpha(pxf, pyf, splat_geometry[j], splat_conic_opacity[j])
+        if a == 0.0:
+            continue
+        next_transmittance = transmittance * (1.0 - a)
+        if next_transmittance < TRANSMITTANCE_MIN:
+            break
+        w = a * transmittance
+        color_depth = splat_color_depth[j]
+        color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
+        weight_sum += w
+        depth_sum += w * color_depth[3]
+        transmittance = next_transmittance
+    write_pixel(px, py, color, transmittance, weight_sum, depth_sum, background, write_rgb8, rgb, alpha, depth, rgb8)
+
+
+@wp.kernel
+def composite_pixels_batched(
+    tile_offset: int,
+    tile_bounds: wp.array(dtype=int),
+    splat_geometry: wp.array(dtype=wp.vec4),
+    splat_conic_opacity: wp.array(dtype=wp.vec2),
+    splat_color_depth: wp.array(dtype=wp.vec4),
+    background: wp.vec3,
+    width: int,
+    height: int,
+    tiles_x: int,
+    write_rgb8: int,
+    rgb: wp.array2d(dtype=wp.vec3),
+    alpha: wp.array2d(dtype=float),
+    depth: wp.array2d(dtype=float),
+    rgb8: wp.array3d(dtype=wp.uint8),
+):
+    """``composite_pixels`` with the list staged through shared memory (the CUDA kernel; same
+    arguments, same per-pixel arithmetic in the same order, so the same image bit for bit).
+
+    Launched with ``block_dim = PIXELS_PER_TILE``: one block per tile, one thread per pixel. The
+    block loads its list cooperatively in batches of ``PIXELS_PER_TILE`` rows, each pixel walks the
+    batch from shared memory, and the block stops loading once all its pixels are done (transmittance
+    floor reached), as the 3DGS and gsplat rasterizers do. Every thread reaches every batch load, so
+    pixels outside the image (right and bottom edge tiles) take part in the loads and write nothing.
+    On CPU, Warp emulates the block in one thread with one static shared arena per kernel: correct,
+    but slow and not safe to launch from two threads at once (tests only).
+    """
+    tid = wp.tid()
+    tile = tile_offset + tid // PIXELS_PER_TILE
+    local = tid % PIXELS_PER_TILE
+    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
+    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
+    inside = px < width and py < height
+    pxf = float(px) + 0.5
+    pyf = float(py) + 0.5
+    transmittance = float(1.0)
+    color = wp.vec3(0.0, 0.0, 0.0)
+    weight_sum = float(0.0)
+    depth_sum = float(0.0)
+    done = int(0)
+    if not inside:
+        done = 1
+    end = tile_bounds[tile + 1]
+    for batch_start in range(tile_bounds[tile], end, PIXELS_PER_TILE):
+        geometry_batch = wp.tile_load(splat_geometry, shape=PIXELS_PER_TILE, offset=batch_start, storage="shared")
+        conic_opacity_batch = wp.tile_load(splat_conic_opacity, shape=PIXELS_PER_TILE, offset=batch_start,
+                                           storage="shared")
+        color_depth_batch = wp.tile_load(splat_color_depth, shape=PIXELS_PER_TILE, offset=batch_start,
+                                         storage="shared")
+        if done == 0:
+            for j in range(wp.min(PIXELS_PER_TILE, end - batch_start)):
+                a = splat_alpha(pxf, pyf, geometry_batch[j], conic_opacity_batch[j])
+                if a == 0.0:
+                    continue
+                next_transmittance = transmittance * (1.0 - a)
+                if next_transmittance < TRANSMITTANCE_MIN:
+                    done = 1
+                    break
+                w = a * transmittance
+                color_depth = color_depth_batch[j]
+                color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
+                weight_sum += w
+                depth_sum += w * color_depth[3]
+                transmittance = next_transmittance
+        # Finished pixels of the block (a block-wide sum, so also the barrier before the next
+        # batch overwrites the shared rows): stop once all are done.
+        if wp.tile_extract(wp.tile_sum(wp.tile(done)), 0) == PIXELS_PER_TILE:
+            break
+    if inside:
+        write_pixel(px, py, color, transmittance, weight_sum, depth_sum, background, write_rgb8, rgb, alpha, depth,
+                    rgb8)
 
 
 @wp.kernel

@@ -17,6 +17,7 @@ so the image does not depend on the thread count; ``$PIAVATAR_RENDER_THREADS`` s
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
@@ -154,8 +155,102 @@ def _thread_pool() -> ThreadPoolExecutor:
         return _pool
 
 
-def _launch_composite(device, num_tiles: int, inputs: list, outputs: list) -> None:
-    """Launch ``composite_pixels`` over all tiles; on CPU as tile ranges on a thread pool."""
+class _Workspace:
+    """Scratch arrays of one device, reused by the next frame: grown when too small, never shrunk.
+
+    ``array(name, shape, dtype)`` returns a buffer with at least ``shape`` elements (more, from an
+    earlier larger frame), or with ``exact`` a view of exactly ``shape`` (kept, so the next frame of
+    the same size gets the same view without building one). Nothing the rasterizer reads from
+    scratch depends on earlier contents (every kernel writes before it reads).
+    """
+
+    def __init__(self, device) -> None:
+        self.device = device
+        self.buffers: dict[str, wp.array] = {}
+        self.capacity: dict[str, int] = {}
+        self.views: dict[tuple, wp.array] = {}
+        self.launches: dict[str, tuple] = {}
+        self.lock = threading.Lock()
+
+    def array(self, name: str, shape: int | tuple[int, ...], dtype, exact: bool = False) -> wp.array:
+        if exact:
+            view = self.views.get((name, shape))
+            if view is not None:
+                return view
+        size = max(1, shape if isinstance(shape, int) else math.prod(shape))
+        buffer = self.buffers.get(name)
+        if buffer is None or self.capacity[name] < size:
+            buffer = wp.empty(size + size // 4, dtype=dtype, device=self.device)  # room to grow
+            self.buffers[name], self.capacity[name] = buffer, size + size // 4
+            self.views = {key: v for key, v in self.views.items() if key[0] != name}
+        if not exact:
+            return buffer
+        view = buffer[:size] if isinstance(shape, int) else buffer[:size].reshape(shape)
+        self.views[(name, shape)] = view
+        return view
+
+    def launch(self, kernel, dim: int, params: list, block_dim: int = 256) -> None:
+        """``wp.launch(kernel, dim, inputs=params)`` through a recorded ``wp.Launch`` kept per kernel:
+        only the parameters that changed since the last frame are re-packed (the same scratch array
+        objects come back every frame), which costs a fraction of a full launch's host work."""
+        if dim == 0:
+            return
+        cached = self.launches.get(kernel.key)
+        if cached is None or cached[2] != block_dim:
+            command = wp.launch(kernel, dim, inputs=params, device=self.device, block_dim=block_dim, record_cmd=True)
+            self.launches[kernel.key] = (command, list(params), block_dim, dim)
+        else:
+            command, previous, _, previous_dim = cached
+            for i, p in enumerate(params):
+                old = previous[i]
+                if p is old or (type(p) in (int, float) and type(old) is type(p) and p == old):
+                    continue
+                command.set_param_at_index(i, p)
+                previous[i] = p
+            if dim != previous_dim:
+                command.set_dim(dim)
+                self.launches[kernel.key] = (command, previous, block_dim, dim)
+        command.launch()
+
+
+_workspaces: dict[str, _Workspace] = {}
+_workspaces_lock = threading.Lock()
+
+
+class _workspace:
+    """``with _workspace(device) as ws``: the device's shared workspace, or a private one while
+    another thread is rendering on the same device."""
+
+    def __init__(self, device) -> None:
+        self.device = device
+        self.shared = None
+
+    def __enter__(self) -> _Workspace:
+        with _workspaces_lock:
+            shared = _workspaces.setdefault(str(self.device), _Workspace(self.device))
+        if shared.lock.acquire(blocking=False):
+            self.shared = shared
+            return shared
+        return _Workspace(self.device)
+
+    def __exit__(self, *exc) -> None:
+        if self.shared is not None:
+            self.shared.lock.release()
+            self.shared = None
+
+
+def _batched_composite(device) -> bool:
+    """Whether ``device`` composites with ``composite_pixels_batched`` (shared-memory batches: CUDA)."""
+    return device.is_cuda
+
+
+def _launch_composite(ws: _Workspace, num_tiles: int, inputs: list, outputs: list) -> None:
+    """Launch the compositing over all tiles: on CUDA one block per tile with shared-memory batches;
+    on CPU ``composite_pixels`` as tile ranges on a thread pool."""
+    device = ws.device
+    if _batched_composite(device):
+        ws.launch(k.composite_pixels_batched, num_tiles * _PIXELS_PER_TILE, [0, *inputs, *outputs], _PIXELS_PER_TILE)
+        return
     workers = _cpu_workers() if device.is_cpu else 1
     if workers == 1 or num_tiles < 2:
         wp.launch(k.composite_pixels, dim=num_tiles * _PIXELS_PER_TILE, inputs=[0, *inputs],
@@ -166,7 +261,7 @@ def _launch_composite(device, num_tiles: int, inputs: list, outputs: list) -> No
 
     def launch(begin: int, end: int) -> None:
         wp.launch(k.composite_pixels, dim=(end - begin) * _PIXELS_PER_TILE, inputs=[begin, *inputs],
-                  outputs=outputs, device=device)
+                  outputs=outputs, device=device, block_dim=_PIXELS_PER_TILE)
 
     futures = [_thread_pool().submit(launch, int(b), int(e)) for b, e in zip(bounds[:-1], bounds[1:]) if e > b]
     for f in futures:
@@ -227,7 +322,7 @@ def rasterize(
             sub-pixel Gaussians fade instead of growing to the low-pass size.
         stats: If a dict, it receives wall times [ms] of the stages: ``upload_ms`` (host inputs to
             the device), ``projection_ms``, ``binning_sort_ms`` (depth sort, tile counts, scan,
-            intersections, tile sort, ranges, packing), ``composite_ms``, ``to_uint8_ms`` (only when
+            intersections, tile sort, bounds, packing), ``composite_ms`` (with the uint8 conversion when
             ``rgb8`` is asked for), ``download_ms`` (the asked-for images to the host) and ``total_ms``.
             The device is synchronised at each stage edge only then.
         outputs: The images to return, names from ``OUTPUT_NAMES``: ``"rgb"`` (float), ``"rgb8"``
@@ -266,69 +361,64 @@ def rasterize(
     translation = wp.vec3(camera.world_to_camera[:3, 3].astype(np.float32))
     timer.lap("upload_ms")
 
-    with wp.ScopedDevice(device):
+    with wp.ScopedDevice(device), _workspace(device) as ws:
         # 1. Project. Depth keys / order are 2N long: radix_sort_pairs needs the scratch half.
-        depths = wp.empty(n, dtype=float)
-        depth_keys = wp.empty(2 * n, dtype=float)
-        order = wp.empty(2 * n, dtype=int)
-        means2d = wp.empty(n, dtype=wp.vec2)
-        conics = wp.empty(n, dtype=wp.vec3)
-        tile_rects = wp.empty(n, dtype=wp.vec4i)
-        tile_counts = wp.empty(n, dtype=int)
-        effective_opacities = wp.empty(n, dtype=float)
-        wp.launch(
-            k.project_gaussians, dim=n,
-            inputs=[means_wp, covariances_wp, rotation, translation, camera.fx, camera.fy, camera.cx, camera.cy,
-                    1.3 * tan_x, 1.3 * tan_y, width, height, opacities_wp, int(bool(antialiased))],
-            outputs=[depths, depth_keys, order, means2d, conics, tile_rects, tile_counts, effective_opacities],
-        )
+        depths = ws.array("depths", n, float)
+        depth_keys = ws.array("depth_keys", 2 * n, float)
+        order = ws.array("order", 2 * n, int)
+        means2d = ws.array("means2d", n, wp.vec2)
+        conics = ws.array("conics", n, wp.vec3)
+        tile_rects = ws.array("tile_rects", n, wp.vec4i)
+        tile_counts = ws.array("tile_counts", n, int)
+        effective_opacities = ws.array("effective_opacities", n, float)
+        ws.launch(k.project_gaussians, n, [
+            means_wp, covariances_wp, rotation, translation, camera.fx, camera.fy, camera.cx, camera.cy,
+            1.3 * tan_x, 1.3 * tan_y, width, height, opacities_wp, int(bool(antialiased)),
+            depths, depth_keys, order, means2d, conics, tile_rects, tile_counts, effective_opacities])
         timer.lap("projection_ms")
         # 2. Front-to-back order of all Gaussians (stable: equal depths keep index order).
         wp.utils.radix_sort_pairs(depth_keys, order, n)
 
         # 3.-4. Tile counts in depth order -> exclusive offsets; offsets[n] is the total.
-        sorted_counts = wp.zeros(n + 1, dtype=int)
-        counters = wp.zeros(2, dtype=int)  # [visible Gaussians, intersections]
-        wp.launch(k.gather_tile_counts, dim=n, inputs=[order, tile_counts], outputs=[sorted_counts, counters])
-        offsets = wp.empty(n + 1, dtype=int)
-        wp.utils.array_scan(sorted_counts, offsets, inclusive=False)
-        wp.copy(counters, offsets, dest_offset=1, src_offset=n, count=1)
-        num_visible, total = (int(x) for x in counters.numpy())  # the one host sync before compositing
+        counters = ws.array("counters", 2, int)  # [visible Gaussians, intersections]
+        sorted_counts = ws.array("sorted_counts", n + 1, int, exact=True)
+        offsets = ws.array("offsets", n + 1, int, exact=True)
+        if n > 0:
+            ws.launch(k.gather_tile_counts, n, [order, tile_counts, depth_keys, n, sorted_counts, counters])
+            wp.utils.array_scan(sorted_counts, offsets, inclusive=False)
+            wp.copy(counters, offsets, dest_offset=1, src_offset=n, count=1)
+            num_visible, total = (int(x) for x in counters.numpy())  # the one host sync before compositing
+        else:
+            num_visible = total = 0
 
-        # 5.-8. (tile, Gaussian) pairs, stable-sorted by tile -> per-tile [start, end) -> packed rows.
-        tile_starts = wp.zeros(num_tiles, dtype=int)
-        tile_ends = wp.zeros(num_tiles, dtype=int)
-        splat_geometry = wp.empty(total, dtype=wp.vec4)
-        splat_conic_opacity = wp.empty(total, dtype=wp.vec2)
-        splat_color_depth = wp.empty(total, dtype=wp.vec4)
+        # 5.-8. (tile, Gaussian) pairs, stable-sorted by tile -> per-tile bounds -> packed rows.
+        tile_bounds = ws.array("tile_bounds", num_tiles + 1, int)
+        tile_keys = ws.array("tile_keys", 2 * total, int)
+        gaussian_ids = ws.array("gaussian_ids", 2 * total, int)
+        splat_geometry = ws.array("splat_geometry", total, wp.vec4)
+        splat_conic_opacity = ws.array("splat_conic_opacity", total, wp.vec2)
+        splat_color_depth = ws.array("splat_color_depth", total, wp.vec4)
         if total > 0:
-            tile_keys = wp.empty(2 * total, dtype=int)
-            gaussian_ids = wp.empty(2 * total, dtype=int)
-            wp.launch(k.write_intersections, dim=n, inputs=[order, offsets, tile_rects, tiles_x],
-                      outputs=[tile_keys, gaussian_ids])
+            ws.launch(k.write_intersections, n, [order, offsets, tile_rects, tiles_x, tile_keys, gaussian_ids])
             wp.utils.radix_sort_pairs(tile_keys, gaussian_ids, total, 0, max(1, (num_tiles - 1).bit_length()))
-            wp.launch(k.find_tile_ranges, dim=total, inputs=[tile_keys, total], outputs=[tile_starts, tile_ends])
-            wp.launch(k.pack_splats, dim=total,
-                      inputs=[gaussian_ids, means2d, conics, effective_opacities, colors_wp, depths],
-                      outputs=[splat_geometry, splat_conic_opacity, splat_color_depth])
+            ws.launch(k.pack_splats, total, [gaussian_ids, means2d, conics, effective_opacities, colors_wp, depths,
+                                             splat_geometry, splat_conic_opacity, splat_color_depth])
+        ws.launch(k.find_tile_bounds, num_tiles + 1, [tile_keys, total, tile_bounds])
         timer.lap("binning_sort_ms")
 
-        # 9. Composite.
-        rgb = wp.empty((height, width), dtype=wp.vec3)
-        alpha = wp.empty((height, width), dtype=float)
-        depth = wp.empty((height, width), dtype=float)
+        # 9. Composite (and convert to the uint8 frame). Images that were not asked for are scratch.
+        images = {
+            name: (wp.empty(shape, dtype=dtype) if name in wanted else ws.array(name, shape, dtype, exact=True))
+            for name, shape, dtype in (("rgb", (height, width), wp.vec3), ("alpha", (height, width), float),
+                                       ("depth", (height, width), float), ("rgb8", (height, width, 3), wp.uint8))
+        }
         _launch_composite(
-            device, num_tiles,
-            inputs=[tile_starts, tile_ends, splat_geometry, splat_conic_opacity, splat_color_depth, wp.vec3(bg),
-                    width, height, tiles_x],
-            outputs=[rgb, alpha, depth],
+            ws, num_tiles,
+            inputs=[tile_bounds, splat_geometry, splat_conic_opacity, splat_color_depth, wp.vec3(bg),
+                    width, height, tiles_x, int("rgb8" in wanted)],
+            outputs=[images["rgb"], images["alpha"], images["depth"], images["rgb8"]],
         )
         timer.lap("composite_ms")
-        images = {"rgb": rgb, "alpha": alpha, "depth": depth}
-        if "rgb8" in wanted:
-            images["rgb8"] = wp.empty((height, width, 3), dtype=wp.uint8)
-            wp.launch(k.rgb_to_uint8, dim=(height, width), inputs=[rgb], outputs=[images["rgb8"]])
-            timer.lap("to_uint8_ms")
         returned = {name: (images[name] if device_arrays else images[name].numpy()) if name in wanted else None
                     for name in OUTPUT_NAMES}
         out = RenderOutput(num_rendered=num_visible, num_intersections=total, **returned)

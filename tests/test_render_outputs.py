@@ -117,14 +117,13 @@ def test_render_cloud_passes_outputs_through(scene):
     np.testing.assert_array_equal(out.rgb8.numpy(), to_uint8(full.rgb))
 
 
-def test_stats_time_the_uint8_conversion_only_when_it_is_asked_for(scene):
+def test_stats_name_the_same_stages_whatever_the_outputs(scene):
     arrays, camera, _ = scene
     plain, rgb8 = {}, {}
     rasterize(*arrays, camera, device=DEVICE, stats=plain)
-    rasterize(*arrays, camera, device=DEVICE, stats=rgb8, outputs="rgb8")
+    rasterize(*arrays, camera, device=DEVICE, stats=rgb8, outputs="rgb8")  # converted while compositing
     assert list(plain) == ["upload_ms", "projection_ms", "binning_sort_ms", "composite_ms", "download_ms", "total_ms"]
-    assert list(rgb8) == ["upload_ms", "projection_ms", "binning_sort_ms", "composite_ms", "to_uint8_ms",
-                          "download_ms", "total_ms"]
+    assert list(rgb8) == list(plain)
     assert all(v >= 0.0 for v in rgb8.values())
 
 
@@ -190,3 +189,46 @@ def test_two_frame_pipeline_video_and_pngs_are_unchanged_by_the_device_uint8(tmp
         for f in (0, 1):
             png = f"frames/{name}/{f:05d}.png"
             np.testing.assert_array_equal(iio.imread(device.out_dir / png), iio.imread(host.out_dir / png))
+
+
+def test_reused_scratch_arrays_do_not_change_a_frame(scene):
+    """The rasterizer keeps its scratch arrays between frames: a frame rendered after a larger and a
+    smaller one, and one rendered from two threads at once, equal the first render bit for bit."""
+    arrays, camera, full = scene
+    big = _random_scene(1200, seed=5)
+    rasterize(*big[0], big[1], device=DEVICE)  # grows the scratch arrays
+    rasterize(*[a[:7] for a in arrays], camera, device=DEVICE)  # leaves stale rows behind
+    rasterize(*[a[:0] for a in arrays], camera, device=DEVICE)  # nothing to draw
+    again = rasterize(*arrays, camera, background=(0.2, 0.9, 1.0), device=DEVICE)
+    for name in IMAGES:
+        np.testing.assert_array_equal(getattr(again, name), getattr(full, name))
+    assert (again.num_rendered, again.num_intersections) == (full.num_rendered, full.num_intersections)
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        frames = list(pool.map(lambda _: rasterize(*arrays, camera, background=(0.2, 0.9, 1.0), device=DEVICE),
+                               range(4)))
+    for frame in frames:
+        np.testing.assert_array_equal(frame.rgb, full.rgb)
+
+
+@pytest.mark.parametrize("size", [(64, 48), (37, 21)], ids=["whole tiles", "partial edge tiles"])
+def test_the_cuda_compositing_kernel_gives_the_cpu_kernels_image_bit_for_bit(monkeypatch, size):
+    """``composite_pixels_batched`` (shared-memory batches, used on CUDA) run through Warp's CPU tile
+    emulation equals ``composite_pixels`` exactly: long lists (several batches), early stops, tiles
+    cut by the image edge, the uint8 frame."""
+    import importlib
+
+    rasterize_module = importlib.import_module("render.rasterize")  # the module (render.rasterize is the function)
+
+    arrays, camera = _random_scene(1500, seed=7)  # ~1000-splat lists: several 256-row batches per tile
+    camera = Camera.look_at((0.0, 0.0, 3.5), (0.0, 0.0, 0.0), fov_deg=50.0, width=size[0], height=size[1])
+    outputs = ("rgb", "rgb8", "alpha", "depth")
+    plain = rasterize(*arrays, camera, background=(0.2, 0.9, 1.0), device=DEVICE, outputs=outputs)
+    assert plain.num_intersections > 3 * 256
+    monkeypatch.setattr(rasterize_module, "_batched_composite", lambda device: True)
+    batched = rasterize(*arrays, camera, background=(0.2, 0.9, 1.0), device=DEVICE, outputs=outputs)
+    for name in outputs:
+        np.testing.assert_array_equal(getattr(batched, name), getattr(plain, name))
+    assert plain.alpha.max() > 0.999  # some pixels stopped early (transmittance floor)

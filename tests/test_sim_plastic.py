@@ -89,7 +89,12 @@ def test_block_below_yield_moves_exactly_like_the_elastic_hencky_block():
     tau_y = 2000.0  # yield strain ~24%, the launch reaches ~10%
     strong, _, s_pl = stretched_block(tau_y, 10.0, frames=40)
     assert elastic.max() < uniaxial_yield(tau_y)
-    np.testing.assert_array_equal(s_pl.positions(), s_el.positions())  # the return mapping never acted
+    # The return mapping never acted. On CPU the two runs are bit-identical; on CUDA the grid's atomic
+    # sums add in a different order in every run, so positions agree only to float32 rounding.
+    atol = 0.0 if wp.get_device(s_pl.device).is_cpu else 1e-6
+    np.testing.assert_allclose(s_pl.positions(), s_el.positions(), rtol=0.0, atol=atol)
+    np.testing.assert_allclose(s_pl.deformation_gradients(), s_el.deformation_gradients(), rtol=0.0,
+                               atol=atol and 1e-5)
     assert elastic.max() > 0.08 and elastic[20:].min() < -0.03  # and the block did oscillate
 
 
