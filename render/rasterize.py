@@ -11,7 +11,14 @@ touched; and Gaussians are binned by that ellipse's bounding box (half-extents
 
 On CPU, Warp runs a launch on one thread; the compositing launch is therefore split into tile
 ranges launched from a small thread pool (the launches release the GIL and write disjoint pixels,
-so the image does not depend on the thread count; ``$PIAVATAR_RENDER_THREADS`` sets it).
+so the image does not depend on the thread count; ``$PIAVATAR_RENDER_THREADS`` sets it). On CUDA
+the compositing kernel stages each tile's list through shared memory in 256-row batches
+(``composite_pixels_batched``); the per-pixel arithmetic is shared with the CPU kernel and the
+images are the same bit for bit (tested through Warp's CPU emulation of tile blocks).
+
+Scratch arrays live in a per-device workspace reused from frame to frame, and each kernel's launch
+is recorded once and replayed with only its changed parameters re-packed: at 1920x1080 the host
+work is then well under a millisecond. The returned images are always fresh arrays.
 """
 
 from __future__ import annotations

@@ -14,8 +14,11 @@ def raises(exc, match=None):
 
 
 class _Mark:
-    def parametrize(self, *a, **k):
-        return lambda f: f
+    def parametrize(self, names, values, **k):
+        def mark(f):
+            f._params = [v if isinstance(v, tuple) else (v,) for v in values]
+            return f
+        return mark
 
     def skipif(self, *a, **k):
         return lambda f: f
@@ -30,8 +33,20 @@ def fixture(*a, **k):
     return lambda f: f
 
 
-def skip(reason=""):
-    raise RuntimeError(f"skipped: {reason}")
+class Skipped(Exception):
+    pass
+
+
+def skip(reason="", allow_module_level=False):
+    raise Skipped(reason)
+
+
+def importorskip(name, reason=None):
+    import importlib
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        raise Skipped(reason or f"{name} is not importable")
 
 
 mark = _Mark()
