@@ -34,6 +34,7 @@ sim:
   pose_tracking_gain: 0.1     # and the skeleton 10% of the way back to the target pose per frame
   max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
+  domain_upper_m: [null, null, 6.0]   # room along +z for the kicked ball (else the wall 0.8 m on turns it back)
   device: auto
 material:
   youngs_modulus_pa: 1.0e5

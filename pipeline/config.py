@@ -30,6 +30,8 @@ class ConfigError(ValueError):
 
 
 Vec3 = tuple[float, float, float]
+#: Three coordinates, each a number or None ("not set on this axis").
+OptionalVec3 = tuple[Optional[float], Optional[float], Optional[float]]
 
 
 @dataclass
@@ -223,6 +225,13 @@ class SimConfig:
     found on the device every substep; the results equal the whole-grid version (false)."""
     domain_margin_m: float = 0.5
     """Free space around the scene's initial bounding box (sides and top) [m]."""
+    domain_lower_m: Optional[OptionalVec3] = None
+    """Extend the domain down to these coordinates [m] (per axis; null on an axis: bounding box minus
+    the margin). The domain is never made smaller than box + margin. With the ground on, the floor
+    stays at y = 0, so the y entry must be null."""
+    domain_upper_m: Optional[OptionalVec3] = None
+    """Extend the domain up to these coordinates [m] (per axis; null on an axis: bounding box plus the
+    margin), e.g. ``[null, null, 4.0]`` so a kicked ball rolls 4 m along +z before the wall stops it."""
     device: str = "auto"
     """``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
 
@@ -515,6 +524,13 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     positive("sim.max_bone_deviation_deg", s.max_bone_deviation_deg, strict=False)
     positive("sim.domain_margin_m", s.domain_margin_m)
     positive("sim.max_speed_mps", s.max_speed_mps)
+    if s.ground and s.domain_lower_m is not None and s.domain_lower_m[1] is not None:
+        errors.append(f"sim.domain_lower_m[1]: the ground (sim.ground: true) is the domain's floor at y = 0; "
+                      f"must be null, got {s.domain_lower_m[1]}")
+    if s.domain_lower_m is not None and s.domain_upper_m is not None:
+        for axis, (lo, hi) in enumerate(zip(s.domain_lower_m, s.domain_upper_m)):
+            if lo is not None and hi is not None and not lo < hi:
+                errors.append(f"sim.domain_lower_m[{axis}]: must be below sim.domain_upper_m[{axis}], got {lo} >= {hi}")
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
     if not 0.0 <= s.pose_recovery_alpha <= 1.0:

@@ -390,6 +390,12 @@ def prepare_scene(cfg: "Config") -> Scene:
     margin = s.domain_margin_m
     lower = np.array([lo[0] - margin, 0.0 if s.ground else lo[1] - margin, lo[2] - margin])
     upper = np.array([hi[0] + margin, hi[1] + margin, hi[2] + margin])
+    for axis, value in enumerate(s.domain_lower_m or ()):
+        if value is not None:
+            lower[axis] = min(lower[axis], value)
+    for axis, value in enumerate(s.domain_upper_m or ()):
+        if value is not None:
+            upper[axis] = max(upper[axis], value)
     grid = GridSpec.from_bounds(lower, upper, s.dx_m)
     log.info("scene: %d avatar(s) with %d particles, %d object particles, grid %s",
              len(prepared), n_av, len(all_particles) - n_av, grid.shape)

@@ -49,10 +49,12 @@ STATUSES = ("stable", "escaped", "exploded", "nan", "error")
 #: ``--set`` overrides of ``configs/default.yaml`` that make the stress scene (the ball, objects[0],
 #: starts 0.35 m in front of the avatar's belly; its velocity is set per case). The 1.2 m domain margin
 #: keeps a ball that bounces back at ~7 m/s (E = 1e5 Pa, 20 m/s impact) inside the grid for the 6
-#: frames: with the default 0.8 m it reached the wall, which is flight, not instability.
+#: frames: with the default 0.8 m it reached the wall, which is flight, not instability. The domain is
+#: box + margin on every axis (the default scene's room for the kicked ball, ``domain_upper_m``, is off).
 STRESS_SCENE = [
     "avatar.num_gaussians=2000", "sim.dx_m=0.05", "motion.name=idle", "motion.params={}", "sim.frames=6",
-    "eval.frames=[6]", "objects.0.position_m=[0.0,1.1,0.35]", "sim.domain_margin_m=1.2", "render.enabled=false",
+    "eval.frames=[6]", "objects.0.position_m=[0.0,1.1,0.35]", "sim.domain_margin_m=1.2", "sim.domain_upper_m=null",
+    "render.enabled=false",
 ]
 
 #: The case parameters and their config keys (``speed_mps`` sets ``objects.0.velocity_mps = (0, 0, -speed)``).
