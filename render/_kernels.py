@@ -25,6 +25,8 @@ near plane, low-pass, 3-sigma extent, alpha clamp, alpha floor, transmittance fl
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
@@ -138,22 +140,8 @@ def project_gaussians(
 
 
 @wp.func
-def count_below_int(keys: wp.array(dtype=int), count: int, value: int) -> int:
-    """Number of entries of the ascending ``keys[:count]`` that are < ``value`` (bisection)."""
-    lo = int(0)
-    hi = count
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if keys[mid] < value:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@wp.func
-def count_below_float(keys: wp.array(dtype=float), count: int, value: float) -> int:
-    """Number of entries of the ascending ``keys[:count]`` that are < ``value`` (bisection)."""
+def count_below(keys: wp.array(dtype=Any), count: int, value: Any) -> int:
+    """Number of entries of the ascending ``keys[:count]`` that are < ``value`` (bisection; int or float keys)."""
     lo = int(0)
     hi = count
     while lo < hi:
@@ -181,7 +169,7 @@ def gather_tile_counts(
     sorted_counts[r] = tile_counts[order[r]]
     if r == 0:
         sorted_counts[count] = 0
-        num_visible[0] = count_below_float(sorted_depth_keys, count, CULLED_DEPTH)
+        num_visible[0] = count_below(sorted_depth_keys, count, CULLED_DEPTH)
 
 
 @wp.kernel
@@ -214,7 +202,7 @@ def find_tile_bounds(
     """tile_bounds[t] = first index of tile t in the tile-sorted ``tile_keys[:count]`` (for t in
     [0, num_tiles]): tile t's list is [tile_bounds[t], tile_bounds[t + 1]), empty tiles included."""
     t = wp.tid()
-    tile_bounds[t] = count_below_int(tile_keys, count, t)
+    tile_bounds[t] = count_below(tile_keys, count, t)
 
 
 @wp.kernel
@@ -280,10 +268,9 @@ def splat_alpha(pxf: float, pyf: float, geometry: wp.vec4, conic_opacity: wp.vec
 def write_pixel(
     px: int,
     py: int,
-    color: wp.vec3,
+    color_depth_sum: wp.vec4,
     transmittance: float,
     weight_sum: float,
-    depth_sum: float,
     background: wp.vec3,
     write_rgb8: int,
     rgb: wp.array2d(dtype=wp.vec3),
@@ -291,145 +278,116 @@ def write_pixel(
     depth: wp.array2d(dtype=float),
     rgb8: wp.array3d(dtype=wp.uint8),
 ):
-    """Write one composited pixel: colour over the background, alpha, expected depth (0 where nothing
-    was composited) and, with ``write_rgb8`` != 0, the uint8 frame (``unit_to_byte`` per channel)."""
-    final = color + transmittance * background
+    """Write one composited pixel: colour (the first three of ``color_depth_sum``) over the background,
+    alpha, expected depth (its fourth over ``weight_sum``; 0 where nothing was composited) and, with
+    ``write_rgb8`` != 0, the uint8 frame (``unit_to_byte`` per channel)."""
+    final = wp.vec3(color_depth_sum[0], color_depth_sum[1], color_depth_sum[2]) + transmittance * background
     rgb[py, px] = final
     if write_rgb8 != 0:
         for c in range(3):
             rgb8[py, px, c] = wp.uint8(unit_to_byte(final[c]))
     alpha[py, px] = 1.0 - transmittance
     if weight_sum > 0.0:
-        depth[py, px] = depth_sum / weight_sum
+        depth[py, px] = color_depth_sum[3] / weight_sum
     else:
         depth[py, px] = 0.0
 
 
-@wp.kernel
-def composite_pixels(
-    tile_offset: int,
-    tile_bounds: wp.array(dtype=int),
-    splat_geometry: wp.array(dtype=wp.vec4),
-    splat_conic_opacity: wp.array(dtype=wp.vec2),
-    splat_color_depth: wp.array(dtype=wp.vec4),
-    background: wp.vec3,
-    width: int,
-    height: int,
-    tiles_x: int,
-    write_rgb8: int,
-    rgb: wp.array2d(dtype=wp.vec3),
-    alpha: wp.array2d(dtype=float),
-    depth: wp.array2d(dtype=float),
-    rgb8: wp.array3d(dtype=wp.uint8),
-):
-    """Front-to-back alpha compositing of one pixel over its tile's depth-sorted splat list, read
-    straight from the packed rows (the CPU kernel: a CPU thread walks one tile's pixels in turn, so
-    the rows stay in cache).
+def _composite_kernel(batched: bool):
+    """The compositing kernel: ``batched`` stages each tile's list through shared memory (CUDA),
+    otherwise rows are read straight from global memory (CPU). One source, so both do the same
+    arithmetic in the same order and give the same image bit for bit."""
 
-    Threads are tile-major (256 consecutive threads = one 16x16 tile); ``tile_offset`` shifts the
-    launch to a range of tiles.
-    """
-    tid = wp.tid()
-    tile = tile_offset + tid // PIXELS_PER_TILE
-    local = tid % PIXELS_PER_TILE
-    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
-    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
-    if px >= width or py >= height:
-        return
-    pxf = float(px) + 0.5
-    pyf = float(py) + 0.5
-    transmittance = float(1.0)
-    color = wp.vec3(0.0, 0.0, 0.0)
-    weight_sum = float(0.0)
-    depth_sum = float(0.0)
-    for j in range(tile_bounds[tile], tile_bounds[tile + 1]):
-        a = splat_alpha(pxf, pyf, splat_geometry[j], splat_conic_opacity[j])
-        if a == 0.0:
-            continue
-        next_transmittance = transmittance * (1.0 - a)
-        if next_transmittance < TRANSMITTANCE_MIN:
-            break
-        w = a * transmittance
-        color_depth = splat_color_depth[j]
-        color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
-        weight_sum += w
-        depth_sum += w * color_depth[3]
-        transmittance = next_transmittance
-    write_pixel(px, py, color, transmittance, weight_sum, depth_sum, background, write_rgb8, rgb, alpha, depth, rgb8)
-
-
-@wp.kernel
-def composite_pixels_batched(
-    tile_offset: int,
-    tile_bounds: wp.array(dtype=int),
-    splat_geometry: wp.array(dtype=wp.vec4),
-    splat_conic_opacity: wp.array(dtype=wp.vec2),
-    splat_color_depth: wp.array(dtype=wp.vec4),
-    background: wp.vec3,
-    width: int,
-    height: int,
-    tiles_x: int,
-    write_rgb8: int,
-    rgb: wp.array2d(dtype=wp.vec3),
-    alpha: wp.array2d(dtype=float),
-    depth: wp.array2d(dtype=float),
-    rgb8: wp.array3d(dtype=wp.uint8),
-):
-    """``composite_pixels`` with the list staged through shared memory (the CUDA kernel; same
-    arguments, same per-pixel arithmetic in the same order, so the same image bit for bit).
-
-    Launched with ``block_dim = PIXELS_PER_TILE``: one block per tile, one thread per pixel. The
-    block loads its list cooperatively in batches of ``PIXELS_PER_TILE`` rows, each pixel walks the
-    batch from shared memory, and the block stops loading once all its pixels are done (transmittance
-    floor reached), as the 3DGS and gsplat rasterizers do. Every thread reaches every batch load, so
-    pixels outside the image (right and bottom edge tiles) take part in the loads and write nothing.
-    On CPU, Warp emulates the block in one thread with one static shared arena per kernel: correct,
-    but slow and not safe to launch from two threads at once (tests only).
-    """
-    tid = wp.tid()
-    tile = tile_offset + tid // PIXELS_PER_TILE
-    local = tid % PIXELS_PER_TILE
-    px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
-    py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
-    inside = px < width and py < height
-    pxf = float(px) + 0.5
-    pyf = float(py) + 0.5
-    transmittance = float(1.0)
-    color = wp.vec3(0.0, 0.0, 0.0)
-    weight_sum = float(0.0)
-    depth_sum = float(0.0)
-    done = int(0)
-    if not inside:
-        done = 1
-    end = tile_bounds[tile + 1]
-    for batch_start in range(tile_bounds[tile], end, PIXELS_PER_TILE):
-        geometry_batch = wp.tile_load(splat_geometry, shape=PIXELS_PER_TILE, offset=batch_start, storage="shared")
-        conic_opacity_batch = wp.tile_load(splat_conic_opacity, shape=PIXELS_PER_TILE, offset=batch_start,
-                                           storage="shared")
-        color_depth_batch = wp.tile_load(splat_color_depth, shape=PIXELS_PER_TILE, offset=batch_start,
-                                         storage="shared")
-        if done == 0:
-            for j in range(wp.min(PIXELS_PER_TILE, end - batch_start)):
-                a = splat_alpha(pxf, pyf, geometry_batch[j], conic_opacity_batch[j])
-                if a == 0.0:
-                    continue
-                next_transmittance = transmittance * (1.0 - a)
-                if next_transmittance < TRANSMITTANCE_MIN:
-                    done = 1
+    def composite(
+        tile_offset: int,
+        tile_bounds: wp.array(dtype=int),
+        splat_geometry: wp.array(dtype=wp.vec4),
+        splat_conic_opacity: wp.array(dtype=wp.vec2),
+        splat_color_depth: wp.array(dtype=wp.vec4),
+        background: wp.vec3,
+        width: int,
+        height: int,
+        tiles_x: int,
+        write_rgb8: int,
+        rgb: wp.array2d(dtype=wp.vec3),
+        alpha: wp.array2d(dtype=float),
+        depth: wp.array2d(dtype=float),
+        rgb8: wp.array3d(dtype=wp.uint8),
+    ):
+        tid = wp.tid()
+        tile = tile_offset + tid // PIXELS_PER_TILE
+        local = tid % PIXELS_PER_TILE
+        px = (tile % tiles_x) * TILE_SIZE + local % TILE_SIZE
+        py = (tile // tiles_x) * TILE_SIZE + local // TILE_SIZE
+        inside = px < width and py < height
+        if wp.static(not batched):
+            if not inside:
+                return
+        pxf = float(px) + 0.5
+        pyf = float(py) + 0.5
+        transmittance = float(1.0)
+        color_depth_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)  # sum of w_i (r, g, b, z)_i
+        weight_sum = float(0.0)
+        done = int(0)
+        if not inside:
+            done = 1
+        end = tile_bounds[tile + 1]
+        for batch_start in range(tile_bounds[tile], end, PIXELS_PER_TILE):
+            if wp.static(batched):  # the block loads the batch's rows into shared memory together
+                geometry_rows = wp.tile_load(splat_geometry, shape=PIXELS_PER_TILE, offset=batch_start,
+                                             storage="shared")
+                conic_opacity_rows = wp.tile_load(splat_conic_opacity, shape=PIXELS_PER_TILE, offset=batch_start,
+                                                  storage="shared")
+                color_depth_rows = wp.tile_load(splat_color_depth, shape=PIXELS_PER_TILE, offset=batch_start,
+                                                storage="shared")
+                first = int(0)
+            else:
+                geometry_rows = splat_geometry
+                conic_opacity_rows = splat_conic_opacity
+                color_depth_rows = splat_color_depth
+                first = batch_start
+            if done == 0:
+                for j in range(first, first + wp.min(PIXELS_PER_TILE, end - batch_start)):
+                    a = splat_alpha(pxf, pyf, geometry_rows[j], conic_opacity_rows[j])
+                    if a == 0.0:
+                        continue
+                    next_transmittance = transmittance * (1.0 - a)
+                    if next_transmittance < TRANSMITTANCE_MIN:
+                        done = 1
+                        break
+                    w = a * transmittance
+                    color_depth_sum += w * color_depth_rows[j]
+                    weight_sum += w
+                    transmittance = next_transmittance
+            if wp.static(batched):
+                # Finished pixels of the block (a block-wide sum, so also the barrier before the next
+                # batch overwrites the shared rows): stop once all are done.
+                if wp.tile_extract(wp.tile_sum(wp.tile(done)), 0) == PIXELS_PER_TILE:
                     break
-                w = a * transmittance
-                color_depth = color_depth_batch[j]
-                color += w * wp.vec3(color_depth[0], color_depth[1], color_depth[2])
-                weight_sum += w
-                depth_sum += w * color_depth[3]
-                transmittance = next_transmittance
-        # Finished pixels of the block (a block-wide sum, so also the barrier before the next
-        # batch overwrites the shared rows): stop once all are done.
-        if wp.tile_extract(wp.tile_sum(wp.tile(done)), 0) == PIXELS_PER_TILE:
-            break
-    if inside:
-        write_pixel(px, py, color, transmittance, weight_sum, depth_sum, background, write_rgb8, rgb, alpha, depth,
-                    rgb8)
+            else:
+                if done != 0:
+                    break
+        if inside:
+            write_pixel(px, py, color_depth_sum, transmittance, weight_sum, background, write_rgb8, rgb, alpha,
+                        depth, rgb8)
+
+    return wp.Kernel(composite, key="composite_pixels_batched" if batched else "composite_pixels")
+
+
+#: Front-to-back alpha compositing of one pixel over its tile's depth-sorted splat list (CPU).
+#: Threads are tile-major (256 consecutive threads = one 16x16 tile); ``tile_offset`` shifts the
+#: launch to a range of tiles (the CPU thread pool launches tile ranges).
+composite_pixels = _composite_kernel(batched=False)
+
+#: ``composite_pixels`` with the list staged through shared memory (CUDA). Launched with
+#: ``block_dim = PIXELS_PER_TILE``: one block per tile, one thread per pixel. The block loads its
+#: list cooperatively in batches of ``PIXELS_PER_TILE`` rows, each pixel walks the batch from shared
+#: memory, and the block stops loading once all its pixels are done (transmittance floor), as the
+#: 3DGS and gsplat rasterizers do. Every thread reaches every batch load, so pixels outside the
+#: image (right and bottom edge tiles) take part in the loads and write nothing. On CPU, Warp
+#: emulates the block in one thread with one static shared arena per kernel: correct, but slow and
+#: not safe to launch from two threads at once (tests only).
+composite_pixels_batched = _composite_kernel(batched=True)
 
 
 @wp.kernel
