@@ -199,7 +199,8 @@ class _Workspace:
     def launch(self, kernel, dim: int, params: list, block_dim: int = 256) -> None:
         """``wp.launch(kernel, dim, inputs=params)`` through a recorded ``wp.Launch`` kept per kernel:
         only the parameters that changed since the last frame are re-packed (the same scratch array
-        objects come back every frame), which costs a fraction of a full launch's host work."""
+        objects come back every frame), which costs a fraction of a full launch's host work. The last
+        frame's parameters (input arrays included) stay referenced until the next frame replaces them."""
         if dim == 0:
             return
         cached = self.launches.get(kernel.key)
