@@ -220,9 +220,10 @@ class SimConfig:
     max_speed_mps: float = 100.0
     """A particle faster than this [m/s], or NaN/Inf in x, v or F, stops the run with an error naming the
     frame, substep, particle and its body region or object."""
-    active_region: bool = True
+    active_region: Optional[bool] = None
     """Limit the grid work (clearing, grid update) to the bounding box of the nodes particles occupy,
-    found on the device every substep; the results equal the whole-grid version (false)."""
+    found on the device every substep; the results equal the whole-grid version (false). null
+    (default): on for the CPU (1.56x faster per substep), off for CUDA (4-8% faster without)."""
     domain_margin_m: float = 0.5
     """Free space around the scene's initial bounding box (sides and top) [m]."""
     domain_lower_m: Optional[OptionalVec3] = None

@@ -11,7 +11,7 @@ pose and injects the kinematic velocity (renewed per substep with
 ``kinematic_interpolation="substep"``). G2P records the first particle of the frame with NaN/Inf
 or a speed above ``max_speed_mps`` on the device; the record is read once per frame.
 
-With ``SolverOptions.active_region`` (the default) the grid work is limited to the nodes particles
+With ``SolverOptions.active_region`` (the default on the CPU) the grid work is limited to the nodes particles
 occupy: P2G records the bounding box of its particles' stencils on the device (atomic min/max), the
 grid update visits only that box and the next substep's clearing zeroes only what was written (no
 host synchronisation, so the substeps stay graph-capturable). Particles with Young's modulus 0 get
@@ -257,7 +257,9 @@ class SolverOptions:
             box of its particles' stencils (base node + 0..2 per axis) on the device, the grid
             update (contact, ground, walls) visits only that box and the next clearing zeroes only
             the nodes written (``MPMSolver.grid_region``). Results equal the whole-grid version
-            (False: every node is cleared and updated every substep).
+            (False: every node is cleared and updated every substep). None (default): on for the
+            CPU, off for CUDA, as measured (``bench/NOTES.md``): 1.56x faster per substep on the CPU,
+            4-8% slower on an H100, where the box reduction costs P2G more than the box saves.
     """
 
     method: str = "decoupled"
@@ -281,7 +283,7 @@ class SolverOptions:
     exact_kinematics: bool = True
     kinematic_interpolation: str = "frame"
     max_speed_mps: float = 100.0
-    active_region: bool = True
+    active_region: bool | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -416,7 +418,7 @@ class MPMSolver:
         # Active grid region (K.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
         # start empty (the grids are zero); without active_region the physics row stays the whole
         # grid and the grids are cleared whole.
-        self._active_region = bool(options.active_region)
+        self._active_region = dev.is_cpu if options.active_region is None else bool(options.active_region)
         empty = np.array([K.REGION_EMPTY_LO] * 3 + [K.REGION_EMPTY_HI] * 3, np.int32)
         whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
         rows = np.tile(empty if self._active_region else whole, (K.REGION_ROWS, 1))
@@ -519,6 +521,12 @@ class MPMSolver:
         if np.any(hi < lo):
             return (0, 0, 0), wp.vec3i(0, 0, 0)
         return tuple(int(n) for n in hi - lo + 1), wp.vec3i(*(int(v) for v in lo))
+
+    @property
+    def active_region(self) -> bool:
+        """Whether the grid work is limited to the active region (``SolverOptions.active_region``
+        resolved for this solver's device)."""
+        return self._active_region
 
     def grid_region(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The physics grid's node box written by the latest P2G, ``(lo, hi)`` inclusive node indices,

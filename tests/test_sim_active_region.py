@@ -118,7 +118,7 @@ def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
 # ------------------------------------------------------------------------------ active grid region
 
 
-def contact_scene(active_region: bool, frames: int = 8, frame_dt: float = 0.01, device="cpu") -> MPMSolver:
+def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float = 0.01, device="cpu") -> MPMSolver:
     """A driven block (kinematic rig, contact field 0) sweeping along x into a free elastic block
     (contact field 1) that falls onto the ground: particles cross cells, two contact fields meet,
     the ground and a kinematic grid are in use."""
@@ -259,9 +259,15 @@ def test_active_region_is_a_config_key():
     from pipeline.config import config_from_dict
     from pipeline.run import solver_options
 
-    assert SolverOptions().active_region is True
-    assert SolverOptions(**solver_options(config_from_dict({}))).active_region is True
+    assert SolverOptions().active_region is None  # by device: on for the CPU, off for CUDA
+    assert SolverOptions(**solver_options(config_from_dict({}))).active_region is None
     assert SolverOptions(**solver_options(config_from_dict({"sim": {"active_region": False}}))).active_region is False
+    assert SolverOptions(**solver_options(config_from_dict({"sim": {"active_region": True}}))).active_region is True
+
+
+def test_the_active_region_defaults_to_on_for_the_cpu():
+    assert contact_scene(None, frames=1).active_region is True
+    assert contact_scene(False, frames=1).active_region is False
 
 
 @pytest.mark.parametrize("active_region", [True, False])
