@@ -45,7 +45,7 @@ import numpy as np
 from ._geometry import matrix_from_quat, quat_from_axis_angle
 from ._types import Rig
 from .motion import forward_kinematics
-from .retarget import END_MODES, SampledMotion, _contact_lift, _FOOT_WORDS, _heading, _ry
+from .retarget import SampledMotion, _check_playback, _contact_lift, _FOOT_WORDS, _heading, _ry
 from .smplx_avatar import SMPL_BODY_JOINT_NAMES, smpl_joint_names
 
 __all__ = ["AmassClip", "read_amass", "amass_motion", "AMASS_TO_WORLD"]
@@ -165,14 +165,7 @@ def amass_motion(
         A ``SampledMotion`` starting at t = 0; its ``meta`` holds the source, the capture and
         output rates, the frames used, the heading [deg], the ground lift [m], betas and gender.
     """
-    if end not in END_MODES:
-        raise ValueError(f"end must be one of {list(END_MODES)}, got {end!r}")
-    if heading not in _HEADINGS:
-        raise ValueError(f"heading must be one of {list(_HEADINGS)}, got {heading!r}")
-    if ground not in _GROUNDS:
-        raise ValueError(f"ground must be one of {list(_GROUNDS)}, got {ground!r}")
-    if not math.isfinite(yaw_deg):
-        raise ValueError(f"yaw_deg must be finite, got {yaw_deg}")
+    _check_playback(end, heading, _HEADINGS, ground, _GROUNDS, yaw_deg)
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be None or a finite number > 0, got {fps}")
     missing = [n for n in SMPL_BODY_JOINT_NAMES if n not in rig.joint_names]

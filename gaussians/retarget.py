@@ -406,6 +406,19 @@ def _rest_clip(clip: BvhClip, rest_frame: int | None) -> BvhClip:
     return slice_frames(clip, r, r + 1)
 
 
+def _check_playback(end: str, heading: str, headings, ground: str, grounds, yaw_deg: float) -> None:
+    """Raise ValueError naming the first of ``end`` / ``heading`` / ``ground`` / ``yaw_deg`` not allowed
+    (``end`` from ``END_MODES``, ``heading`` from ``headings``, ``ground`` from ``grounds``)."""
+    if end not in END_MODES:
+        raise ValueError(f"end must be one of {list(END_MODES)}, got {end!r}")
+    if heading not in headings:
+        raise ValueError(f"heading must be one of {list(headings)}, got {heading!r}")
+    if ground not in grounds:
+        raise ValueError(f"ground must be one of {list(grounds)}, got {ground!r}")
+    if not math.isfinite(yaw_deg):
+        raise ValueError(f"yaw_deg must be finite, got {yaw_deg}")
+
+
 def retarget_bvh(
     clip: BvhClip,
     rig: Rig,
@@ -462,14 +475,7 @@ def retarget_bvh(
         joint_map = default_joint_map(rig)
         required = list(rig.joint_names) if required is None else required
     check_joint_map(clip, rig, joint_map, required)
-    if end not in END_MODES:
-        raise ValueError(f"end must be one of {list(END_MODES)}, got {end!r}")
-    if heading not in HEADING_MODES:
-        raise ValueError(f"heading must be one of {list(HEADING_MODES)}, got {heading!r}")
-    if ground not in GROUND_MODES:
-        raise ValueError(f"ground must be one of {list(GROUND_MODES)}, got {ground!r}")
-    if not math.isfinite(yaw_deg):
-        raise ValueError(f"yaw_deg must be finite, got {yaw_deg}")
+    _check_playback(end, heading, HEADING_MODES, ground, GROUND_MODES, yaw_deg)
     rest = _rest_clip(clip, rest_frame)
     used = slice_frames(clip, start_frame, end_frame)
     if fps is not None:

@@ -33,14 +33,12 @@ from ._io import write_atomic
 __all__ = [
     "benchmark_simulation", "benchmark_table3", "prepare_copies", "copies_config", "load_bench_scene",
     "save_bench_settings", "bench_settings", "compress_npz", "settings_path", "scene_paths", "parse_counts",
-    "auto_camera", "auto_gap", "table3_markdown", "write_table3", "TABLE3_COLUMNS", "TABLE3_NOTES",
+    "auto_gap", "table3_markdown", "write_table3", "TABLE3_COLUMNS", "TABLE3_NOTES",
 ]
 
 log = logging.getLogger(__name__)
 
 _SETTINGS_FORMAT = 1
-#: Scene-to-camera direction of the automatic static camera (as ``pipeline.run``'s automatic cameras).
-_AUTO_DIRECTION = (0.9, 0.35, 1.0)
 
 
 def _median_ms(samples: list[float]) -> float:
@@ -218,19 +216,6 @@ def _time_kabsch(solver, repeats: int) -> float:
     return _median_ms(times[1:])
 
 
-def auto_camera(points: np.ndarray, width: int, height: int, fov_deg: float = 40.0, up=(0.0, 1.0, 0.0)):
-    """The automatic static camera of ``pipeline.run``: looking at the centre of ``points`` [m]
-    (shape (M, 3)) from the front right, above, at the distance that frames them all."""
-    from render import Camera, framing_distance
-
-    points = np.asarray(points, np.float64)
-    centre = 0.5 * (points.min(0) + points.max(0))
-    direction = np.asarray(_AUTO_DIRECTION) / np.linalg.norm(_AUTO_DIRECTION)
-    view = dict(fov_deg=fov_deg, width=width, height=height)
-    eye = centre + framing_distance(points, centre, margin=1.05, **view) * direction
-    return Camera.look_at(eye, centre, up=up, **view)
-
-
 def _camera_to_dict(camera) -> dict:
     return dict(width=camera.width, height=camera.height, fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
                 world_to_camera=np.asarray(camera.world_to_camera, np.float64).tolist())
@@ -251,6 +236,8 @@ def _render_camera(scene, render: dict, width: int | None, height: int | None):
     cam = render.get("camera")
     if cam is not None and int(cam["width"]) == w and int(cam["height"]) == h:
         return _camera_from_dict(cam)
+    from render import auto_camera
+
     points = scene.camera_points if len(scene.camera_points) else scene.particles.positions
     return auto_camera(points, w, h, render.get("fov_deg", 40.0))
 
@@ -585,6 +572,8 @@ def bench_settings(cfg, scene, n: int = 1, gap_m: float = 0.0) -> dict:
         target = cam.target_m if cam.target_m is not None else scene.camera_points.mean(0)
         camera = Camera.look_at(cam.eye_m, target, up=cam.up, fov_deg=fov, width=r.width, height=r.height)
     else:  # automatic framing (also stands in for orbit / follow cameras)
+        from render import auto_camera
+
         points = scene.camera_points if len(scene.camera_points) else scene.particles.positions
         camera = auto_camera(points, r.width, r.height, fov, up=cam.up if cam is not None else (0.0, 1.0, 0.0))
     return {"config": cfg.name, "avatars": n, "gap_m": gap_m, "method": cfg.sim.method,

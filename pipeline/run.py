@@ -64,9 +64,6 @@ def solver_options(cfg: Config) -> dict:
         active_region=s.active_region)
 
 
-_AUTO_DIRECTION = (0.9, 0.35, 1.0)  # scene-to-camera direction of automatic cameras (front right, above)
-
-
 def avatar_root_position(scene, solver, avatar: int, x: np.ndarray) -> np.ndarray:
     """World position [m] of ``avatar``'s root joint in the simulated state, shape (3,), float64.
 
@@ -95,7 +92,7 @@ class _FrameCameras:
     """
 
     def __init__(self, cfg: Config, scene, solver) -> None:
-        from render import Camera, FollowCamera, OrbitPath, framing_distance
+        from render import AUTO_DIRECTION, Camera, FollowCamera, OrbitPath, auto_camera, framing_distance
 
         self.scene, self.solver = scene, solver
         r = cfg.render
@@ -104,17 +101,16 @@ class _FrameCameras:
         self.paths = []
         points = scene.camera_points
         centre = 0.5 * (points.min(0) + points.max(0))
-        direction = np.asarray(_AUTO_DIRECTION) / np.linalg.norm(_AUTO_DIRECTION)
+        direction = np.asarray(AUTO_DIRECTION) / np.linalg.norm(AUTO_DIRECTION)
         for i, c in enumerate(r.cameras):
             view = dict(fov_deg=c.fov_deg, width=r.width, height=r.height)
             intrinsics = dict(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy)
             if c.type == "static":
                 if c.eye_m is None:
-                    eye = centre + framing_distance(points, centre, margin=1.05, **view, **intrinsics) * direction
-                    target = centre if c.target_m is None else c.target_m
+                    self.paths.append(auto_camera(points, up=c.up, target=c.target_m, **view, **intrinsics))
                 else:
-                    eye, target = c.eye_m, (c.target_m if c.target_m is not None else points.mean(0))
-                self.paths.append(Camera.look_at(eye, target, up=c.up, **view))
+                    target = c.target_m if c.target_m is not None else points.mean(0)
+                    self.paths.append(Camera.look_at(c.eye_m, target, up=c.up, **view))
             elif c.type == "orbit":
                 center = centre if c.center_m is None else np.asarray(c.center_m, dtype=np.float64)
                 radius = c.radius_m if c.radius_m is not None else framing_distance(

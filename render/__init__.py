@@ -6,7 +6,8 @@ kernels compile on the first ``rasterize`` call per device.
 """
 
 from .camera import Camera, frame_points
-from .camera_paths import FollowCamera, OrbitPath, framing_distance, orbit_camera, with_intrinsics
+from .camera_paths import (AUTO_DIRECTION, FollowCamera, OrbitPath, auto_camera, framing_distance, orbit_camera,
+                           with_intrinsics)
 from .ground import concatenate_gaussians, ground_checkerboard
 from .image import gallery, video_key_frames, write_png
 from .ply_view import PlyRender, default_view, render_ply
@@ -23,6 +24,8 @@ __all__ = [
     "FollowCamera",
     "with_intrinsics",
     "framing_distance",
+    "auto_camera",
+    "AUTO_DIRECTION",
     "RenderOutput",
     "rasterize",
     "render_cloud",

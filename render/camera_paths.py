@@ -14,7 +14,11 @@ import numpy as np
 
 from .camera import Camera, _vec3
 
-__all__ = ["orbit_camera", "OrbitPath", "FollowCamera", "with_intrinsics", "framing_distance"]
+__all__ = ["orbit_camera", "OrbitPath", "FollowCamera", "with_intrinsics", "framing_distance", "auto_camera",
+           "AUTO_DIRECTION"]
+
+#: Scene-to-camera direction of automatic cameras: front right, above (a +z-facing avatar).
+AUTO_DIRECTION = (0.9, 0.35, 1.0)
 
 
 def _orbit_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -185,6 +189,20 @@ def framing_distance(points, center, fov_deg: float = 45.0, width: int = 512, he
     half_y = math.atan(max(min(cam.cy, cam.height - cam.cy), 1e-6) / cam.fy)
     radius = max(float(np.linalg.norm(p - c, axis=1).max()), 1e-3) * margin
     return radius / math.sin(min(half_x, half_y))
+
+
+def auto_camera(points, width: int, height: int, fov_deg: float = 40.0, up=(0.0, 1.0, 0.0), target=None,
+                fx=None, fy=None, cx=None, cy=None) -> Camera:
+    """The automatic static camera: from ``AUTO_DIRECTION`` of the centre of ``points``' bounding box
+    (shape (M, 3), [m]), at the ``framing_distance`` that sees them all (margin 1.05; with the
+    intrinsics ``fx``..``cy`` if given, which the returned fov camera does not carry: apply
+    ``with_intrinsics``), looking at that centre or at ``target``."""
+    points = np.asarray(points, np.float64)
+    centre = 0.5 * (points.min(0) + points.max(0))
+    direction = np.asarray(AUTO_DIRECTION) / np.linalg.norm(AUTO_DIRECTION)
+    view = dict(fov_deg=fov_deg, width=width, height=height)
+    eye = centre + framing_distance(points, centre, margin=1.05, **view, fx=fx, fy=fy, cx=cx, cy=cy) * direction
+    return Camera.look_at(eye, centre if target is None else target, up=up, **view)
 
 
 class OrbitPath:

@@ -7,16 +7,11 @@ import pytest
 
 from sim import (GridSpec, KinematicRig, MPMSolver, ParticleSet, SimulationError, SolverOptions, kabsch_numpy,
                  lbs_numpy)
+from blocks import lattice_block
 
 
 def block(lower, size, spacing, density=1000.0, E=1e4, nu=0.3, gravity=1.0, field=-1) -> ParticleSet:
-    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
-    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
-    n = len(x)
-    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
-                       np.full(n, density, np.float32), np.full(n, E, np.float32), np.full(n, nu, np.float32),
-                       np.full(n, gravity, np.float32), np.full(n, field, np.int32))
+    return lattice_block(lower, size, spacing, density=density, E=E, nu=nu, gravity=gravity, field=field)
 
 
 def rotation_y(angle: float) -> np.ndarray:

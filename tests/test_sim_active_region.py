@@ -8,17 +8,11 @@ import numpy as np
 import pytest
 
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
+from blocks import lattice_block
 
 
 def block(lower, size, spacing, E=1e4, gravity=1.0, field=-1, contact=0) -> ParticleSet:
-    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
-    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
-    n = len(x)
-    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
-                       np.full(n, 1000.0, np.float32), np.full(n, E, np.float32), np.full(n, 0.3, np.float32),
-                       np.full(n, gravity, np.float32), np.full(n, field, np.int32),
-                       contact_field=np.full(n, contact, np.int32))
+    return lattice_block(lower, size, spacing, E=E, gravity=gravity, field=field, contact=contact)
 
 
 def translating_rig(ps: ParticleSet, frames: int, frame_dt: float, velocity) -> KinematicRig:

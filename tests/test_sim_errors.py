@@ -6,18 +6,12 @@ import numpy as np
 import pytest
 
 from sim import GridSpec, MPMSolver, ParticleSet, SimulationError, SolverOptions
+from blocks import lattice_block
 
 
 def block(lower, size, spacing, label_names=(), label=-1) -> ParticleSet:
     """A lattice block (no gravity, undriven) whose particles all carry ``label``."""
-    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
-    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
-    n = len(x)
-    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
-                       np.full(n, 1000.0, np.float32), np.full(n, 1e4, np.float32), np.full(n, 0.3, np.float32),
-                       np.zeros(n, np.float32), np.full(n, -1, np.int32),
-                       labels=np.full(n, label, np.int32), label_names=label_names)
+    return lattice_block(lower, size, spacing, gravity=0.0, label=label, label_names=label_names)
 
 
 def two_bodies(**options) -> tuple[MPMSolver, ParticleSet]:

@@ -6,17 +6,12 @@ import numpy as np
 import pytest
 
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
+from blocks import lattice_block
 
 
 def block(lower, size, spacing, E=1e5, nu=0.3) -> ParticleSet:
     """A lattice block of particles driven by kinematic field 0, no gravity."""
-    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
-    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
-    n = len(x)
-    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
-                       np.full(n, 1000.0, np.float32), np.full(n, E, np.float32), np.full(n, nu, np.float32),
-                       np.zeros(n, np.float32), np.zeros(n, np.int32))
+    return lattice_block(lower, size, spacing, E=E, nu=nu, gravity=0.0, field=0)
 
 
 def rotation_about(center, axis: int, angle: float) -> np.ndarray:

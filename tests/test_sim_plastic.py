@@ -9,6 +9,7 @@ import warp as wp
 from sim import GridSpec, MPMSolver, ParticleSet, SolverOptions
 from sim import _kernels as K
 from sim.materials import MATERIALS, material_codes, von_mises_return_numpy
+from blocks import lattice_block
 
 E, NU = 1.0e4, 0.3
 MU = E / (2 * (1 + NU))
@@ -16,13 +17,7 @@ MU = E / (2 * (1 + NU))
 
 def block(lower, size, spacing, density=1000.0, E=E, nu=NU) -> ParticleSet:
     """A lattice block of particles, no gravity, undriven."""
-    counts = np.maximum(np.round(np.asarray(size) / spacing).astype(int), 1)
-    idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1).reshape(-1, 3)
-    x = (np.asarray(lower) + (idx + 0.5) * spacing).astype(np.float32)
-    n = len(x)
-    return ParticleSet(x, np.zeros((n, 3), np.float32), np.full(n, spacing**3, np.float32),
-                       np.full(n, density, np.float32), np.full(n, E, np.float32), np.full(n, nu, np.float32),
-                       np.zeros(n, np.float32), np.full(n, -1, np.int32))
+    return lattice_block(lower, size, spacing, density=density, E=E, nu=nu, gravity=0.0)
 
 
 def uniaxial_yield(tau_y: float) -> float:
