@@ -19,3 +19,14 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real data folder {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def avatar():
+    """The default Anny avatar (``gaussians.cached_anny_avatar()``, built once per process; do not
+    modify it); skips the test where anny or torch is not installed."""
+    pytest.importorskip("anny")
+    pytest.importorskip("torch")
+    from gaussians.anny_avatar import cached_anny_avatar
+
+    return cached_anny_avatar()

@@ -20,13 +20,6 @@ BONES = ["LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg", "LowerBack", "Spine1"
          "RightArm", "RightForeArm", "Head"]
 
 
-@pytest.fixture(scope="module")
-def avatar():
-    from gaussians.anny_avatar import cached_anny_avatar
-
-    return cached_anny_avatar()
-
-
 def capsule_spec(rig, names, shrink=0.25, max_radius=0.02):
     """``{joint: (a, b, radius)}``: the middle of each bone, radius min(max_radius, 0.15 length)."""
     out = {}

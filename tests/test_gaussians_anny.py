@@ -12,13 +12,6 @@ pytest.importorskip("anny")
 pytest.importorskip("torch")
 
 
-@pytest.fixture(scope="session")
-def avatar():
-    from gaussians.anny_avatar import cached_anny_avatar
-
-    return cached_anny_avatar()
-
-
 def test_world_orientation_and_size(avatar):
     v = avatar.mesh_vertices
     rig = avatar.rig

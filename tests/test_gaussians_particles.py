@@ -20,13 +20,6 @@ MAJOR_BONES = [
 
 
 @pytest.fixture(scope="session")
-def avatar():
-    from gaussians.anny_avatar import cached_anny_avatar
-
-    return cached_anny_avatar()
-
-
-@pytest.fixture(scope="session")
 def particles(avatar):
     return fill_avatar(avatar, SPACING)
 

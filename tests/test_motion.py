@@ -100,15 +100,6 @@ def test_keyframe_errors():
 # Procedural motions on the Anny rig
 # ----------------------------------------------------------------------------------------------
 @pytest.fixture(scope="session")
-def avatar():
-    pytest.importorskip("anny")
-    pytest.importorskip("torch")
-    from gaussians.anny_avatar import cached_anny_avatar
-
-    return cached_anny_avatar()
-
-
-@pytest.fixture(scope="session")
 def kick(avatar):
     return procedural_motion("kick", avatar.rig)
 

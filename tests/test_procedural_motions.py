@@ -12,15 +12,6 @@ G = 9.81
 
 
 @pytest.fixture(scope="module")
-def avatar():
-    pytest.importorskip("anny")
-    pytest.importorskip("torch")
-    from gaussians.anny_avatar import cached_anny_avatar
-
-    return cached_anny_avatar()
-
-
-@pytest.fixture(scope="module")
 def rig(avatar) -> Rig:
     return avatar.rig
 
