@@ -10,6 +10,8 @@ from .amass import AmassClip, amass_motion, read_amass
 from .anny_walk import anny_walk_motion
 from .bone_meshes import bone_mesh_particles, read_bone_meshes, voxel_downsample
 from .bvh import BvhClip, read_bvh
+from .joint_matching import JointMatch, match_joints
+from .canonical_pose import POSE_HYPOTHESES, RebasedMotion, hypothesis_rotations, posed_rig, rebase_motion
 from .motion import (
     KeyframedMotion,
     KickContact,
@@ -31,8 +33,24 @@ from .rig_io import load_avatar, read_rig, save_avatar, write_rig
 from .skinning import lbs_numpy
 from .sh_rotation import rotate_sh
 from .smplx_avatar import SMPLX_JOINT_NAMES, SMPL_JOINT_NAMES, build_smplx_avatar, read_body_model
+from .splat_frame import NotAHumanError, SplatFrame, detect_frame
+from .template_fit import FitError, FitOptions, TemplateFit, fit_template
 
 __all__ = [
+    "JointMatch",
+    "match_joints",
+    "POSE_HYPOTHESES",
+    "RebasedMotion",
+    "hypothesis_rotations",
+    "posed_rig",
+    "rebase_motion",
+    "NotAHumanError",
+    "SplatFrame",
+    "detect_frame",
+    "FitError",
+    "FitOptions",
+    "TemplateFit",
+    "fit_template",
     "SH_C0",
     "GaussianCloud",
     "Rig",

@@ -191,6 +191,10 @@ class Avatar:
         garments: Optional garment label per Gaussian, shape (N,), int32, indexing
             ``garment_names`` (0 = none); e.g. Anny's outfit (shirt, shorts, shoes, hair).
         garment_names: Names of the garment labels.
+        motion_rig: The rig motions are made for, in its rest pose, when the Gaussians are in another
+            (canonical) pose; None = ``rig`` itself. ``rig`` is then this rig moved by ``canonical_pose``.
+        canonical_pose: Skinning transforms (J, 4, 4), float32, from ``motion_rig``'s rest pose to the
+            canonical pose of the Gaussians; a motion ``S(t)`` of ``motion_rig`` plays as ``S(t) C^-1``.
     """
 
     cloud: GaussianCloud
@@ -204,9 +208,17 @@ class Avatar:
     name: str = "avatar"
     garments: np.ndarray | None = None
     garment_names: tuple[str, ...] = ()
+    motion_rig: Rig | None = None
+    canonical_pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.cloud)
+        if (self.motion_rig is None) != (self.canonical_pose is None):
+            raise ValueError("motion_rig and canonical_pose must be given together")
+        if self.canonical_pose is not None:
+            _check("canonical_pose", self.canonical_pose, (len(self.rig), 4, 4), np.float32)
+            if self.motion_rig.joint_names != self.rig.joint_names:
+                raise ValueError("motion_rig must have the joints of rig, in the same order")
         if self.garments is not None:
             _check("garments", self.garments, (n,), np.int32)
             if len(self.garments) and (self.garments.min() < 0 or self.garments.max() >= len(self.garment_names)):

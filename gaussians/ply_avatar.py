@@ -12,7 +12,9 @@ Template files, format version 1 (``write_template`` / ``read_template``):
   (``format_version``, ``joint_names (J,)``, ``parents (J,) int32``, ``rest_transforms (J, 4, 4)
   float32``, ``tails (J, 3) float32``) plus ``vertices (V, 3) float32 [m]``, ``faces (T, 3)
   int32`` and the per-vertex weights, either sparse ``skin_indices (V, k) int32`` +
-  ``skin_weights (V, k) float32`` or dense ``weights (V, J) float32`` (rows sum to 1); or
+  ``skin_weights (V, k) float32`` or dense ``weights (V, J) float32`` (rows sum to 1), and optionally
+  ``canonical_pose (J, 4, 4) float32``: skinning transforms from the rig's rest pose to the pose the
+  vertices are in (a fitted T / A / star / da pose; ``gaussians.template_fit`` writes it); or
 * an avatar folder written by ``gaussians.save_avatar`` that has a ``mesh.npz`` (its rig and
   mesh are used; its Gaussians are ignored), e.g. a saved Anny or SMPL-X avatar.
 
@@ -49,6 +51,10 @@ class Template:
         faces: Triangles, shape (T, 3), int32.
         skin_indices: Per-vertex top-k joint indices, shape (V, k), int32.
         skin_weights: Matching weights (rows sum to 1), shape (V, k), float32.
+        canonical_pose: Optional skinning transforms (J, 4, 4), float32, from the rig's rest pose to the
+            pose the vertices (and the avatar's Gaussians) are in, e.g. a fitted star pose; None = the
+            vertices are in the rest pose. Motions are made for the rest rig and played from this pose
+            (``gaussians.canonical_pose``).
     """
 
     rig: Rig
@@ -56,6 +62,7 @@ class Template:
     faces: np.ndarray
     skin_indices: np.ndarray
     skin_weights: np.ndarray
+    canonical_pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = len(self.vertices)
@@ -71,6 +78,10 @@ class Template:
         if self.skin_indices.min() < 0 or self.skin_indices.max() >= len(self.rig):
             raise ValueError(f"template skin_indices must be in [0, {len(self.rig)}), "
                              f"got range [{self.skin_indices.min()}, {self.skin_indices.max()}]")
+        if self.canonical_pose is not None:
+            c = np.asarray(self.canonical_pose)
+            if c.shape != (len(self.rig), 4, 4) or not np.all(np.isfinite(c)):
+                raise ValueError(f"template canonical_pose must be finite with shape ({len(self.rig)}, 4, 4), got {c.shape}")
 
 
 def write_template(path: str | os.PathLike, template: Template) -> Path:
@@ -82,7 +93,8 @@ def write_template(path: str | os.PathLike, template: Template) -> Path:
         parents=r.parents.astype(np.int32), rest_transforms=r.rest_transforms.astype(np.float32),
         tails=r.tails.astype(np.float32), vertices=template.vertices.astype(np.float32),
         faces=template.faces.astype(np.int32), skin_indices=template.skin_indices.astype(np.int32),
-        skin_weights=template.skin_weights.astype(np.float32))
+        skin_weights=template.skin_weights.astype(np.float32),
+        **({} if template.canonical_pose is None else {"canonical_pose": np.asarray(template.canonical_pose, np.float32)}))
     return path
 
 
@@ -122,7 +134,10 @@ def read_template(path: str | os.PathLike, k_weights: int = 4) -> Template:
         for name, arr in (("vertices", vertices), ("skin_weights", w)):
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{path}: key {name!r} must be finite, got a NaN/Inf at row {int(np.flatnonzero(~np.isfinite(arr).all(axis=-1))[0])}")
-        return Template(rig, vertices, data["faces"].astype(np.int32), idx, w)
+        canonical = data["canonical_pose"].astype(np.float32) if "canonical_pose" in data else None
+        if canonical is not None and canonical.shape != (len(rig), 4, 4):
+            raise ValueError(f"{path}: key 'canonical_pose' must have shape ({len(rig)}, 4, 4), got {canonical.shape}")
+        return Template(rig, vertices, data["faces"].astype(np.int32), idx, w, canonical_pose=canonical)
 
 
 def transfer_weights(
@@ -229,6 +244,8 @@ def build_ply_avatar(
     Returns:
         The avatar: the PLY's Gaussians (transformed), the template's rig, transferred weights,
         and the template mesh with its vertex weights (``mesh_*``; used when filling from the mesh).
+        A template with a ``canonical_pose`` gives the rig in that pose plus ``motion_rig`` /
+        ``canonical_pose``, so motions made for the rest rig play from the Gaussians' pose.
     """
     from .ply import read_ply
 
@@ -246,6 +263,13 @@ def build_ply_avatar(
     logger.info("PLY avatar %s: %d Gaussians (SH degree %d), %d joints, template %d vertices; distance to the template "
                 "median %.1f mm, 99%% %.1f mm", ply_path.name, len(cloud), cloud.sh_degree, len(tpl.rig), len(tpl.vertices),
                 1e3 * float(np.median(dist)), 1e3 * float(np.percentile(dist, 99)))
-    return Avatar(cloud=cloud, rig=tpl.rig, skin_indices=idx, skin_weights=w, mesh_vertices=tpl.vertices.astype(np.float32),
+    rig, motion_rig, canonical = tpl.rig, None, None
+    if tpl.canonical_pose is not None:  # the Gaussians are in a fitted pose: motions play from it
+        from .canonical_pose import posed_rig
+
+        canonical = np.asarray(tpl.canonical_pose, np.float32)
+        rig, motion_rig = posed_rig(tpl.rig, canonical), tpl.rig
+    return Avatar(cloud=cloud, rig=rig, skin_indices=idx, skin_weights=w, mesh_vertices=tpl.vertices.astype(np.float32),
                   mesh_faces=tpl.faces.astype(np.int32), mesh_skin_indices=tpl.skin_indices.astype(np.int32),
-                  mesh_skin_weights=tpl.skin_weights.astype(np.float32), name=name or ply_path.stem)
+                  mesh_skin_weights=tpl.skin_weights.astype(np.float32), name=name or ply_path.stem,
+                  motion_rig=motion_rig, canonical_pose=canonical)

@@ -46,6 +46,12 @@ transforms are returned unchanged. ``end`` says what happens after the last samp
 (keep the last pose), ``"loop"`` (start again; ``loop_offset`` can carry the root forward by a
 fixed world translation per repeat) or ``"stop"`` (the last pose is returned but ``driven(t)`` is
 False, meaning the simulation should stop driving the bones and let the body go).
+
+Joint map: without one, a clip with every joint of the shipped CMU map on an Anny ``cmu_mb`` rig
+uses that map (``CMU_TO_ANNY_CMU_MB``); any other clip or rig is matched by names and hierarchy
+(``joint_matching.match_joints``: CMU, CMU ASF, Mixamo, SMPL, Biped, Unreal and generic names).
+The map used is logged and kept in ``meta["joint_map"]`` / ``meta["joint_naming"]`` /
+``meta["unmatched_rig"]`` (the pipeline writes it to ``metrics.json``).
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ import numpy as np
 from ._geometry import matrix_from_quat, quat_from_matrix, quat_slerp
 from ._types import Rig
 from .bvh import BvhClip, bvh_forward_kinematics, end_site_positions, estimate_scale, read_bvh, resample, slice_frames
+from .joint_matching import NAMINGS, match_joints
 from .motion import Motion, forward_kinematics
 
 __all__ = [
@@ -71,6 +78,7 @@ __all__ = [
     "default_joint_map",
     "load_joint_map",
     "check_joint_map",
+    "resolve_joint_map",
     "retarget_bvh",
     "bvh_motion",
     "END_MODES",
@@ -113,6 +121,46 @@ def default_joint_map(rig: Rig) -> dict[str, str]:
         "joint_map must be given for this rig: the shipped map (CMU BVH -> Anny cmu_mb) needs the rig "
         f"joints {sorted(CMU_TO_ANNY_CMU_MB.values())}, got {rig.joint_names}"
     )
+
+
+def _shipped_map_fits(clip: BvhClip, rig: Rig) -> bool:
+    return set(CMU_TO_ANNY_CMU_MB.values()) == set(rig.joint_names) and set(CMU_TO_ANNY_CMU_MB) <= set(clip.joint_names)
+
+
+def resolve_joint_map(clip: BvhClip, rig: Rig) -> tuple[dict[str, str], str, list[str]]:
+    """The ``{bvh_joint: rig_joint}`` map ``retarget_bvh`` uses when none is given.
+
+    The shipped map when it fits (an Anny ``cmu_mb`` rig and a clip holding every BVH joint the map
+    names; results as before this function existed), else ``joint_matching.match_joints``. Rig
+    joints that matter (pelvis, spine, head, legs, arms) and stay unmatched are logged in one
+    warning with a suggested ``motion.joint_map``.
+
+    Returns:
+        ``(joint_map, naming, unmatched_rig)``: the map, the naming (``"cmu"`` for the shipped map,
+        else ``JointMatch.naming``) and the rig joints without a BVH joint.
+
+    Raises:
+        ValueError: when no BVH joint matches the rig root; the message lists the clip's joints and
+            suggests a ``motion.joint_map``.
+    """
+    if _shipped_map_fits(clip, rig):
+        return dict(CMU_TO_ANNY_CMU_MB), "cmu", []
+    m = match_joints(clip, rig)
+    where = f"{clip.source}: " if clip.source else ""
+    root = rig.joint_names[int(np.flatnonzero(rig.parents < 0)[0])]
+    if root not in m.joint_map.values():
+        raise ValueError(
+            f"{where}motion.joint_map must be given: no BVH joint matches the rig root {root!r} by name or hierarchy "
+            f"(BVH joints {clip.joint_names}; recognised namings {sorted(NAMINGS)}). Map BVH joints to rig joints "
+            f"{rig.joint_names}, e.g.\n{m.suggestion()}"
+        )
+    if m.important_unmatched:
+        logger.warning(
+            "%sno BVH joint matches rig joints %s (naming %s); they follow their parents. Unmatched BVH joints: %s. "
+            "To map them, set motion.joint_map, e.g.\n%s",
+            where, m.important_unmatched, m.naming, m.unmatched_source, m.suggestion(),
+        )
+    return dict(m.joint_map), m.naming, list(m.unmatched_rig)
 
 
 def load_joint_map(path: str | os.PathLike) -> dict[str, str]:
@@ -441,8 +489,9 @@ def retarget_bvh(
     Args:
         clip: The parsed BVH (file units).
         rig: The target skeleton (y up, facing +z, rest pose = its reference).
-        joint_map: ``{bvh_joint: rig_joint}``; None = the shipped map for the rig
-            (``default_joint_map``), which must then cover every rig joint.
+        joint_map: ``{bvh_joint: rig_joint}``; None = ``resolve_joint_map``: the shipped map when
+            the clip and the rig fit it (it must then cover every rig joint), else a map matched by
+            names and hierarchy (``joint_matching.match_joints``).
         fps: Resample the used frames to this rate [1/s] (``bvh.resample``); None keeps the file's.
         start_frame, end_frame: Frames ``start_frame:end_frame`` of the file are used (default 1:
             skip the T-pose that CMU conversions add as frame 0).
@@ -463,18 +512,24 @@ def retarget_bvh(
             same, then lift single frames where a foot-joint head would go below the lowest rest
             foot-joint head; ``"none"``: the scaled capture trajectory unchanged.
         required: Rig joints that must be mapped; None = every rig joint with the shipped map,
-            the rig root with a given map.
+            the rig root with a given or matched map.
         end: ``"hold"``, ``"loop"`` or ``"stop"`` (see ``SampledMotion``).
 
     Returns:
         A ``SampledMotion`` starting at t = 0 with one sample per used (resampled) frame; its
         ``meta`` holds the source, the scale, ``k`` (``translation_k``), ``rest_yaw_deg``,
-        ``heading_deg`` / ``facing_deg`` / ``travel_deg`` and the ground lift [m].
+        ``heading_deg`` / ``facing_deg`` / ``travel_deg``, the ground lift [m], ``joint_map`` (the map
+        used), ``joint_naming`` (``"given"``, ``"cmu"`` for the shipped map, or the matched naming) and
+        ``unmatched_rig`` (rig joints no BVH joint drives).
     """
+    naming = "given"
     if joint_map is None:
-        joint_map = default_joint_map(rig)
-        required = list(rig.joint_names) if required is None else required
+        joint_map, naming, _ = resolve_joint_map(clip, rig)
+        if required is None and _shipped_map_fits(clip, rig):
+            required = list(rig.joint_names)
     check_joint_map(clip, rig, joint_map, required)
+    joint_map = dict(joint_map)
+    logger.info("%s: joint map (%s): %s", clip.source, naming, ", ".join(f"{k}->{v}" for k, v in joint_map.items()))
     _check_playback(end, heading, HEADING_MODES, ground, GROUND_MODES, yaw_deg)
     rest = _rest_clip(clip, rest_frame)
     used = slice_frames(clip, start_frame, end_frame)
@@ -585,6 +640,9 @@ def retarget_bvh(
         "rest_yaw_deg": math.degrees(rest_yaw),
         "yaw_deg": float(yaw_deg),
         "ground_lift_m": float(lift),
+        "joint_map": joint_map,
+        "joint_naming": naming,
+        "unmatched_rig": [n for n in names if n not in joint_map.values()],
     }
     logger.info(
         "retargeted %s: %d frames at %.4g fps onto %d rig joints (%d mapped), k=%.4g, heading %.1f deg",

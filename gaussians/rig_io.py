@@ -15,6 +15,10 @@ skin_weights       (N, k)       float32   matching weights, rows sum to 1
 name               ()           unicode   optional avatar name
 garments           (N,)         int32     optional garment label per Gaussian (0 = none)
 garment_names      (G,)         unicode   with ``garments``: the labels' names
+canonical_pose     (J, 4, 4)    float32   optional: skinning transforms rest -> the Gaussians' pose;
+                                          ``rest_transforms`` / ``tails`` are then the posed rig and
+                                          ``motion_rest_transforms`` (J, 4, 4) / ``motion_tails``
+                                          (J, 3) the rest rig motions are made for
 =================  ===========  ========  ====================================================
 
 Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.ply`` (see ``gaussians.ply``),
@@ -66,6 +70,7 @@ def _check_version(path: Path, data) -> None:
 def write_rig(
     path: str | os.PathLike, rig: Rig, skin_indices: np.ndarray, skin_weights: np.ndarray, name: str = "",
     garments: np.ndarray | None = None, garment_names: tuple[str, ...] = (),
+    motion_rig: Rig | None = None, canonical_pose: np.ndarray | None = None,
 ) -> Path:
     """Write a rig and per-Gaussian skinning weights as a ``.npz`` (format in the module docstring).
 
@@ -99,6 +104,9 @@ def write_rig(
         name=np.str_(name),
         **({} if garments is None else {"garments": garments.astype(np.int32),
                                         "garment_names": np.array(garment_names, dtype=np.str_)}),
+        **({} if canonical_pose is None else {"canonical_pose": np.asarray(canonical_pose, np.float32),
+                                              "motion_rest_transforms": motion_rig.rest_transforms.astype(np.float32),
+                                              "motion_tails": motion_rig.tails.astype(np.float32)}),
     )
     return path
 
@@ -137,7 +145,8 @@ def save_avatar(directory: str | os.PathLike, avatar: Avatar) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     write_ply(directory / "gaussians.ply", avatar.cloud)
     write_rig(directory / "rig.npz", avatar.rig, avatar.skin_indices, avatar.skin_weights, name=avatar.name,
-              garments=avatar.garments, garment_names=avatar.garment_names)
+              garments=avatar.garments, garment_names=avatar.garment_names, motion_rig=avatar.motion_rig,
+              canonical_pose=avatar.canonical_pose)
     if avatar.mesh_vertices is not None:
         if avatar.mesh_faces is None or avatar.mesh_skin_indices is None or avatar.mesh_skin_weights is None:
             raise ValueError("avatar mesh_faces, mesh_skin_indices and mesh_skin_weights must be set with mesh_vertices, got None")
@@ -180,4 +189,9 @@ def load_avatar(directory: str | os.PathLike) -> Avatar:
         if "garments" in data:
             mesh["garments"] = data["garments"].astype(np.int32)
             mesh["garment_names"] = tuple(str(s) for s in data["garment_names"])
+        if "canonical_pose" in data:
+            _require(directory / "rig.npz", data, ["motion_rest_transforms", "motion_tails"])
+            mesh["canonical_pose"] = data["canonical_pose"].astype(np.float32)
+            mesh["motion_rig"] = Rig(list(rig.joint_names), rig.parents.copy(),
+                                     data["motion_rest_transforms"].astype(np.float32), data["motion_tails"].astype(np.float32))
     return Avatar(cloud=cloud, rig=rig, skin_indices=idx, skin_weights=w, name=_read_name(directory / "rig.npz") or directory.name, **mesh)

@@ -245,9 +245,10 @@ def _render_camera(scene, render: dict, width: int | None, height: int | None):
 def _time_render(scene, solver, camera, background, repeats: int) -> dict:
     """Median per-frame rendering time [ms] of the scene's render groups on the solver's state, as
     ``pipeline.run`` renders a frame (without the ground): positions to the host and deformed
-    covariances (``GaussianDeformer``), SH colours (NumPy), ``render.rasterize`` (to host images).
+    Gaussians (``GaussianDeformer``), SH colours on the device in each Gaussian's rotation
+    (``render.colors_from_sh_device``), ``render.rasterize`` (to host images).
     One warm-up frame first (kernel compilation)."""
-    from render import colors_from_sh, rasterize
+    from render import colors_from_sh_device, rasterize
 
     from .deform import GaussianDeformer
 
@@ -260,12 +261,13 @@ def _time_render(scene, solver, camera, background, repeats: int) -> dict:
         _sync(dev)
         t0 = time.perf_counter()
         g = deformer(solver.positions())
-        rot = g.rotations_host() if g.sh.shape[1] > 1 else None
+        rot = g.rotations if g.sh.shape[1] > 1 else None
         _sync(dev)
         t1 = time.perf_counter()
-        colors = colors_from_sh(g.sh, g.means, camera.position, rot)
+        colors = colors_from_sh_device(g.device_sh, g.device_means, camera.position, rot)
+        _sync(dev)
         t2 = time.perf_counter()
-        out = rasterize(g.means, g.covariances, colors, g.opacities, camera, background, device=dev)
+        out = rasterize(g.device_means, g.covariances, colors, g.device_opacities, camera, background, device=dev)
         _sync(dev)
         t3 = time.perf_counter()
         if i > 0:
@@ -273,7 +275,8 @@ def _time_render(scene, solver, camera, background, repeats: int) -> dict:
                 parts[k].append(v)
     for _ in range(max(1, repeats // 2)):  # the rasterizer's own stage split (synchronised per stage)
         stages.append({})
-        rasterize(g.means, g.covariances, colors, g.opacities, camera, background, device=dev, stats=stages[-1])
+        rasterize(g.device_means, g.covariances, colors, g.device_opacities, camera, background, device=dev,
+                  stats=stages[-1])
     return {
         **{k: _median_ms(v) for k, v in parts.items()},
         "rasterize_stages_ms": {k: float(np.median([s[k] for s in stages])) for k in stages[0]},
@@ -425,7 +428,8 @@ TABLE3_NOTES = {
                       "kinematic grids switched off: kinematic_field = -1, no fields), each synchronised at its edges",
     "P2G / G2P / grid update": "each region alone, synchronised at its edges, median of the repeats",
     "Kabsch": "driver.estimate_bones alone (bone sums, covariances, per-joint SVD), synchronised",
-    "render": "positions to host + GaussianDeformer + SH colours + render.rasterize to host images, no ground",
+    "render": "positions to host + GaussianDeformer + SH colours on the device + render.rasterize to host images, "
+              "no ground",
     "peak memory": "CUDA: Warp mempool high-water mark of the process; CPU: peak RSS of the process",
 }
 

@@ -81,7 +81,7 @@ def prepare_scene_cached(cfg: Config, cache_dir: str | Path | None):
             return scene, True
         except (OSError, ValueError, KeyError) as e:  # a corrupt or outdated entry: rebuild it
             log.warning("scene cache entry %s unreadable (%s); preparing again", path, e)
-    scene = prepare_scene(cfg)
+    scene = prepare_scene(cfg, cache_dir)
     save_scene(path, scene)
     log.info("scene cached: %s", path)
     return scene, False

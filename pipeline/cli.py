@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress"]
+__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -51,8 +51,14 @@ def main_simulate(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
-    result = run(cfg, out, render=False if args.no_render else None,
-                 cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+    from gaussians import FitError, NotAHumanError
+
+    try:
+        result = run(cfg, out, render=False if args.no_render else None,
+                     cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+    except (NotAHumanError, FitError) as e:  # the automatic template fit refused the avatar
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     t = result.metrics["timing"]
     print(f"wrote {out}/ ({', '.join(p.name for p in result.videos) or 'no video'}, metrics.json, config.resolved.yaml)")
     print(f"time: scene {t['scene_s']:.1f} s{' (from the cache)' if t['scene_cache_hit'] else ''}, simulation {t['sim_s']:.1f} s ({t['substeps']} substeps, "
@@ -303,4 +309,52 @@ def main_stress(argv: list[str] | None = None) -> int:
               + "; ".join(f"{r['case']} ({r['status']}: {r['detail'][:200]})" for r in failures), file=sys.stderr)
         return 1
     print(f"every case inside the stable envelope is stable ({sum(r['in_envelope'] for r in rows)} of {len(rows)})")
+    return 0
+
+
+def main_fit_template(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="fit_template.py",
+        description="Fit Anny (frame, unit, shape, canonical pose) to a trained human Gaussian PLY; write template.npz "
+                    "(the template format, rig cmu_mb, with canonical_pose), fit_report.json and fit_preview.png.")
+    parser.add_argument("ply", help="trained 3DGS / Animatable-Gaussians / GauHuman PLY (INRIA layout)")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--pose-hint", choices=["auto", "t", "a", "star", "da"], default="auto",
+                        help="canonical pose to fit from (auto: try all four)")
+    parser.add_argument("--up", choices=["auto", "+y", "-y", "+z", "-z", "+x", "-x"], default="auto",
+                        help="the PLY axis that points up (auto: detected)")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="torch device of the fit")
+    parser.add_argument("--iterations", type=int, default=None, help="refinement steps (default 400)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_warp()
+    import gaussians
+    from gaussians.template_fit import FitOptions, fit_template
+
+    from .fit_template import write_fit_outputs
+
+    try:
+        options = FitOptions(pose_hint=args.pose_hint, up=args.up, device=args.device,
+                             **({} if args.iterations is None else {"iterations": args.iterations}))
+        if not Path(args.ply).is_file():
+            raise ValueError(f"{args.ply}: no such file (a trained Gaussian .ply)")
+        cloud = gaussians.read_ply(args.ply)
+        fit = fit_template(cloud, options, where=args.ply, progress=True)
+    except ValueError as e:  # bad file, not a human, a fit that leaves the Gaussians: one message, no traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from dataclasses import asdict
+
+    report = dict(fit.report, ply_to_canonical=fit.transform.tolist(), options=asdict(options))
+    out = write_fit_outputs(args.out, fit.template, report, cloud=cloud)
+    g = report["gaussian_to_surface"]
+    f = report["frame"]
+    print(f"wrote {out}/ (template.npz, fit_report.json, fit_preview.png)")
+    print(f"frame: up {f['up']}, forward {f['forward']}, unit {f['unit']} (height {f['height_m']:.3f} m); pose "
+          f"{report['pose_hypothesis']}; Gaussian->surface mean {1e3 * g['mean_m']:.1f} mm, p90 {1e3 * g['p90_m']:.1f} mm, "
+          f"{100 * g['far_fraction']:.1f} % over {100 * g['far_m']:.0f} cm; {report['seconds']:.1f} s on {report['device']}")
+    print(f"use it: avatar: {{type: ply, path: {args.ply}, template: {Path(out) / 'template.npz'}, "
+          f"ply_transform: <fit_report.json ply_to_canonical>}} (or leave template unset: the same fit runs automatically)")
     return 0

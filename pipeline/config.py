@@ -45,10 +45,18 @@ class AvatarConfig:
     ``ply``: the Gaussian PLY file. A relative path is taken from the config's folder."""
     template: Optional[str] = None
     """``ply``: the skinned template (a template ``.npz`` or a saved avatar folder with mesh.npz, see
-    ``gaussians.ply_avatar``) whose nearest surface point gives each Gaussian its weights and rig."""
+    ``gaussians.ply_avatar``) whose nearest surface point gives each Gaussian its weights and rig;
+    None or ``auto`` = fit Anny to the Gaussians (frame, unit, shape and canonical pose;
+    ``gaussians.template_fit``), cached in the scene cache folder."""
     ply_transform: Optional[list[list[float]]] = None
     """``ply``: 4x4 matrix (rows) from the PLY's frame into the template's canonical frame (rotation,
-    uniform scale, translation); None = already aligned."""
+    uniform scale, translation); None = already aligned (with a given template) or detected (auto fit)."""
+    fit_pose_hint: Literal["auto", "t", "a", "star", "da"] = "auto"
+    """``ply`` with the automatic template: the canonical pose to fit from (``auto`` tries all four)."""
+    fit_up: Literal["auto", "+y", "-y", "+z", "-z", "+x", "-x"] = "auto"
+    """``ply`` with the automatic template: the PLY axis that points up (``auto`` = detected)."""
+    fit_device: Literal["auto", "cpu", "cuda"] = "auto"
+    """``ply`` with the automatic template: torch device of the fit (``auto`` = CUDA when available)."""
     fill: Literal["auto", "mesh", "gaussians"] = "auto"
     """Interior filling: from the body ``mesh`` (inside test), from the ``gaussians`` alone (density grid,
     flood fill, ray parity), or ``auto`` (the mesh for body models, the Gaussians for ``ply`` avatars,
@@ -102,7 +110,9 @@ class MotionConfig:
     path: Optional[str] = None
     """Motion file (BVH, AMASS .npz) for file-based motion types; a relative path is taken from the config's folder."""
     joint_map: dict = field(default_factory=dict)
-    """Source joint name -> rig joint name, for retargeting file motions (empty = the CMU -> Anny map)."""
+    """Source joint name -> rig joint name, for retargeting file motions (empty = the shipped CMU -> Anny
+    map for CMU names, else matched by names and hierarchy: CMU, CMU ASF, Mixamo, SMPL, Biped, Unreal;
+    ``gaussians.joint_matching``; the map used is in ``metrics.json``)."""
     params: dict = field(default_factory=dict)
     """Parameters of the motion: procedural (e.g. ``{side: right, duration_s: 2.5}``), ``bvh``
     (``start_frame``, ``end_frame``, ``yaw_deg``, ``end``: hold|loop), ``anny_walk`` (``speed``, ``cycles``)."""
@@ -485,6 +495,8 @@ def _validate_avatar(a: AvatarConfig, key: str, errors: list[str], positive) -> 
     if a.type == "ply":
         for name in ("path", "template"):
             value = getattr(a, name)
+            if name == "template" and value in (None, "auto"):
+                continue  # fitted automatically
             if value is None:
                 errors.append(f"{key}.{name}: must be set for avatar.type 'ply', got None")
             elif not Path(value).exists():
@@ -721,13 +733,15 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
                          ("avatar", "model_path")):
         node = data.get(section)  # relative asset paths are taken from the config's folder
-        if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
+        if (isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute()
+                and not (key == "template" and node[key] == "auto")):
             node[key] = str((path.parent / node[key]).resolve())
     for entry in data.get("avatars") or []:  # avatars[i].avatar.path, avatars[i].motion.path, ...
         for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
                              ("avatar", "model_path")):
             node = entry.get(section) if isinstance(entry, dict) else None
-            if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
+            if (isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute()
+                    and not (key == "template" and node[key] == "auto")):
                 node[key] = str((path.parent / node[key]).resolve())
     for node in data.get("objects") or []:  # objects[i].path (ply objects), from the config's folder too
         if isinstance(node, dict) and isinstance(node.get("path"), str) and not Path(node["path"]).is_absolute():

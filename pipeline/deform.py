@@ -4,7 +4,8 @@ Each Gaussian follows its particle: ``mean = x_p``, ``Sigma = M Sigma_0 M^T``. W
 method ``F`` already holds the commanded motion, so ``M = F``. With the decoupled method ``F`` is
 only the elastic (physical) part, so the limb's rotation is composed in: ``M = F R_lbs`` where
 ``R_lbs`` is the polar rotation of the blended linear part of the recovered bone transforms.
-Higher SH bands are evaluated with the view direction rotated into the Gaussian's rest frame.
+Higher SH bands are evaluated with the view direction rotated into the Gaussian's rest frame by
+the rotation (polar factor) of ``M``, on the device (``render.sh.colors_from_sh_device``).
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ __all__ = ["DeformedGaussians", "GaussianDeformer"]
 class DeformedGaussians:
     """Gaussians of one frame, ready for ``render.rasterize``.
 
-    means (G, 3) [m] and sh (G, K, 3) and opacities (G,) on the host; covariances (G,) wp.mat33
-    [m^2] and rotations (G,) wp.mat33 (rest frame -> world) on the solver's device.
+    On the host: means (G, 3) [m], sh (G, K, 3), opacities (G,), float32. On the solver's device:
+    covariances (G,) wp.mat33 [m^2], rotations (G,) wp.mat33 (the rotation of ``M``, rest frame ->
+    world), device_means (G,) wp.vec3 [m], device_sh (G, K) wp.vec3, device_opacities (G,) float32
+    (the last three the same values as their host twins; feed ``render.sh.colors_from_sh_device``).
     """
 
     means: np.ndarray
@@ -35,6 +38,9 @@ class DeformedGaussians:
     rotations: wp.array
     sh: np.ndarray
     opacities: np.ndarray
+    device_means: wp.array
+    device_sh: wp.array
+    device_opacities: wp.array
 
     def rotations_host(self) -> np.ndarray:
         return self.rotations.numpy().reshape(-1, 3, 3)
@@ -71,6 +77,10 @@ class GaussianDeformer:
         total = start
         self.covariances = wp.zeros(total, dtype=wp.mat33, device=dev)
         self.rotations = wp.zeros(total, dtype=wp.mat33, device=dev)
+        self.device_means = wp.zeros(total, dtype=wp.vec3, device=dev)
+        self.device_sh = wp.array(self.sh, dtype=wp.vec3, device=dev)  # (G, K), uploaded once
+        self.device_opacities = wp.array(self.opacities, dtype=float, device=dev)
+        self._device_index = wp.array(self.index, dtype=int, device=dev)
         self._dummy_transforms = wp.array(np.eye(4, dtype=np.float32)[None], dtype=wp.mat44, device=dev)
 
     @staticmethod
@@ -87,5 +97,8 @@ class GaussianDeformer:
             wp.launch(K.deformed_covariances, g["n"], device=s.device, inputs=[
                 s.state.F, g["particle"], g["rest"], transforms, g["skin_indices"], g["skin_weights"], g["skinned"],
                 cov, rot])
+        if len(self.index):
+            wp.copy(self.device_means, s.state.x[self._device_index])  # gather on the device
         x = positions if positions is not None else s.positions()
-        return DeformedGaussians(x[self.index], self.covariances, self.rotations, self.sh, self.opacities)
+        return DeformedGaussians(x[self.index], self.covariances, self.rotations, self.sh, self.opacities,
+                                 self.device_means, self.device_sh, self.device_opacities)

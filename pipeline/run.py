@@ -5,7 +5,11 @@
 * ``video.mp4`` (first camera; further cameras as ``<name>.mp4``): H.264, yuv420p, one frame per
   simulated frame, at ``1 / sim.frame_dt_s`` fps;
 * ``metrics.json``: per evaluated frame the avatar's mean distance, RMSE and PCK@1/2/3 cm against
-  its LBS target, the objects' centre of mass and speed per frame, and where the time went;
+  its LBS target, the objects' centre of mass and speed per frame, per avatar the BVH -> rig joint
+  map its motion used (``avatars[i].motion_joint_map``), an automatic template fit's summary
+  (``avatars[i].template_fit``), and where the time went;
+* ``template_fit/``: for a ``ply`` avatar fitted automatically, the fit's ``template.npz``,
+  ``fit_report.json`` and ``fit_preview.png`` (from the cache);
 * ``config.resolved.yaml``: the full config actually used.
 """
 
@@ -170,6 +174,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     t_start = time.perf_counter()
     scene, cache_hit = prepare_scene_cached(cfg, cache_dir)
+    _copy_template_fits(cfg, cache_dir, out)
     t_scene = time.perf_counter() - t_start
 
     s = cfg.sim
@@ -188,13 +193,18 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
         if cfg.render.ground:
             lo, hi = scene.grid.lower, scene.grid.upper
             ground = ground_checkerboard(tile_m=cfg.render.ground_tile_m, box=(lo[0], hi[0], lo[2], hi[2]))
+            ground = tuple(wp.array(a, dtype=t, device=device)  # uploaded once, concatenated on the device
+                           for a, t in zip(ground, (wp.vec3, wp.mat33, wp.vec3, float)))
         fps = 1.0 / s.frame_dt_s
         for i, name in enumerate(cameras.names):
             writers.append(VideoWriter(out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps))
 
     per_frame: list[dict] = []
     objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
-    avatars = [{"name": a.name, "mean_m": [], "root_offset_m": []} for a in scene.avatars]
+    avatars = [{"name": a.name, "mean_m": [], "root_offset_m": [],
+                "motion_joint_map": a.provenance.get("motion_joint_map"),
+                **({"template_fit": a.provenance["template_fit"]} if "template_fit" in a.provenance else {})}
+               for a in scene.avatars]
     masses = scene.particles.masses
     t_render = 0.0
     t_first_frame = None
@@ -229,18 +239,20 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             x = solver.positions()
             record(frame, x, solver.velocities())
             if do_render:
-                from render import colors_from_sh, concatenate_gaussians, rasterize, write_png
+                from render import colors_from_sh_device, concatenate_gaussians, rasterize, write_png
 
                 tr = time.perf_counter()
                 g = deformer(x)
-                rot = g.rotations_host() if g.sh.shape[1] > 1 else None
-                covariances = g.covariances.numpy() if ground is not None else g.covariances
+                rot = g.rotations if g.sh.shape[1] > 1 else None
                 for (name, cam), writer in zip(cameras.camera_for_frame(frame, x), writers):
-                    parts = [(g.means, covariances, colors_from_sh(g.sh, g.means, cam.position, rot), g.opacities)]
+                    # SH colours on the device, each Gaussian's view direction in the rotation of its M
+                    colors = colors_from_sh_device(g.device_sh, g.device_means, cam.position, rot)
+                    parts = [(g.device_means, g.covariances, colors, g.device_opacities)]
                     if ground is not None:
                         parts.append(ground)
                     # only the uint8 frame leaves the device (converted there exactly as render.to_uint8)
-                    frame_rgb = rasterize(*concatenate_gaussians(*parts), cam, cfg.render.background, device=device,
+                    splats = concatenate_gaussians(*parts) if len(parts) > 1 else parts[0]
+                    frame_rgb = rasterize(*splats, cam, cfg.render.background, device=device,
                                           outputs=("rgb8",)).rgb8
                     writer.append(frame_rgb)
                     if cfg.render.save_frames:
@@ -278,6 +290,28 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     videos = [w.path for w in writers]
     return RunResult(out, metrics, videos)
 
+
+def _copy_template_fits(cfg: Config, cache_dir, out: Path) -> None:
+    """Copy each automatic template fit (``template.npz``, ``fit_report.json``, ``fit_preview.png``) from the
+    cache into ``out/template_fit/`` (``out/template_fit_<i>/`` with several avatars)."""
+    import shutil
+
+    from .fit_template import fit_options, template_cache_key
+
+    if cache_dir is None:
+        return
+    entries = cfg.avatar_entries()
+    for i, (a, _) in enumerate(entries):
+        if a.type != "ply" or a.template not in (None, "auto"):
+            continue
+        transform = None if a.ply_transform is None else np.asarray(a.ply_transform, np.float64)
+        entry = Path(cache_dir) / f"template-{template_cache_key(a.path, fit_options(a), transform)}"
+        dest = out / ("template_fit" if len(entries) == 1 else f"template_fit_{i}")
+        for name in ("template.npz", "fit_report.json", "fit_preview.png"):
+            if (entry / name).is_file():
+                dest.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(entry / name, dest / (name + ".tmp"))
+                os.replace(dest / (name + ".tmp"), dest / name)
 
 def _write_metrics(out: Path, cfg: Config, device: str, scene, solver, per_frame, objects, avatars, t_render: float,
                    t_scene: float, cache_hit: bool, t_first_frame, t_total: float, error: str | None = None) -> dict:

@@ -60,6 +60,9 @@ class AvatarTrack:
     rig: int
     num_surface: int
     root_joint: int = 0
+    provenance: dict = field(default_factory=dict)
+    """JSON-ready facts of how the avatar was made, for ``metrics.json``: ``motion_joint_map`` (a BVH
+    motion's ``{naming, joint_map, unmatched_rig}``) and ``template_fit`` (an automatic fit's summary)."""
 
 
 @dataclass
@@ -107,12 +110,31 @@ def _yaw_transform(position_m, yaw_deg: float) -> np.ndarray:
     return W
 
 
-def _build_avatar(a: "AvatarConfig", key: str = "avatar"):
+def _build_avatar(a: "AvatarConfig", key: str = "avatar", cache_dir=None):
     import gaussians
 
     if a.type == "ply":
         transform = np.asarray(a.ply_transform, np.float64) if a.ply_transform is not None else None
-        return gaussians.build_ply_avatar(a.path, a.template, transform=transform)
+        if a.template in (None, "auto"):  # fit Anny to the Gaussians (cached by PLY bytes and fit options)
+            from .fit_template import fit_options, fitted_template
+
+            template, transform, report = fitted_template(a.path, fit_options(a), transform=transform,
+                                                          cache_dir=cache_dir, progress=True)
+            log.info("%stemplate: auto fit, pose %s, frame up %s / unit %s, Gaussian->surface mean %.1f mm",
+                     key, report["pose_hypothesis"], report["frame"]["up"], report["frame"]["unit"],
+                     1e3 * report["gaussian_to_surface"]["mean_m"])
+            from .fit_template import _json_ready
+
+            summary = _json_ready({k: report[k] for k in ("pose_hypothesis", "frame", "phenotype", "scale", "gaussian_to_surface",
+                                                          "surface_to_gaussian", "seconds", "ply_to_canonical")})
+            return gaussians.build_ply_avatar(a.path, template, transform=transform), {"template_fit": summary}
+        return gaussians.build_ply_avatar(a.path, a.template, transform=transform), {}
+    return _build_body_avatar(a, key), {}
+
+
+def _build_body_avatar(a: "AvatarConfig", key: str):
+    import gaussians
+
     if a.type == "smplx":
         return gaussians.build_smplx_avatar(a.model_path, gender=a.gender, betas=a.betas or None,
                                             num_gaussians=a.num_gaussians, seed=a.seed)
@@ -227,19 +249,25 @@ class _PreparedAvatar:
 
 
 def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index: int, start: int, prefix: str,
-                    spacing: float) -> _PreparedAvatar:
+                    spacing: float, cache_dir=None) -> _PreparedAvatar:
     """Avatar ``index`` (its particles starting at global row ``start``): particles, materials, rig, render groups."""
     import gaussians
     from gaussians.skinning import lbs_numpy
 
     s = cfg.sim
-    avatar = _build_avatar(a, prefix + "avatar")
+    avatar, provenance = _build_avatar(a, prefix + "avatar", cache_dir)
     bone_meshes = gaussians.read_bone_meshes(a.bone_meshes, avatar.rig) if a.bone_meshes else None
     particles = gaussians.fill_avatar(avatar, spacing_m=spacing, bone_spacing_m=a.bone_spacing_m or spacing,
                                       bone_radius_cap_m=a.bone_radius_cap_m, bone_meshes=bone_meshes,
                                       bone_downsample=a.bone_downsample, interior=_fill_mode(a),
                                       fill_min_opacity=a.fill_min_opacity, render_interior=a.render_interior)
-    motion = _build_motion(cfg, mc, avatar.rig, prefix + "motion")
+    # Motions are made for the rest rig; a fitted canonical pose (star, T, ...) is undone: S(t) C^-1.
+    motion = gaussians.rebase_motion(_build_motion(cfg, mc, avatar.motion_rig or avatar.rig, prefix + "motion"),
+                                     avatar.canonical_pose)
+    meta = getattr(motion, "meta", None) or {}
+    if "joint_map" in meta:
+        provenance["motion_joint_map"] = {k: meta.get(src) for k, src in
+                                          (("naming", "joint_naming"), ("joint_map", "joint_map"), ("unmatched_rig", "unmatched_rig"))}
 
     # Motion targets per frame, placed in the world: S'(t) = W S(t).
     W = _yaw_transform(a.position_m, a.yaw_deg)
@@ -325,11 +353,13 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
                             for f in range(0, s.frames + 1, max(1, s.frames // 20))] + [sample])
 
     log.info("avatar %d %r: %d particles (%d surface, %d bone)", index, avatar.name, n_av, n_surface, len(bone_rows))
-    return _PreparedAvatar(avatar_set, rig, groups, AvatarTrack(avatar.name, index, n_surface), swept, avatar.rig, motion, W)
+    return _PreparedAvatar(avatar_set, rig, groups, AvatarTrack(avatar.name, index, n_surface, provenance=provenance), swept, avatar.rig, motion, W)
 
 
-def prepare_scene(cfg: "Config") -> Scene:
-    """Build the avatars (particles, bones, motion targets per frame) and the objects."""
+def prepare_scene(cfg: "Config", cache_dir=None) -> Scene:
+    """Build the avatars (particles, bones, motion targets per frame) and the objects.
+
+    ``cache_dir``: where automatic template fits are cached (None = not cached)."""
     import gaussians
 
     s = cfg.sim
@@ -339,7 +369,7 @@ def prepare_scene(cfg: "Config") -> Scene:
     start = 0
     for index, (a, mc) in enumerate(entries):
         prefix = f"avatars[{index}]." if cfg.avatars else ""
-        prepared.append(_prepare_avatar(cfg, a, mc, index, start, prefix, spacing))
+        prepared.append(_prepare_avatar(cfg, a, mc, index, start, prefix, spacing, cache_dir))
         start += len(prepared[-1].particles)
     n_av = start
     names = [p.track.name for p in prepared]

@@ -13,7 +13,7 @@ from .image import gallery, video_key_frames, write_png
 from .ply_view import PlyRender, default_view, render_ply
 from .rasterize import RenderOutput, rasterize, render_cloud
 from .reference import rasterize_reference
-from .sh import colors_from_sh, eval_sh
+from .sh import colors_from_sh, colors_from_sh_device, eval_sh
 from .video import VideoWriter, read_video_frame_count, to_uint8, write_video
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "rasterize_reference",
     "eval_sh",
     "colors_from_sh",
+    "colors_from_sh_device",
     "ground_checkerboard",
     "concatenate_gaussians",
     "PlyRender",

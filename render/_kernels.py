@@ -18,6 +18,8 @@ Pipeline, one kernel per step (see ``render.rasterize``):
 
 No step needs a zeroed buffer, so the rasterizer reuses its scratch arrays from frame to frame.
 ``rgb_to_uint8`` converts a float image on its own (the same rule, for tests and tools).
+``sh_colors`` evaluates SH colours per Gaussian on the device, in each Gaussian's rotated frame
+(``render.sh.colors_from_sh_device``; before step 1, its output is the ``colors`` input).
 
 Cutoffs shared with the NumPy twin ``render.reference`` (keep them in sync):
 near plane, low-pass, 3-sigma extent, alpha clamp, alpha floor, transmittance floor.
@@ -28,6 +30,11 @@ from __future__ import annotations
 from typing import Any
 
 import warp as wp
+
+from gaussians.sh_rotation import SH_C0 as _C0
+from gaussians.sh_rotation import SH_C1 as _C1
+from gaussians.sh_rotation import SH_C2 as _C2
+from gaussians.sh_rotation import SH_C3 as _C3
 
 wp.set_module_options({"enable_backward": False})
 
@@ -397,3 +404,59 @@ def rgb_to_uint8(rgb: wp.array2d(dtype=wp.vec3), rgb8: wp.array3d(dtype=wp.uint8
     color = rgb[y, x]
     for c in range(3):
         rgb8[y, x, c] = wp.uint8(unit_to_byte(color[c]))
+
+
+# ------------------------------------------------------------------------------------------- SH colours
+
+# The 3DGS real-SH constants, from their one home (``gaussians.sh_rotation``).
+SH_C0 = wp.constant(_C0)
+SH_C1 = wp.constant(_C1)
+SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4 = (wp.constant(c) for c in _C2)
+SH_C3_0, SH_C3_1, SH_C3_2, SH_C3_3, SH_C3_4, SH_C3_5, SH_C3_6 = (wp.constant(c) for c in _C3)
+
+
+@wp.kernel
+def sh_colors(
+    sh: wp.array2d(dtype=wp.vec3),
+    means: wp.array(dtype=wp.vec3),
+    camera_position: wp.vec3,
+    rotations: wp.array(dtype=wp.mat33),
+    use_rotations: int,
+    colors: wp.array(dtype=wp.vec3),
+):
+    """colors[i] = max(0, 0.5 + sum_k sh[i, k] Y_k(d)), ``render.sh.colors_from_sh`` per Gaussian.
+
+    ``d`` is the unit direction from ``camera_position`` to ``means[i]`` (0 if they coincide), taken
+    into the Gaussian's rest frame as ``R^T d`` with ``R = rotations[i]`` when ``use_rotations`` != 0.
+    ``sh`` is (N, K) with K in {1, 4, 9, 16} (degree 0 to 3), the 3DGS basis and band order.
+    """
+    i = wp.tid()
+    d = means[i] - camera_position
+    length = wp.length(d)
+    if length > 0.0:
+        d = d / length
+    else:
+        d = wp.vec3(0.0, 0.0, 0.0)
+    if use_rotations != 0:
+        d = wp.transpose(rotations[i]) * d
+    k = sh.shape[1]
+    c = SH_C0 * sh[i, 0]
+    if k > 1:
+        x = d[0]
+        y = d[1]
+        z = d[2]
+        c += -SH_C1 * y * sh[i, 1] + SH_C1 * z * sh[i, 2] - SH_C1 * x * sh[i, 3]
+        if k > 4:
+            xx = x * x
+            yy = y * y
+            zz = z * z
+            c += (SH_C2_0 * x * y * sh[i, 4] + SH_C2_1 * y * z * sh[i, 5]
+                  + SH_C2_2 * (2.0 * zz - xx - yy) * sh[i, 6] + SH_C2_3 * x * z * sh[i, 7]
+                  + SH_C2_4 * (xx - yy) * sh[i, 8])
+            if k > 9:
+                c += (SH_C3_0 * y * (3.0 * xx - yy) * sh[i, 9] + SH_C3_1 * x * y * z * sh[i, 10]
+                      + SH_C3_2 * y * (4.0 * zz - xx - yy) * sh[i, 11]
+                      + SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12]
+                      + SH_C3_4 * x * (4.0 * zz - xx - yy) * sh[i, 13] + SH_C3_5 * z * (xx - yy) * sh[i, 14]
+                      + SH_C3_6 * x * (xx - 3.0 * yy) * sh[i, 15])
+    colors[i] = wp.vec3(wp.max(c[0] + 0.5, 0.0), wp.max(c[1] + 0.5, 0.0), wp.max(c[2] + 0.5, 0.0))

@@ -11,6 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import warp as wp
+
+from ._arrays import resolve_device, to_warp
 
 __all__ = ["ground_checkerboard", "concatenate_gaussians", "SIGMA_PER_SPACING"]
 
@@ -111,22 +114,28 @@ def ground_checkerboard(
 _PART_SHAPES = {"means": (3,), "covariances": (3, 3), "colors": (3,), "opacities": ()}
 
 
-def concatenate_gaussians(*parts) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def concatenate_gaussians(*parts) -> tuple:
     """Concatenate Gaussian sets, e.g. an avatar and ``ground_checkerboard(...)``, for one ``rasterize``.
 
     Args:
         parts: Each a ``(means (N, 3), covariances (N, 3, 3), colors (N, 3), opacities (N,))`` tuple
-            of array-likes (colours already evaluated, e.g. by ``colors_from_sh``).
+            of array-likes (colours already evaluated, e.g. by ``colors_from_sh``), or of Warp arrays
+            (``wp.vec3`` / ``wp.mat33`` / float32 of shape (N,), or float32 of the NumPy shapes).
 
     Returns:
-        The concatenated ``(means, covariances, colors, opacities)``, float32 NumPy arrays.
+        The concatenated ``(means, covariances, colors, opacities)``: float32 NumPy arrays, or, when
+        any input is a Warp array, Warp arrays (``wp.vec3``, ``wp.mat33``, ``wp.vec3``, float32, shape
+        (sum N,)) on that array's device, copied there (host parts are uploaded).
     """
     if not parts:
         raise ValueError("parts must hold at least one (means, covariances, colors, opacities) tuple, got none")
-    columns: list[list[np.ndarray]] = [[] for _ in _PART_SHAPES]
     for p, part in enumerate(parts):
         if not isinstance(part, (tuple, list)) or len(part) != 4:
             raise ValueError(f"parts[{p}] must be a (means, covariances, colors, opacities) tuple, got {type(part).__name__}")
+    if any(isinstance(value, wp.array) for part in parts for value in part):
+        return _concatenate_on_device(parts)
+    columns: list[list[np.ndarray]] = [[] for _ in _PART_SHAPES]
+    for p, part in enumerate(parts):
         n = np.shape(part[0])[0] if np.ndim(part[0]) else -1
         for c, ((name, tail), value) in enumerate(zip(_PART_SHAPES.items(), part)):
             a = np.asarray(value, dtype=np.float32)
@@ -134,3 +143,24 @@ def concatenate_gaussians(*parts) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
                 raise ValueError(f"parts[{p}] {name} must have shape {(n, *tail)} (N from means), got {a.shape}")
             columns[c].append(a)
     return tuple(np.concatenate(col) for col in columns)
+
+
+def _concatenate_on_device(parts) -> tuple:
+    """``concatenate_gaussians`` into fresh Warp arrays on the device of the parts' Warp arrays."""
+    device = resolve_device(None, [value for part in parts for value in part])
+    dtypes = (wp.vec3, wp.mat33, wp.vec3, wp.float32)
+    arrays = []
+    for p, part in enumerate(parts):
+        means = to_warp(f"parts[{p}] means", part[0], wp.vec3, None, device)
+        arrays.append([means] + [to_warp(f"parts[{p}] {name}", value, dtype, means.shape[0], device)
+                                 for name, value, dtype in zip(list(_PART_SHAPES)[1:], part[1:], dtypes[1:])])
+    total = sum(a[0].shape[0] for a in arrays)
+    out = tuple(wp.empty(total, dtype=dtype, device=device) for dtype in dtypes)
+    start = 0
+    for columns in arrays:
+        n = columns[0].shape[0]
+        if n:
+            for dst, src in zip(out, columns):
+                wp.copy(dst, src, dest_offset=start, count=n)
+        start += n
+    return out

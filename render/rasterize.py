@@ -36,6 +36,8 @@ import numpy as np
 import warp as wp
 
 from . import _kernels as k
+from ._arrays import resolve_device as _resolve_device
+from ._arrays import to_warp as _to_warp
 from .camera import Camera
 from .sh import colors_from_sh
 
@@ -51,9 +53,6 @@ _PIXELS_PER_TILE = TILE_SIZE * TILE_SIZE
 OUTPUT_NAMES = ("rgb", "rgb8", "alpha", "depth")
 #: What ``rasterize`` returns unless told otherwise.
 DEFAULT_OUTPUTS = ("rgb", "alpha", "depth")
-
-_TAILS = {wp.vec3: (3,), wp.mat33: (3, 3), wp.float32: ()}
-_SHAPE_TEXT = {wp.vec3: "(N, 3)", wp.mat33: "(N, 3, 3)", wp.float32: "(N,)"}
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -102,42 +101,6 @@ def _output_set(outputs) -> frozenset[str]:
     if unknown:
         raise ValueError(f"outputs must be names from {OUTPUT_NAMES}, got unknown {unknown}")
     return frozenset(names)
-
-
-def _resolve_device(device, arrays) -> wp.context.Device:
-    if device is not None:
-        return wp.get_device(device)
-    for a in arrays:
-        if isinstance(a, wp.array):
-            return a.device
-    return wp.get_preferred_device()
-
-
-def _to_warp(name: str, value, dtype, n: int | None, device) -> wp.array:
-    """``value`` as a 1-D Warp array of ``dtype`` on ``device``; no copy for matching Warp arrays."""
-    tail = _TAILS[dtype]
-    expected = _SHAPE_TEXT[dtype] + ("" if n is None else f" with N = {n} (as means)")
-    if isinstance(value, wp.array):
-        if value.device != device:
-            raise ValueError(f"{name} is on device {value.device}, expected {device}")
-        if value.dtype == dtype and value.ndim == 1:
-            array = value
-        elif value.dtype == wp.float32 and value.ndim == 1 + len(tail) and tuple(value.shape[1:]) == tail:
-            if not value.is_contiguous:
-                raise ValueError(f"{name} must be a contiguous Warp array")
-            array = value.view(dtype) if tail else value
-        else:
-            raise ValueError(
-                f"{name} must be a Warp array of {dtype.__name__} (shape (N,)) or float32 of shape "
-                f"{_SHAPE_TEXT[dtype]}, got dtype {value.dtype.__name__} with shape {value.shape}"
-            )
-        if n is not None and array.shape[0] != n:
-            raise ValueError(f"{name} must have shape {expected}, got {array.shape[0]} elements")
-        return array
-    host = np.asarray(value, dtype=np.float32)
-    if host.ndim != 1 + len(tail) or tuple(host.shape[1:]) != tail or (n is not None and host.shape[0] != n):
-        raise ValueError(f"{name} must have shape {expected}, got {host.shape}")
-    return wp.array(np.ascontiguousarray(host), dtype=dtype, device=device)
 
 
 def _cpu_workers() -> int:
@@ -319,8 +282,8 @@ def rasterize(
     Args:
         means: Gaussian centres in the world [m], shape (N, 3), float32.
         covariances: World covariances [m^2], shape (N, 3, 3), float32, symmetric positive semi-definite.
-        colors: Linear RGB (already evaluated, e.g. by ``render.sh.colors_from_sh``), shape (N, 3),
-            float32, in [0, 1].
+        colors: Linear RGB (already evaluated, e.g. by ``render.sh.colors_from_sh``, or on the device
+            by ``render.sh.colors_from_sh_device``), shape (N, 3), float32, in [0, 1].
         opacities: Opacity, shape (N,), float32, in [0, 1].
         camera: The camera (image size, intrinsics, pose).
         background: RGB behind the Gaussians, shape (3,).

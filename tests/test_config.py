@@ -20,11 +20,18 @@ def test_default_config_loads_and_has_a_ball_and_a_kick():
     assert (cfg.render.width, cfg.render.height) == (512, 512)
 
 
-def test_every_config_in_configs_loads():
+def test_every_config_in_configs_loads(tmp_path):
     shared = (REPO.parent / "shared" / "data").is_dir()
     for path in sorted((REPO / "configs").glob("*.yaml")):
         if not shared and "shared/data" in path.read_text():
             continue  # needs the real data in ../shared/data (tested where it is present)
+        if "my_trained_avatar.ply" in path.read_text():  # the bring-your-own example names a file the user has
+            with pytest.raises(ConfigError, match="avatar.path: .*my_trained_avatar.ply does not exist"):
+                load_config(path)
+            stand_in = tmp_path / "mine.ply"
+            stand_in.write_bytes(b"")  # loading checks the path only; the file is read when the scene is built
+            assert load_config(path, [f"avatar.path={stand_in}"]).avatar.template is None
+            continue
         load_config(path)
 
 

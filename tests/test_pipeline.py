@@ -76,10 +76,23 @@ def test_every_config_simulates_two_frames(name, tmp_path):
     path = REPO / "configs" / f"{name}.yaml"
     if "shared/data" in path.read_text() and not (REPO.parent / "shared" / "data").is_dir():
         pytest.skip("needs the real data in ../shared/data")
-    cfg = load_config(path, SMALL + ["sim.frames=2", "sim.device=cpu", "eval.frames=[2]"])
-    result = run(cfg, tmp_path, render=False, progress=False)
+    overrides = SMALL + ["sim.frames=2", "sim.device=cpu", "eval.frames=[2]"]
+    if "my_trained_avatar.ply" in path.read_text():  # bring-your-own example: a synthetic trained splat stands in
+        from gaussians import write_ply
+        from gaussians.synthetic_human import synthetic_splat
+
+        ply = write_ply(tmp_path / "trained.ply", synthetic_splat("star", "z_up_cm", num_gaussians=3000, seed=7).cloud)
+        overrides.append(f"avatar.path={ply}")
+    cfg = load_config(path, overrides)
+    result = run(cfg, tmp_path / "out", render=False, progress=False, cache_dir=tmp_path / "cache")
     assert result.metrics["per_frame"][0]["frame"] == 2
     assert np.isfinite(result.metrics["per_frame"][0]["mean_m"])
+    if cfg.avatar.type == "ply" and cfg.avatar.template is None:  # the automatic fit: reported and copied out
+        fit = result.metrics["avatars"][0]["template_fit"]
+        assert fit["pose_hypothesis"] == "star" and fit["frame"]["unit"] == "cm"
+        assert {p.name for p in (tmp_path / "out" / "template_fit").iterdir()} == {"template.npz", "fit_report.json",
+                                                                                   "fit_preview.png"}
+        assert result.metrics["per_frame"][0]["mean_m"] < 0.02
 
 
 def test_a_run_that_blows_up_keeps_its_video_and_metrics_so_far(tmp_path):

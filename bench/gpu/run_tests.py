@@ -4,7 +4,8 @@
 
 For the trained-PLY case, carry an ignored folder (e.g. .gpuextra/) holding plyfile.py and the PLY, put
 it on PYTHONPATH and copy the PLY to ../shared/data/ply/ there (../shared does not travel).
-Parametrized tests run with the values of their ``@pytest.mark.parametrize`` lists.
+Parametrized tests run with the values of their ``@pytest.mark.parametrize`` lists (one decorator per test).
+Test files that read ``$PIAVATAR_TEST_DEVICE`` run on that device (``bench/gpu/render.sh``: ``GPU_TESTS`` on cuda:0).
 """
 import importlib.util, inspect, sys, time, traceback
 
