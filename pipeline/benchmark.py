@@ -16,7 +16,6 @@ Two entry points:
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import gc
 import json
@@ -94,28 +93,12 @@ def _time_frames(solver, scene, frames: int, warmup_frames: int) -> dict:
         solver.run_substeps(n, scene.frame_dt / n)
         _sync(dev)
         t2 = time.perf_counter()
-        solver.check_health(n)
-        solver.frame += 1
+        solver.complete_frame(n)
         if f >= warmup_frames:
             kin.append(t1 - t0)
             sub.append((t2 - t1b) / n)
             counts.append(n)
     return {"kinematic_s": kin, "substep_s": sub, "substeps": counts}
-
-
-@contextlib.contextmanager
-def _without_kinematic_grids(solver, no_fields):
-    """The solver with its kinematic grids switched off (``no_fields``: int array of -1, one per
-    particle, on the solver's device; no fields to clear or normalise): P2G skips the kinematic
-    scatter, the grid update the kinematic normalisation, G2P the kinematic gather and the
-    decoupled F update. Same state, same arrays otherwise."""
-    saved = solver.kinematic_field, solver.num_fields
-    solver.kinematic_field = no_fields
-    solver.num_fields = 0
-    try:
-        yield solver
-    finally:
-        solver.kinematic_field, solver.num_fields = saved
 
 
 def _time_regions(solver, dt: float, repeats: int, ablate: bool = False) -> dict:
@@ -124,21 +107,12 @@ def _time_regions(solver, dt: float, repeats: int, ablate: bool = False) -> dict
     the regions run in substep order so the state stays a valid simulation state.
 
     With ``ablate``, every repeat also runs the same substep without the kinematic grids
-    (``_without_kinematic_grids``); returns ``{"with": ..., "without": ...}`` then.
+    (``MPMSolver.without_kinematic_grids``); returns ``{"with": ..., "without": ...}`` then.
     """
     dev = solver.device
-    interpolate = solver.driver is not None and solver.options.kinematic_interpolation == "substep"
-
-    def regions():
-        out = {}
-        if interpolate:
-            out["kinematic_substep"] = lambda: solver.driver.substep_velocity(solver.state, 0, 1, dt)
-        out.update(clear=solver.clear_grids, p2g=lambda: solver.particles_to_grid(dt),
-                   grid_update=solver.update_grid, g2p=lambda: solver.grid_to_particles(dt))
-        return out
 
     def run(times: dict) -> None:
-        for name, fn in regions().items():
+        for name, fn in solver.substep_regions(dt).items():
             _sync(dev)
             t = time.perf_counter()
             fn()
@@ -147,14 +121,10 @@ def _time_regions(solver, dt: float, repeats: int, ablate: bool = False) -> dict
 
     with_k: dict[str, list[float]] = {}
     without_k: dict[str, list[float]] = {}
-    if ablate:
-        import warp as wp
-
-        no_fields = wp.full(solver.num_particles, -1, dtype=int, device=dev)
     for _ in range(repeats):
         run(with_k)
         if ablate:
-            with _without_kinematic_grids(solver, no_fields):
+            with solver.without_kinematic_grids():
                 run(without_k)
     medians = {k: _median_ms(v) for k, v in with_k.items()}
     if not ablate:
@@ -202,15 +172,15 @@ def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu
 
 
 def _time_kabsch(solver, repeats: int) -> float:
-    """Median time [ms] of ``driver.estimate_bones`` (Kabsch for every joint of every avatar) on the
-    current state, synchronised around each call; NaN without a driver."""
-    if solver.driver is None:
+    """Median time [ms] of ``MPMSolver.estimate_bones`` (Kabsch for every joint of every avatar) on
+    the current state, synchronised around each call; NaN without rigs."""
+    if solver.num_rigs == 0:
         return float("nan")
     times = []
     for _ in range(repeats + 1):  # the first call is a warm-up
         _sync(solver.device)
         t = time.perf_counter()
-        solver.driver.estimate_bones(solver.state.x)
+        solver.estimate_bones()
         _sync(solver.device)
         times.append(time.perf_counter() - t)
     return _median_ms(times[1:])
@@ -382,7 +352,7 @@ def benchmark_table3(scenes: dict, *, device: str = "cpu", frames: int = 3, warm
     The kinematic velocity is the decoupled run's ``begin_frame`` (Kabsch, next pose, LBS, v_k; one
     per frame) and, amortised, that over the frame's substeps (plus the per-substep interpolation
     with ``kinematic_interpolation="substep"``). P2G / G2P / grid update / Kabsch / rendering come
-    from the ``method`` solver; Kabsch is ``driver.estimate_bones`` alone. Rendering: one frame of
+    from the ``method`` solver; Kabsch is ``MPMSolver.estimate_bones`` alone. Rendering: one frame of
     the scene's render groups as ``pipeline.run`` renders it (no ground). Every region is
     synchronised at its edges only; medians after warm-up.
 
@@ -427,7 +397,7 @@ TABLE3_NOTES = {
     "kinematic grid": "sum over clear, P2G, grid update, G2P of (region time) - (same region, same solver and state, "
                       "kinematic grids switched off: kinematic_field = -1, no fields), each synchronised at its edges",
     "P2G / G2P / grid update": "each region alone, synchronised at its edges, median of the repeats",
-    "Kabsch": "driver.estimate_bones alone (bone sums, covariances, per-joint SVD), synchronised",
+    "Kabsch": "MPMSolver.estimate_bones alone (bone sums, covariances, per-joint SVD), synchronised",
     "render": "positions to host + GaussianDeformer + SH colours on the device + render.rasterize to host images, "
               "no ground",
     "peak memory": "CUDA: Warp mempool high-water mark of the process; CPU: peak RSS of the process",
@@ -646,7 +616,8 @@ def prepare_copies(cfg, counts: list[int], save: str | os.PathLike | None = None
     Returns:
         ``{n: (Scene, settings)}``.
     """
-    from .scene import prepare_scene, save_scene
+    from .scene import save_scene
+    from .scene_build import prepare_scene
 
     base = prepare_scene(cfg)
     gap = auto_gap(base) if gap_m is None else float(gap_m)

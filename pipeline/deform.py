@@ -16,11 +16,56 @@ import numpy as np
 import warp as wp
 
 from sim import MPMSolver
-from sim import _kernels as K
 
 from .scene import RenderGroup, Scene
 
 __all__ = ["DeformedGaussians", "GaussianDeformer"]
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def rotation_part(T: wp.mat44) -> wp.mat33:
+    """The upper-left 3x3 block of a 4x4 transform."""
+    return wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+
+
+@wp.func
+def polar_rotation(A: wp.mat33) -> wp.mat33:
+    U = wp.mat33()
+    s = wp.vec3()
+    V = wp.mat33()
+    wp.svd3(A, U, s, V)
+    return U * wp.transpose(V)
+
+
+@wp.kernel
+def deformed_covariances(
+    F: wp.array(dtype=wp.mat33),
+    particle: wp.array(dtype=int),
+    rest_covariance: wp.array(dtype=wp.mat33),
+    transforms: wp.array(dtype=wp.mat44),
+    skin_indices: wp.array2d(dtype=int),
+    skin_weights: wp.array2d(dtype=float),
+    use_skinning_rotation: int,
+    covariance: wp.array(dtype=wp.mat33),
+    rotation: wp.array(dtype=wp.mat33),
+):
+    """``Sigma = M Sigma_0 M^T`` with ``M = F`` or ``M = F R_lbs`` (decoupled: F excludes the pose).
+
+    ``R_lbs`` is the rotation (polar factor) of the blended linear part of the skinning transforms.
+    ``rotation`` receives the rotation of ``M`` (for rotating SH view directions).
+    """
+    g = wp.tid()
+    M = F[particle[g]]
+    if use_skinning_rotation != 0:
+        A = wp.mat33()
+        for k in range(skin_indices.shape[1]):
+            T = transforms[skin_indices[g, k]]
+            A += skin_weights[g, k] * rotation_part(T)
+        M = M * polar_rotation(A)
+    covariance[g] = M * rest_covariance[g] * wp.transpose(M)
+    rotation[g] = polar_rotation(M)
 
 
 @dataclass
@@ -56,14 +101,14 @@ class GaussianDeformer:
         self.index = np.concatenate([g.particle_index for g in groups]).astype(np.int32)
         self.sh = np.concatenate([self._pad_sh(g.sh, max(g.sh.shape[1] for g in groups)) for g in groups])
         self.opacities = np.concatenate([g.opacities for g in groups]).astype(np.float32)
-        self.use_rotation = solver.options.method == "decoupled" and solver.driver is not None
+        self.use_rotation = solver.options.method == "decoupled" and solver.num_rigs > 0
         self._groups = []
         start = 0
         for g in groups:
             n = len(g.particle_index)
             skinned = self.use_rotation and g.rig >= 0 and g.skin_indices is not None
             if skinned:
-                offset = int(solver.driver.joint_offsets[g.rig])
+                offset = solver.joint_offset(g.rig)
                 idx = wp.array((g.skin_indices + offset).astype(np.int32), dtype=int, device=dev)
                 w = wp.array(g.skin_weights.astype(np.float32), dtype=float, device=dev)
             else:
@@ -90,15 +135,16 @@ class GaussianDeformer:
     def __call__(self, positions: np.ndarray | None = None) -> DeformedGaussians:
         """Deformed Gaussians for the solver's current state (``positions``: a host copy of x, if at hand)."""
         s = self.solver
-        transforms = s.driver.current if s.driver is not None else self._dummy_transforms
+        transforms = s.device_bone_transforms()
+        transforms = self._dummy_transforms if transforms is None else transforms
         for g in self._groups:
             cov = self.covariances[g["start"]: g["start"] + g["n"]]
             rot = self.rotations[g["start"]: g["start"] + g["n"]]
-            wp.launch(K.deformed_covariances, g["n"], device=s.device, inputs=[
-                s.state.F, g["particle"], g["rest"], transforms, g["skin_indices"], g["skin_weights"], g["skinned"],
+            wp.launch(deformed_covariances, g["n"], device=s.device, inputs=[
+                s.device_deformation_gradients(), g["particle"], g["rest"], transforms, g["skin_indices"], g["skin_weights"], g["skinned"],
                 cov, rot])
         if len(self.index):
-            wp.copy(self.device_means, s.state.x[self._device_index])  # gather on the device
+            wp.copy(self.device_means, s.device_positions()[self._device_index])  # gather on the device
         x = positions if positions is not None else s.positions()
         return DeformedGaussians(x[self.index], self.covariances, self.rotations, self.sh, self.opacities,
                                  self.device_means, self.device_sh, self.device_opacities)

@@ -95,8 +95,6 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
     for method in methods:
         options = SolverOptions(method=method, frame_dt=scene.frame_dt, **(solver_options or {}))
         solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
-        offset = int(solver.driver.joint_offsets[avatar.rig])
-        j = rig.num_joints
         table1, table2 = [], []
         t0 = time.perf_counter()
         iterator = range(frames[-1] + 1)
@@ -112,7 +110,7 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
             if f in frames:
                 x = solver.positions()[rig.driven_particles[:n]]
                 table1.append({"frame": f, **tracking_metrics(x, scene.target_positions(0, f))})
-                current = solver.driver.current.numpy().reshape(-1, 4, 4)[offset: offset + j]
+                current = solver.bone_transforms(avatar.rig)
                 table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
                                                               rig.bone_joints)})
             if f < frames[-1]:

@@ -216,15 +216,15 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             m = masses[sl, None]
             track["com_m"].append(((x[sl] * m).sum(0) / m.sum()).tolist())
             track["speed_mps"].append(float(np.linalg.norm((v[sl] * m).sum(0) / m.sum())))
-        current = solver.driver.current.numpy().reshape(-1, 4, 4) if solver.driver is not None and recovered else None
+        bones = recovered and solver.num_rigs > 0
         for a_index, (a, track) in enumerate(zip(scene.avatars, avatars)):
             rig = scene.rigs[a.rig]
             sim_x = x[rig.driven_particles[: a.num_surface]]
             m = tracking_metrics(sim_x, scene.target_positions(a_index, frame))
             track["mean_m"].append(m["mean_m"])
-            if current is not None and rig.heads is not None:
+            if bones and rig.heads is not None:
                 root = int(np.flatnonzero(rig.parents < 0)[0])
-                S = current[int(solver.driver.joint_offsets[a.rig]) + root]
+                S = solver.bone_transforms(a.rig)[root]
                 T = rig.targets[frame, root]
                 h = rig.heads[root]
                 track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))

@@ -247,12 +247,11 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
 
 
 def _preload_kernels(device: str) -> None:
-    """Load the solver's Warp module before the first timed run, so the first setting's simulation time
+    """Load the solver's Warp modules before the first timed run, so the first setting's simulation time
     does not include it (each run would otherwise be timed fairly except the first)."""
     import warp as wp
 
-    import sim._kernels  # noqa: F401  (the solver's kernels; imported so Warp knows the module)
-    import sim.kinematics  # noqa: F401
+    import sim.solver  # noqa: F401  (imports the solver's kernel modules, sim._kernels.*, so Warp knows them)
 
     from .run import resolve_device
 

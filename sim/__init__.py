@@ -1,12 +1,13 @@
-"""The Warp MPM solver (state, kernels, boundaries) and the Kabsch/LBS kinematic driver.
+"""The Warp MPM solver (model, state, control, kernels, boundaries) and the Kabsch/LBS kinematic driver.
 
-Importing this package compiles nothing; kernels compile on first launch.
+Importing this package compiles nothing; kernels (``sim._kernels``) compile on first launch.
 """
 
 from .kinematics import KinematicDriver, KinematicRig, kabsch_numpy, lbs_numpy
-from .solver import GridSpec, MPMSolver, ParticleSet, SimulationError, SolverOptions, lame_parameters
+from .solver import Control, GridSpec, Model, MPMSolver, ParticleSet, SimulationError, SolverOptions, State, lame_parameters
 
 __all__ = [
-    "GridSpec", "MPMSolver", "ParticleSet", "SolverOptions", "SimulationError", "lame_parameters",
+    "GridSpec", "MPMSolver", "ParticleSet", "SolverOptions", "SimulationError", "lame_parameters", "Model", "State",
+    "Control",
     "KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy",
 ]

@@ -27,7 +27,7 @@ import warp as wp
 
 from gaussians.skinning import lbs_numpy  # the NumPy LBS reference, shared with asset preparation
 
-from . import _kernels as K
+from ._kernels import kinematics as K
 
 __all__ = ["KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy"]
 
@@ -184,12 +184,15 @@ class KinematicDriver:
         self.substep_end = wp.array(targets[0], dtype=wp.mat44, device=dev)
         self.recovery_velocity = wp.zeros(len(driven), dtype=wp.vec3, device=dev)
 
-    def estimate_bones(self, x: wp.array) -> None:
-        """Kabsch per joint into ``self.estimated`` (joints with < 3 bone particles are left as they are).
+    def estimate_bones(self, x: wp.array, commanded: wp.array | None = None) -> None:
+        """Kabsch per joint of positions ``x`` [m] (shape (P,), wp.vec3) into ``self.estimated`` (joints
+        with < 3 bone particles are left as they are).
 
         Each rotation is kept within ``max_bone_deviation_deg`` of what the previous frame commanded
-        (``self.following``), so a bone whose few particles an impact scattered cannot flip.
+        (``commanded``, shape (J,), wp.mat44; None = ``self.following``), so a bone whose few
+        particles an impact scattered cannot flip.
         """
+        commanded = self.following if commanded is None else commanded
         nb = self.bone_particle.shape[0]
         dev = self.device
         self.sums.zero_()
@@ -200,25 +203,38 @@ class KinematicDriver:
         wp.launch(K.bone_covariance, nb, inputs=[x, self.bone_particle, self.bone_joint, self.bone_canonical,
                                                   self.canonical_centroid, self.sums, self.counts, self.covariance], device=dev)
         wp.launch(K.kabsch_solve, self.num_joints, inputs=[self.covariance, self.sums, self.counts,
-                                                            self.canonical_centroid, self.following,
+                                                            self.canonical_centroid, commanded,
                                                             self.max_deviation_rad, self.estimated], device=dev)
 
-    def update(self, frame: int, state) -> None:
-        """The once-per-frame kinematic update for frame ``frame`` (see the module docstring)."""
+    def _buffers(self, state, control) -> tuple[wp.array, wp.array, wp.array, wp.array]:
+        """``(targets, current, following, recovery_velocity)``: from ``state.bone_transforms`` and
+        ``control`` (a ``sim.solver.Control``) where given, else this driver's own arrays (which the
+        solver's state and control share)."""
+        current = getattr(state, "bone_transforms", None)
+        current = self.current if current is None else current
+        if control is None or control.bone_targets is None:
+            return self.targets, current, self.following, self.recovery_velocity
+        return control.targets, current, control.bone_targets, control.recovery_velocity
+
+    def update(self, frame: int, state, control=None) -> None:
+        """The once-per-frame kinematic update for frame ``frame`` (see the module docstring): reads
+        ``state.x``, writes ``state.v``, ``state.kinematic_velocity``, the recovered transforms
+        (``state.bone_transforms``) and the frame's targets (``control``); see ``_buffers``."""
         if not 0 <= frame < self.num_frames:
             raise ValueError(f"frame must lie in [0, {self.num_frames - 1}] (the motion's sampled frames), got {frame}")
         dev = self.device
-        self.estimate_bones(state.x)
+        targets, current, following, recovery = self._buffers(state, control)
+        self.estimate_bones(state.x, following)
         wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.heads,
-                                          int(self.attach_to_parent), self.tracking_gain, self.targets, frame,
+                                          int(self.attach_to_parent), self.tracking_gain, targets, frame,
                                           self.num_joints,
-                                          self.current, self.following], device=dev)
+                                          current, following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
-            self.current, self.following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
+            current, following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
             self.alpha, self.kinematic_scale, self.response_damping, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,
-            self.recovery_velocity], device=dev)
+            recovery], device=dev)
 
-    def substep_velocity(self, state, index: int, count: int, dt: float) -> None:
+    def substep_velocity(self, state, index: int, count: int, dt: float, control=None) -> None:
         """Renew ``v_k`` for substep ``index`` of ``count`` (of ``dt`` seconds) in the frame last
         ``update``d: the LBS displacement between the joints' transforms interpolated at
         ``index / count`` and ``(index + 1) / count`` of the way from ``current`` to ``following``
@@ -227,12 +243,13 @@ class KinematicDriver:
         frame the displacements sum to the frame's ``v_k`` times ``frame_dt``. Two launches, no host
         synchronisation (graph-capturable)."""
         dev = self.device
+        _, current, following, recovery = self._buffers(state, control)
         wp.launch(K.interpolate_transforms, 1, inputs=[
-            self.current, self.following, self.parents, self.pivots, self.num_joints, float(index) / count,
+            current, following, self.parents, self.pivots, self.num_joints, float(index) / count,
             float(index + 1) / count, self.substep_start, self.substep_end], device=dev)
         wp.launch(K.kinematic_velocity_substep, self.driven.shape[0], inputs=[
             self.substep_start, self.substep_end, self.driven, self.canonical, self.skin_indices, self.skin_weights,
-            self.kinematic_scale, self.recovery_velocity, 1.0 / dt, state.v, state.kinematic_velocity], device=dev)
+            self.kinematic_scale, recovery, 1.0 / dt, state.v, state.kinematic_velocity], device=dev)
 
 
 # ------------------------------------------------------------------------------ NumPy references

@@ -1,7 +1,7 @@
 """Constitutive models: names, codes (the integer each particle carries) and their stress functions.
 
 Every model is a Warp function ``tau(F, mu, lam)`` returning the Kirchhoff stress in
-``sim/_kernels.py``; a particle picks one with its ``material`` code, so materials mix freely in one
+``sim/_kernels/constitutive.py``; a particle picks one with its ``material`` code, so materials mix freely in one
 scene and per-particle E, nu and density are honoured.
 
 * ``fixed_corotated`` (default): ``tau = 2 mu (F - R) F^T + lam (J - 1) J I`` (Stomakhin et al. 2012).
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import MATERIAL_FIXED_COROTATED, MATERIAL_LINEAR_COROTATED, MATERIAL_NEO_HOOKEAN, MATERIAL_VON_MISES
+from ._kernels.constitutive import MATERIAL_FIXED_COROTATED, MATERIAL_LINEAR_COROTATED, MATERIAL_NEO_HOOKEAN, MATERIAL_VON_MISES
 
 __all__ = ["MATERIALS", "material_codes", "von_mises_return_numpy"]
 

@@ -1,4 +1,6 @@
-"""The MPM solver: one state object, kernels launched in a substep that reads top to bottom.
+"""The MPM solver: a ``Model`` (static per-particle data), a ``State`` (time-varying data) and a
+``Control`` (kinematic targets), all device arrays allocated once and updated in place, and
+``MPMSolver.step(state, control, dt)``, a substep that reads top to bottom.
 
 Units: metres, seconds, kilograms, pascals. The substep is
 
@@ -20,6 +22,7 @@ no stress evaluation, and a scene without rigs gets no driver and a 1-node kinem
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -29,18 +32,19 @@ import numpy as np
 import warp as wp
 
 from . import _kernels as K
-from .kinematics import KinematicRig, KinematicDriver
+from .kinematics import KinematicDriver, KinematicRig
 from .materials import MATERIALS
 
-__all__ = ["GridSpec", "ParticleSet", "SolverOptions", "MPMSolver", "SimulationError", "lame_parameters"]
+__all__ = ["GridSpec", "ParticleSet", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
+           "lame_parameters"]
 
 log = logging.getLogger(__name__)
 
 METHODS = ("decoupled", "basic", "no_stress")
 KINEMATIC_INTERPOLATIONS = ("frame", "substep")
 _INT_MAX = 2**31 - 1
-_HEALTH_WHAT = {K.HEALTH_POSITION: "a non-finite position", K.HEALTH_VELOCITY: "a non-finite velocity",
-                K.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
+_HEALTH_WHAT = {K.transfer.HEALTH_POSITION: "a non-finite position", K.transfer.HEALTH_VELOCITY: "a non-finite velocity",
+                K.transfer.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
 
 
 class SimulationError(RuntimeError):
@@ -229,7 +233,7 @@ class SolverOptions:
         pose_tracking_gain: Fraction of the recovered skeleton's deviation from the target pose
             removed per frame (0 = deviations persist, as in the paper).
         ground_on_response: (decoupled) the ground acts on a node's velocity minus the commanded
-            velocity of the driven mass there (``K.grid_update``), so commanded contact with the
+            velocity of the driven mass there (``K.grid.grid_update``), so commanded contact with the
             ground (a foot landing where its pose puts it) is not resisted; False = the plain
             velocity meets the ground, as the reference implementation.
         response_damping: Fraction of a driven particle's physical response (``v - v_k``: what
@@ -304,11 +308,54 @@ class SolverOptions:
 
 
 @dataclass
-class MPMState:
-    """Device arrays updated in place (so a captured CUDA graph stays valid).
+class Model:
+    """Static per-particle data on the device, set when the solver is built (P particles, K kinematic
+    grids). Arrays are allocated once (``MPMSolver.without_kinematic_grids`` swaps ``kinematic_field``
+    for the duration of a block).
 
-    x [m], v [m/s], C (affine velocity, 1/s), F (deformation gradient), kinematic_velocity [m/s]
-    (the current commanded velocity, 0 for undriven particles), kinematic_C (1/s).
+    Attributes:
+        mass: Particle masses [kg], shape (P,), float32.
+        volume: Rest volumes [m^3], shape (P,), float32.
+        mu: First Lamé parameter [Pa], shape (P,), float32 (0 for driven particles with ``no_stress``).
+        lam: Second Lamé parameter [Pa], shape (P,), float32.
+        gravity_scale: Multiplier of gravity, shape (P,), float32.
+        material: Constitutive model code (``sim.materials.MATERIALS``), shape (P,), int32.
+        yield_stress: von Mises yield stress [Pa], shape (P,), float32.
+        contact_field: Physics-grid field (body) of each particle, shape (P,), int32, in [0, B).
+        kinematic_field: Kinematic grid each particle feeds, shape (P,), int32, -1 for none (all -1
+            unless the method is ``decoupled``).
+        kinematic_body: Physics-grid body of each kinematic grid's particles, shape (max(K, 1),), int32.
+        labels: Label index per particle (host copy, for error messages), shape (P,), int32, -1 = none.
+        label_names: Names of the labels.
+    """
+
+    mass: wp.array
+    volume: wp.array
+    mu: wp.array
+    lam: wp.array
+    gravity_scale: wp.array
+    material: wp.array
+    yield_stress: wp.array
+    contact_field: wp.array
+    kinematic_field: wp.array
+    kinematic_body: wp.array
+    labels: np.ndarray
+    label_names: tuple[str, ...]
+
+
+@dataclass
+class State:
+    """Time-varying data on the device, updated in place (so a captured CUDA graph stays valid).
+
+    Attributes:
+        x: Positions [m], shape (P,), wp.vec3.
+        v: Velocities [m/s], shape (P,), wp.vec3.
+        C: Affine velocities [1/s], shape (P,), wp.mat33.
+        F: Deformation gradients, shape (P,), wp.mat33 (with ``decoupled``: the elastic part only).
+        kinematic_velocity: Commanded velocities [m/s], shape (P,), wp.vec3 (0 for undriven particles).
+        kinematic_C: Commanded affine velocities [1/s], shape (P,), wp.mat33.
+        bone_transforms: Bone transforms recovered at the start of the latest frame, world from
+            canonical, shape (J_total,), wp.mat44 (all rigs' joints concatenated); None without rigs.
     """
 
     x: wp.array
@@ -317,6 +364,28 @@ class MPMState:
     F: wp.array
     kinematic_velocity: wp.array
     kinematic_C: wp.array
+    bone_transforms: wp.array | None = None
+
+
+MPMState = State  # the name of earlier versions
+
+
+@dataclass
+class Control:
+    """Kinematic targets on the device (None without rigs): the motion, and what ``begin_frame``
+    derives from it for the frame being simulated (updated in place).
+
+    Attributes:
+        targets: Target skinning transforms per motion frame, shape (T + 1, J_total), wp.mat44.
+        bone_targets: The transforms each joint is driven toward by the frame's end, shape
+            (J_total,), wp.mat44.
+        recovery_velocity: Pose-recovery part of each driven particle's commanded velocity [m/s],
+            held over the frame, shape (D,), wp.vec3.
+    """
+
+    targets: wp.array | None = None
+    bone_targets: wp.array | None = None
+    recovery_velocity: wp.array | None = None
 
 
 @dataclass
@@ -326,6 +395,17 @@ class SolverTiming:
     substep_s: float = 0.0
     kinematic_s: float = 0.0
     dt_history: list = field(default_factory=list)
+
+
+def _model_array(name: str) -> property:
+    """``MPMSolver.<name>``: the solver's ``model.<name>`` (read and write)."""
+    def get(self):
+        return getattr(self.model, name)
+
+    def put(self, value) -> None:
+        setattr(self.model, name, value)
+
+    return property(get, put, doc=f"``model.{name}`` (see ``Model``).")
 
 
 class MPMSolver:
@@ -341,20 +421,34 @@ class MPMSolver:
         device: Warp device; None picks Warp's preferred device.
     """
 
+    mass = _model_array("mass")
+    volume = _model_array("volume")
+    mu = _model_array("mu")
+    lam = _model_array("lam")
+    gravity_scale = _model_array("gravity_scale")
+    material = _model_array("material")
+    yield_stress = _model_array("yield_stress")
+    contact_field = _model_array("contact_field")
+    kinematic_field = _model_array("kinematic_field")
+    kinematic_body = _model_array("kinematic_body")
+    labels = _model_array("labels")
+    label_names = _model_array("label_names")
+
     def __init__(self, particles: ParticleSet, grid: GridSpec, options: SolverOptions,
                  rigs: list[KinematicRig] | None = None, device=None) -> None:
         self.device = wp.get_device(device)
         self.grid = grid
         self.options = options
         self.num_particles = len(particles)
-        rigs = rigs or []
+        rigs = list(rigs or [])
+        self._rigs = rigs
         lo, hi = grid.lower, grid.upper
         outside = np.any((particles.positions < lo) | (particles.positions > hi), axis=1)
         if outside.any():
             i = int(np.argmax(outside))
             raise ValueError(f"particle {i} at {particles.positions[i]} lies outside the grid's box [{lo}, {hi}]")
-        if self.num_particles >= _INT_MAX // K.HEALTH_CODES:  # the health record keys particle * codes in int32
-            raise ValueError(f"at most {_INT_MAX // K.HEALTH_CODES - 1} particles are supported, "
+        if self.num_particles >= _INT_MAX // K.transfer.HEALTH_CODES:  # the health record keys particle * codes in int32
+            raise ValueError(f"at most {_INT_MAX // K.transfer.HEALTH_CODES - 1} particles are supported, "
                              f"got {self.num_particles}")
         fields = particles.kinematic_field
         if np.any(fields >= len(rigs)) or np.any(fields < -1):
@@ -372,7 +466,8 @@ class MPMSolver:
         dev = self.device
         n = self.num_particles
         identity = np.tile(np.eye(3, dtype=np.float32), (n, 1, 1))
-        self.state = MPMState(
+        #: Time-varying data (``State``), updated in place.
+        self.state = State(
             x=wp.array(particles.positions, dtype=wp.vec3, device=dev),
             v=wp.array(particles.velocities, dtype=wp.vec3, device=dev),
             C=wp.zeros(n, dtype=wp.mat33, device=dev),
@@ -380,25 +475,12 @@ class MPMSolver:
             kinematic_velocity=wp.zeros(n, dtype=wp.vec3, device=dev),
             kinematic_C=wp.zeros(n, dtype=wp.mat33, device=dev),
         )
-        self.mass = wp.array(masses, dtype=float, device=dev)
-        self.volume = wp.array(particles.volumes, dtype=float, device=dev)
-        self.mu = wp.array(mu, dtype=float, device=dev)
-        self.lam = wp.array(lam, dtype=float, device=dev)
-        self.gravity_scale = wp.array(particles.gravity_scale, dtype=float, device=dev)
-        self.material = wp.array(particles.material.astype(np.int32), dtype=int, device=dev)
-        self.yield_stress = wp.array(particles.yield_stress.astype(np.float32), dtype=float, device=dev)
-        #: Host copies for error messages: label per particle and the label names.
-        self.labels = particles.labels.copy()
-        self.label_names = particles.label_names
-
         decoupled = options.method == "decoupled"
         self.num_fields = len(rigs) if decoupled else 0
         grid_field = fields if decoupled else np.full(n, -1, np.int32)
-        self.kinematic_field = wp.array(grid_field.astype(np.int32), dtype=int, device=dev)
 
         shape = grid.shape
         self.num_bodies = int(particles.contact_field.max()) + 1 if n else 1
-        self.contact_field = wp.array(particles.contact_field.astype(np.int32), dtype=int, device=dev)
         self.grid_mass = wp.zeros((self.num_bodies, *shape), dtype=float, device=dev)
         self.grid_momentum = wp.zeros((self.num_bodies, *shape), dtype=wp.vec3, device=dev)
         # The physics-grid body that each kinematic field's particles belong to (for the ground).
@@ -410,20 +492,34 @@ class MPMSolver:
             if len(bodies) > 1:
                 log.warning("kinematic field %d spans contact fields %s; the ground's commanded velocity uses field %d",
                             g, bodies.tolist(), kinematic_body[g])
-        self.kinematic_body = wp.array(kinematic_body, dtype=int, device=dev)
+        #: Static per-particle data (``Model``).
+        self.model = Model(
+            mass=wp.array(masses, dtype=float, device=dev),
+            volume=wp.array(particles.volumes, dtype=float, device=dev),
+            mu=wp.array(mu, dtype=float, device=dev),
+            lam=wp.array(lam, dtype=float, device=dev),
+            gravity_scale=wp.array(particles.gravity_scale, dtype=float, device=dev),
+            material=wp.array(particles.material.astype(np.int32), dtype=int, device=dev),
+            yield_stress=wp.array(particles.yield_stress.astype(np.float32), dtype=float, device=dev),
+            contact_field=wp.array(particles.contact_field.astype(np.int32), dtype=int, device=dev),
+            kinematic_field=wp.array(grid_field.astype(np.int32), dtype=int, device=dev),
+            kinematic_body=wp.array(kinematic_body, dtype=int, device=dev),
+            labels=particles.labels.copy(),
+            label_names=particles.label_names,
+        )
         kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
         self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
         self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
 
-        # Active grid region (K.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
+        # Active grid region (K.region.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
         # start empty (the grids are zero); without active_region the physics row stays the whole
         # grid and the grids are cleared whole.
         self._active_region = dev.is_cpu if options.active_region is None else bool(options.active_region)
-        empty = np.array([K.REGION_EMPTY_LO] * 3 + [K.REGION_EMPTY_HI] * 3, np.int32)
+        empty = np.array([K.region.REGION_EMPTY_LO] * 3 + [K.region.REGION_EMPTY_HI] * 3, np.int32)
         whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
-        rows = np.tile(empty if self._active_region else whole, (K.REGION_ROWS, 1))
+        rows = np.tile(empty if self._active_region else whole, (K.region.REGION_ROWS, 1))
         self.region = wp.array(rows, dtype=int, device=dev)
-        self._region_slots = wp.array(np.tile(empty, (K.REGION_SLOTS, 1)), dtype=int, device=dev)
+        self._region_slots = wp.array(np.tile(empty, (K.region.REGION_SLOTS, 1)), dtype=int, device=dev)
         # On the CPU launches run synchronously in this thread, so the box is read from host memory
         # (a view, no copy) to size the grid launches; on CUDA they cover the whole grid (threads
         # outside the box return at once) and the box is never read back.
@@ -432,18 +528,24 @@ class MPMSolver:
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
         self._first_bad = wp.zeros(1, dtype=int, device=dev)
-        # The first bad particle of the frame (see K.report_bad): [substep, particle * codes + code].
+        # The first bad particle of the frame (see K.transfer.report_bad): [substep, particle * codes + code].
         self._health = wp.full(2, _INT_MAX, dtype=int, device=dev)
         self._health_speed = wp.zeros(1, dtype=float, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
                                       options.pose_tracking_gain, options.response_damping) if rigs else None
+        #: Kinematic targets (``Control``); the driver's buffers, shared with ``state.bone_transforms``.
+        self.control = Control()
+        if self.driver is not None:
+            self.state.bone_transforms = self.driver.current
+            self.control = Control(self.driver.targets, self.driver.following, self.driver.recovery_velocity)
         self._interpolate = self.driver is not None and options.kinematic_interpolation == "substep"
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True
         self._graphs: dict[int, object] = {}
         self.frame = 0
+        self._no_fields = None  # kinematic_field of -1 everywhere (``without_kinematic_grids``), made when needed
         self._origin = wp.vec3(*grid.origin)
         self._lower = wp.vec3(*lo.astype(np.float32))
         self._upper = wp.vec3(*hi.astype(np.float32))
@@ -453,16 +555,21 @@ class MPMSolver:
                  self.wave_speed)
 
     # ---------------------------------------------------------------- one substep
-    def substep(self, dt: float, index: int = 0, count: int = 1) -> None:
-        """Advance by ``dt`` seconds: substep ``index`` of ``count`` in the frame (the index selects the
-        kinematic target with ``kinematic_interpolation="substep"`` and names the substep in errors).
-        No host synchronisation."""
+    def step(self, state: State, control: Control, dt: float, index: int = 0, count: int = 1) -> None:
+        """Advance ``state`` (in place) by ``dt`` [s] toward ``control``'s targets: substep ``index`` of
+        ``count`` in the frame (the index selects the kinematic target with
+        ``kinematic_interpolation="substep"`` and names the substep in errors). No host
+        synchronisation, so a sequence of steps is graph-capturable."""
         if self._interpolate:
-            self.driver.substep_velocity(self.state, index, count, dt)
+            self.driver.substep_velocity(state, index, count, dt, control)
         self.clear_grids()
-        self.particles_to_grid(dt)
+        self.particles_to_grid(dt, state)
         self.update_grid()
-        self.grid_to_particles(dt, index)
+        self.grid_to_particles(dt, index, state)
+
+    def substep(self, dt: float, index: int = 0, count: int = 1) -> None:
+        """``step(self.state, self.control, dt, index, count)``."""
+        self.step(self.state, self.control, dt, index, count)
 
     def clear_grids(self) -> None:
         """Zero the grids before P2G: with ``active_region`` only the nodes the latest P2G wrote
@@ -475,18 +582,19 @@ class MPMSolver:
                 self.kinematic_mass.zero_()
                 self.kinematic_momentum.zero_()
             return
-        rows = (K.REGION_PHYSICS, K.REGION_KINEMATIC) if self.num_fields else (K.REGION_PHYSICS,)
+        rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self.num_fields else (K.region.REGION_PHYSICS,)
         dim, offset = self._region_launch(rows)
-        wp.launch(K.clear_region, dim, device=self.device, inputs=[
+        wp.launch(K.region.clear_region, dim, device=self.device, inputs=[
             self.region, offset, self.num_fields, self.grid_mass, self.grid_momentum, self.kinematic_mass,
             self.kinematic_momentum])
-        wp.launch(K.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
+        wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
 
-    def particles_to_grid(self, dt: float) -> None:
-        """P2G: mass, momentum and stress into the physics grid; kinematic velocity into the kinematic
-        grids; with ``active_region`` the box of the nodes written (``grid_region``)."""
-        s = self.state
-        wp.launch(K.p2g, self.num_particles, device=self.device, inputs=[
+    def particles_to_grid(self, dt: float, state: State | None = None) -> None:
+        """P2G of ``state`` (None = ``self.state``): mass, momentum and stress into the physics grid;
+        kinematic velocity into the kinematic grids; with ``active_region`` the box of the nodes
+        written (``grid_region``)."""
+        s = self.state if state is None else state
+        wp.launch(K.transfer.p2g, self.num_particles, device=self.device, inputs=[
             s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
             self.material, int(self.options.transfer == "apic"),
             self.contact_field, self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
@@ -494,18 +602,18 @@ class MPMSolver:
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum,
             int(self._active_region), self._region_slots])
         if self._active_region:
-            wp.launch(K.region_reduce, K.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
+            wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
                       device=self.device)
 
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
         the physics box only (the whole grid without ``active_region``)."""
         g, o = self.grid, self.options
-        dim, offset = self._region_launch((K.REGION_PHYSICS,))
-        wp.launch(K.grid_update, dim, device=self.device, inputs=[
+        dim, offset = self._region_launch((K.region.REGION_PHYSICS,))
+        wp.launch(K.grid.grid_update, dim, device=self.device, inputs=[
             self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
             self._origin, g.dx, o.ground_y, o.ground_friction,
-            K.BOUNDARY_STICKY if o.ground_sticky else K.BOUNDARY_SLIP, g.wall_cells, o.contact_friction,
+            K.grid.BOUNDARY_STICKY if o.ground_sticky else K.grid.BOUNDARY_SLIP, g.wall_cells, o.contact_friction,
             self.kinematic_body, int(o.ground_on_response), offset, int(self._active_region), self.region])
 
     def _region_launch(self, rows) -> tuple[tuple[int, int, int], wp.vec3i]:
@@ -532,16 +640,17 @@ class MPMSolver:
         """The physics grid's node box written by the latest P2G, ``(lo, hi)`` inclusive node indices,
         each shape (3,), int; None when empty. With ``active_region`` off: the whole grid. Reads the
         device (a host synchronisation; diagnostics and tests)."""
-        box = self.region.numpy()[K.REGION_PHYSICS].astype(np.int64)
+        box = self.region.numpy()[K.region.REGION_PHYSICS].astype(np.int64)
         if np.any(box[3:] < box[:3]):
             return None
         return box[:3].copy(), box[3:].copy()
 
-    def grid_to_particles(self, dt: float, index: int = 0) -> None:
-        """G2P: velocity, affine velocity, F update (decoupled or basic), plastic return mapping,
-        advection, wall stop, health check (recorded as substep ``index``)."""
-        s, o = self.state, self.options
-        wp.launch(K.g2p, self.num_particles, device=self.device, inputs=[
+    def grid_to_particles(self, dt: float, index: int = 0, state: State | None = None) -> None:
+        """G2P into ``state`` (None = ``self.state``): velocity, affine velocity, F update (decoupled
+        or basic), plastic return mapping, advection, wall stop, health check (recorded as substep
+        ``index``)."""
+        s, o = (self.state if state is None else state), self.options
+        wp.launch(K.transfer.g2p, self.num_particles, device=self.device, inputs=[
             self.grid_momentum, self.kinematic_momentum, self.contact_field, self.kinematic_field, s.kinematic_velocity,
             int(o.method == "decoupled"), int(o.exact_kinematics),
             self._origin, 1.0 / self.grid.dx, dt, self._lower, self._upper, o.ground_y,
@@ -556,7 +665,7 @@ class MPMSolver:
         if o.substeps is not None:
             return int(o.substeps)
         self._speed.zero_()
-        wp.launch(K.max_speed, self.num_particles, inputs=[self.state.v, self._speed], device=self.device)
+        wp.launch(K.transfer.max_speed, self.num_particles, inputs=[self.state.v, self._speed], device=self.device)
         vmax = float(self._speed.numpy()[0])
         limits = [o.frame_dt]
         if vmax > 0:
@@ -594,12 +703,13 @@ class MPMSolver:
     def begin_frame(self) -> None:
         """The once-per-frame kinematic update (Kabsch, next pose, LBS, kinematic velocity), if driven.
 
-        After it, ``driver.current`` holds the bone transforms recovered for the state at the start
-        of the frame (what a renderer needs for the limbs' rotation).
+        After it, ``bone_transforms(rig)`` (``device_bone_transforms()`` on the device) holds the bone
+        transforms recovered for the state at the start of the frame (what a renderer needs for the
+        limbs' rotation).
         """
         t0 = time.perf_counter()
         if self.driver is not None:
-            self.driver.update(self.frame, self.state)
+            self.driver.update(self.frame, self.state, self.control)
             wp.synchronize_device(self.device)
         self.timing.kinematic_s += time.perf_counter() - t0
 
@@ -611,14 +721,20 @@ class MPMSolver:
         dt = self.options.frame_dt / n
         self.reset_health()
         self.run_substeps(n, dt, on_substep)
-        self.check_health(n)
+        log.debug("frame %d: %d substeps of %.3g s", self.frame, n, dt)
+        self.complete_frame(n)
         self.timing.substep_s += time.perf_counter() - t1
         self.timing.substeps += n
         self.timing.frames += 1
         self.timing.dt_history.append(dt)
-        log.debug("frame %d: %d substeps of %.3g s", self.frame, n, dt)
-        self.frame += 1
         return n
+
+    def complete_frame(self, count: int) -> None:
+        """Close a frame whose ``count`` substeps were run since ``reset_health`` (``finish_frame``,
+        or a caller timing ``choose_substeps`` and ``run_substeps`` itself): ``check_health(count)``,
+        then the frame counter advances (``frame_index``). Timing is left to the caller."""
+        self.check_health(count)
+        self.frame += 1
 
     def advance_frame(self, on_substep=None) -> int:
         """``begin_frame()`` then ``finish_frame()``: simulate one frame, return its substep count."""
@@ -641,9 +757,9 @@ class MPMSolver:
         substep, key = (int(v) for v in self._health.numpy())
         if substep == _INT_MAX:
             return
-        particle, code = divmod(key, K.HEALTH_CODES)
+        particle, code = divmod(key, K.transfer.HEALTH_CODES)
         of = f" of {count}" if count is not None else ""
-        if code == K.HEALTH_SPEED:
+        if code == K.transfer.HEALTH_SPEED:
             what = (f"a speed above max_speed_mps={self.options.max_speed_mps:g} m/s (fastest such particle "
                     f"{float(self._health_speed.numpy()[0]):.4g} m/s)")
         else:
@@ -656,7 +772,7 @@ class MPMSolver:
         x, v or F is not finite and its label (``finish_frame`` uses the cheaper ``check_health``)."""
         self._first_bad.fill_(self.num_particles)
         s = self.state
-        wp.launch(K.find_nonfinite, self.num_particles, inputs=[s.x, s.v, s.F, self._first_bad], device=self.device)
+        wp.launch(K.transfer.find_nonfinite, self.num_particles, inputs=[s.x, s.v, s.F, self._first_bad], device=self.device)
         bad = int(self._first_bad.numpy()[0])
         if bad < self.num_particles:
             raise SimulationError(f"frame {self.frame}: particle {bad} (label {self._label(bad)}) has a non-finite "
@@ -676,3 +792,103 @@ class MPMSolver:
 
     def deformation_gradients(self) -> np.ndarray:
         return self.state.F.numpy()
+
+    def set_positions(self, x: np.ndarray) -> None:
+        """Overwrite the particle positions [m], shape (P, 3), float32 (in place: graphs stay valid)."""
+        self.state.x.assign(np.asarray(x, np.float32))
+
+    def set_velocities(self, v: np.ndarray) -> None:
+        """Overwrite the particle velocities [m/s], shape (P, 3), float32 (in place)."""
+        self.state.v.assign(np.asarray(v, np.float32))
+
+    @property
+    def frame_index(self) -> int:
+        """Frames simulated so far, i.e. the frame the next ``begin_frame`` starts."""
+        return self.frame
+
+    @property
+    def num_rigs(self) -> int:
+        """Kinematic rigs (driven avatars) of the scene; 0 = no kinematic driver."""
+        return len(self._rigs)
+
+    def _rig(self, rig: int) -> KinematicRig:
+        if not 0 <= rig < len(self._rigs):
+            raise ValueError(f"rig must lie in [0, {len(self._rigs) - 1}] (the solver's rigs), got {rig}")
+        return self._rigs[rig]
+
+    def joint_offset(self, rig: int) -> int:
+        """Index of rig ``rig``'s first joint among all rigs' joints (``device_bone_transforms``)."""
+        self._rig(rig)
+        return int(self.driver.joint_offsets[rig])
+
+    def bone_transforms(self, rig: int) -> np.ndarray:
+        """Rig ``rig``'s bone transforms recovered by the latest ``begin_frame`` (before the first: the
+        motion's first targets), world from canonical, shape (J, 4, 4), float32 (a host copy)."""
+        start = self.joint_offset(rig)
+        return self.state.bone_transforms.numpy().reshape(-1, 4, 4)[start: start + self._rigs[rig].num_joints]
+
+    def root_position(self, rig: int, x: np.ndarray | None = None) -> np.ndarray:
+        """World position [m] of rig ``rig``'s root joint in the simulated state, shape (3,), float64.
+
+        The recovered root transform (``bone_transforms``) applied to the root's pivot
+        (``KinematicRig.heads``) when the rig has pivots, else the mean of the root joint's bone
+        particles in ``x`` (positions [m], shape (P, 3); None = ``positions()``), else the mean of
+        all the rig's driven particles.
+        """
+        r = self._rig(rig)
+        root = int(np.flatnonzero(r.parents < 0)[0])
+        if r.heads is not None:
+            S = self.bone_transforms(rig)[root]
+            return S[:3, :3].astype(np.float64) @ r.heads[root] + S[:3, 3]
+        x = self.positions() if x is None else x
+        rows = r.bone_particles[r.bone_joints == root]
+        rows = rows if len(rows) else np.arange(len(r.driven_particles))
+        return x[r.driven_particles[rows]].astype(np.float64).mean(0)
+
+    def device_positions(self) -> wp.array:
+        """The live particle positions [m] on the device, shape (P,), wp.vec3 (updated in place; do not write)."""
+        return self.state.x
+
+    def device_deformation_gradients(self) -> wp.array:
+        """The live deformation gradients on the device, shape (P,), wp.mat33 (updated in place; do not write)."""
+        return self.state.F
+
+    def device_bone_transforms(self) -> wp.array | None:
+        """The live recovered bone transforms of all rigs on the device, shape (J_total,), wp.mat44 (rig
+        ``r``'s joints from ``joint_offset(r)``; updated in place by ``begin_frame``); None without rigs."""
+        return self.state.bone_transforms
+
+    # ---------------------------------------------------------------- timing hooks
+    def estimate_bones(self) -> bool:
+        """Kabsch for every joint of every rig on the current state (what ``begin_frame`` starts with;
+        for timing). Returns False, doing nothing, without rigs."""
+        if self.driver is None:
+            return False
+        self.driver.estimate_bones(self.state.x)
+        return True
+
+    def substep_regions(self, dt: float) -> dict:
+        """The regions of one substep of ``dt`` [s] in order, name -> callable of no arguments
+        (``kinematic_substep`` with ``kinematic_interpolation="substep"``, then ``clear``, ``p2g``,
+        ``grid_update``, ``g2p``); run all of them in order to advance the state by one substep."""
+        out = {}
+        if self._interpolate:
+            out["kinematic_substep"] = lambda: self.driver.substep_velocity(self.state, 0, 1, dt, self.control)
+        out.update(clear=self.clear_grids, p2g=lambda: self.particles_to_grid(dt), grid_update=self.update_grid,
+                   g2p=lambda: self.grid_to_particles(dt))
+        return out
+
+    @contextlib.contextmanager
+    def without_kinematic_grids(self):
+        """Within the block the solver runs without its kinematic grids (for the benchmark's
+        ablation): every particle undriven on the grids (P2G skips the kinematic scatter, the grid
+        update the kinematic normalisation, G2P the kinematic gather and the decoupled F update).
+        Same state and arrays otherwise; the kinematic driver still runs."""
+        if self._no_fields is None:
+            self._no_fields = wp.full(self.num_particles, -1, dtype=int, device=self.device)
+        saved = self.kinematic_field, self.num_fields
+        self.kinematic_field, self.num_fields = self._no_fields, 0
+        try:
+            yield self
+        finally:
+            self.kinematic_field, self.num_fields = saved

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from sim import (GridSpec, KinematicRig, MPMSolver, ParticleSet, SimulationError, SolverOptions, kabsch_numpy,
-                 lbs_numpy)
 from blocks import lattice_block
+
+from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SimulationError, SolverOptions, kabsch_numpy, lbs_numpy
 
 
 def block(lower, size, spacing, density=1000.0, E=1e4, nu=0.3, gravity=1.0, field=-1) -> ParticleSet:
@@ -319,9 +318,9 @@ def test_pose_tracking_gain_pulls_the_recovered_bone_back_to_the_target(gain, ex
 
 @pytest.mark.parametrize("name", ["fixed_corotated", "neo_hookean", "linear_corotated"])
 def test_stress_is_symmetric_finite_and_zero_at_rest_even_for_inverted_F(name):
+    import sim_kernels as K
     import warp as wp
 
-    from sim import _kernels as K
     from sim.materials import MATERIALS
 
     rng = np.random.default_rng(7)

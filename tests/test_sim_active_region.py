@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from blocks import lattice_block
 
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
-from blocks import lattice_block
 
 
 def block(lower, size, spacing, E=1e4, gravity=1.0, field=-1, contact=0) -> ParticleSet:
@@ -220,7 +220,7 @@ def test_captured_substeps_replay_with_the_box_found_on_the_device():
                     captured.substep(captured.options.frame_dt / n, i, n)
             graph = capture.graph
         wp.capture_launch(graph)
-        captured.frame += 1
+        captured.complete_frame(n)
     a, b = snapshot(plain), snapshot(captured)
     assert not np.array_equal(a["x"], contact_scene(True).positions())  # it moved
     for name in a:
@@ -228,22 +228,17 @@ def test_captured_substeps_replay_with_the_box_found_on_the_device():
 
 
 def test_switching_the_kinematic_grids_off_for_a_substep_leaves_them_consistent():
-    """The benchmark's ablation (``kinematic_field = -1``, ``num_fields = 0`` for some substeps):
-    the kinematic grids keep the box they were last written in and are cleared there next time."""
-    import warp as wp
+    """The benchmark's ablation (``MPMSolver.without_kinematic_grids`` for some substeps): the
+    kinematic grids keep the box they were last written in and are cleared there next time."""
+    import contextlib
 
     results = []
     for active in (True, False):
         solver = contact_scene(active)
-        no_fields = wp.full(solver.num_particles, -1, dtype=int, device=solver.device)
         solver.begin_frame()
         for i in range(12):
-            ablate = i % 3 == 1
-            saved = solver.kinematic_field, solver.num_fields
-            if ablate:
-                solver.kinematic_field, solver.num_fields = no_fields, 0
-            solver.substep(2e-3, i, 12)
-            solver.kinematic_field, solver.num_fields = saved
+            with solver.without_kinematic_grids() if i % 3 == 1 else contextlib.nullcontext():
+                solver.substep(2e-3, i, 12)
         results.append(snapshot(solver))
     for name in results[0]:
         assert np.array_equal(results[0][name], results[1][name]), name

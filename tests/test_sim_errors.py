@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from blocks import lattice_block
 
 from sim import GridSpec, MPMSolver, ParticleSet, SimulationError, SolverOptions
-from blocks import lattice_block
 
 
 def block(lower, size, spacing, label_names=(), label=-1) -> ParticleSet:
@@ -49,13 +49,13 @@ def test_nan_injected_at_a_substep_names_frame_substep_particle_and_label():
     original = solver.particles_to_grid
     calls = []
 
-    def poisoned(dt):
+    def poisoned(dt, *state):
         if len(calls) == at_substep:  # before substep 3 of frame 1
             x = solver.positions()
             x[victim] = np.nan
-            solver.state.x.assign(x)
+            solver.set_positions(x)
         calls.append(dt)
-        original(dt)
+        original(dt, *state)
 
     solver.particles_to_grid = poisoned
     with pytest.raises(SimulationError, match=r"^frame 1: particle 40 \(label 'left_arm'\) has a non-finite position "

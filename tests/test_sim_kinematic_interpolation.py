@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from blocks import lattice_block
 
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
-from blocks import lattice_block
 
 
 def block(lower, size, spacing, E=1e5, nu=0.3) -> ParticleSet:

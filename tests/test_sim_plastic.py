@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sim_kernels as K
 import warp as wp
+from blocks import lattice_block
 
 from sim import GridSpec, MPMSolver, ParticleSet, SolverOptions
-from sim import _kernels as K
+from sim._kernels import constitutive
 from sim.materials import MATERIALS, material_codes, von_mises_return_numpy
-from blocks import lattice_block
 
 E, NU = 1.0e4, 0.3
 MU = E / (2 * (1 + NU))
@@ -49,8 +50,8 @@ def stretched_block(yield_stress: float, rate: float, frames: int = 100, model: 
 
 
 def test_von_mises_is_registered_as_a_material():
-    assert MATERIALS["von_mises"] == K.MATERIAL_VON_MISES
-    assert material_codes("von_mises", 3).tolist() == [K.MATERIAL_VON_MISES] * 3
+    assert MATERIALS["von_mises"] == constitutive.MATERIAL_VON_MISES
+    assert material_codes("von_mises", 3).tolist() == [constitutive.MATERIAL_VON_MISES] * 3
 
 
 @pytest.mark.parametrize("rate", [10.0, -10.0], ids=["stretched", "squashed"])

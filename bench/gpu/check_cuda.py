@@ -1,8 +1,12 @@
 """Run the new solver tests' scenarios on CUDA (graph capture on), plus graph-vs-no-graph and timing."""
-import sys, time, traceback
+import sys
+import time
+import traceback
+
 sys.path.insert(0, "tests")
 import numpy as np
 import warp as wp
+
 wp.config.log_level = wp.LOG_WARNING
 import sim.solver as S
 
@@ -11,8 +15,12 @@ def cuda_init(self, *a, device=None, **k):
     orig_init(self, *a, device="cuda:0", **k)
 S.MPMSolver.__init__ = cuda_init
 
-import test_sim_plastic as P, test_sim_kinematic_interpolation as I, test_sim_errors as E, test_sim_conservation as C
 import test_sim as T
+import test_sim_conservation as C
+import test_sim_errors as E
+import test_sim_kinematic_interpolation as I
+import test_sim_plastic as P
+
 try:
     import test_sim_active_region as A
 except Exception as e:  # keep the other checks running
@@ -52,10 +60,10 @@ try:
     solver.use_cuda_graphs = False
     solver.advance_frame()
     orig = solver.particles_to_grid; calls = []
-    def poisoned(dt):
+    def poisoned(dt, *state):
         if len(calls) == 3:
-            x = solver.positions(); x[40] = np.nan; solver.state.x.assign(x)
-        calls.append(dt); orig(dt)
+            x = solver.positions(); x[40] = np.nan; solver.set_positions(x)
+        calls.append(dt); orig(dt, *state)
     solver.particles_to_grid = poisoned
     try:
         solver.advance_frame(); print("FAIL nan: no error")

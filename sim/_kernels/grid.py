@@ -1,0 +1,163 @@
+"""Grid update: momentum to velocity on the physics and kinematic grids, multi-field contact, ground
+and walls. Grids are node-centred: node ``(i, j, k)`` sits at ``origin + dx * (i, j, k)``.
+Units: metres, seconds, kilograms.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+from .region import REGION_PHYSICS, in_region
+
+# Ground / wall behaviour codes.
+BOUNDARY_SLIP = 0  # remove the inward normal velocity, keep the tangential one (Coulomb friction)
+BOUNDARY_STICKY = 1  # zero the whole velocity on contact
+
+
+@wp.func
+def ground_contact(v: wp.vec3, normal: wp.vec3, friction: float, mode: int) -> wp.vec3:
+    """Velocity after contact with a static plane of outward ``normal`` (Coulomb friction)."""
+    vn = wp.dot(v, normal)
+    if vn >= 0.0:
+        return v
+    if mode == BOUNDARY_STICKY:
+        return wp.vec3()
+    vt = v - vn * normal
+    vt_len = wp.length(vt)
+    if vt_len <= -friction * vn:
+        return wp.vec3()
+    return vt * ((vt_len + friction * vn) / vt_len)
+
+
+@wp.func
+def wall_contact(vel: wp.vec3, i: int, j: int, k: int, shape: wp.vec3i, wall_cells: int) -> wp.vec3:
+    """Remove the velocity components that point out of the domain in the wall layers."""
+    v = vel
+    if (i < wall_cells and v[0] < 0.0) or (i >= shape[0] - wall_cells and v[0] > 0.0):
+        v = wp.vec3(0.0, v[1], v[2])
+    if (j < wall_cells and v[1] < 0.0) or (j >= shape[1] - wall_cells and v[1] > 0.0):
+        v = wp.vec3(v[0], 0.0, v[2])
+    if (k < wall_cells and v[2] < 0.0) or (k >= shape[2] - wall_cells and v[2] > 0.0):
+        v = wp.vec3(v[0], v[1], 0.0)
+    return v
+
+
+@wp.func
+def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k: int, shape: wp.vec3i) -> wp.vec3:
+    """Central-difference gradient of field ``f``'s nodal mass (one-sided at the grid's edge)."""
+    i0 = wp.max(i - 1, 0)
+    i1 = wp.min(i + 1, shape[0] - 1)
+    j0 = wp.max(j - 1, 0)
+    j1 = wp.min(j + 1, shape[1] - 1)
+    k0 = wp.max(k - 1, 0)
+    k1 = wp.min(k + 1, shape[2] - 1)
+    return wp.vec3(
+        (grid_mass[f, i1, j, k] - grid_mass[f, i0, j, k]) / float(wp.max(i1 - i0, 1)),
+        (grid_mass[f, i, j1, k] - grid_mass[f, i, j0, k]) / float(wp.max(j1 - j0, 1)),
+        (grid_mass[f, i, j, k1] - grid_mass[f, i, j, k0]) / float(wp.max(k1 - k0, 1)),
+    )
+
+
+@wp.kernel
+def grid_update(
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    num_kinematic_fields: int,
+    origin: wp.vec3,
+    dx: float,
+    ground_y: float,
+    ground_friction: float,
+    ground_mode: int,
+    wall_cells: int,
+    contact_friction: float,
+    kinematic_body: wp.array(dtype=int),
+    ground_on_response: int,
+    offset: wp.vec3i,
+    check_region: int,
+    region: wp.array2d(dtype=int),
+):
+    """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
+
+    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in the
+    physics box ``region[REGION_PHYSICS]`` (the nodes the latest P2G wrote): every node outside it
+    has no mass on either grid, where this update would do nothing.
+
+    Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
+    velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
+    over the kinematic fields ``g`` whose particles belong to body ``f`` (``kinematic_body[g] ==
+    f``; undriven mass counts with a commanded velocity of 0). A foot landing on the ground as its
+    pose commands is then not stopped a cell early by the ground nodes under it (that stop became
+    a lasting upward response), while anything the simulation adds that would push into the ground
+    is still removed, with Coulomb friction on the tangential part. Without it (or with no
+    kinematic grids) the plain velocity meets the ground.
+
+    With several physics fields (multi-field contact), a node where two or more bodies have mass
+    resolves each body's velocity against the centre-of-mass velocity along the body's outward
+    normal (from the mass gradients of the body and of the others): approaching bodies lose their relative normal velocity
+    (with Coulomb friction ``contact_friction`` on the tangential part), separating bodies move
+    freely, so there is no tension between bodies. The kinematic grids get no boundary conditions:
+    they carry the commanded motion only.
+    """
+    a, b, c = wp.tid()
+    i = a + offset[0]
+    j = b + offset[1]
+    k = c + offset[2]
+    if check_region != 0:
+        if not in_region(region, REGION_PHYSICS, i, j, k):
+            return
+    num_bodies = grid_mass.shape[0]
+    shape = wp.vec3i(grid_mass.shape[1], grid_mass.shape[2], grid_mass.shape[3])
+    total_mass = float(0.0)
+    total_momentum = wp.vec3()
+    occupied = int(0)
+    for f in range(num_bodies):
+        m = grid_mass[f, i, j, k]
+        if m > 0.0:
+            total_mass += m
+            total_momentum += grid_momentum[f, i, j, k]
+            occupied += 1
+    on_ground = origin[1] + dx * float(j) <= ground_y
+    num_kinematic = int(0)
+    if ground_on_response != 0:
+        num_kinematic = num_kinematic_fields
+    total_gradient = wp.vec3()
+    if occupied > 1:
+        for f in range(num_bodies):
+            total_gradient += mass_gradient(grid_mass, f, i, j, k, shape)
+    for f in range(num_bodies):
+        m = grid_mass[f, i, j, k]
+        if m > 0.0:
+            vel = grid_momentum[f, i, j, k] / m
+            if occupied > 1:
+                v_cm = total_momentum / total_mass
+                # Outward normal of body f toward the others: grad(m_others) - grad(m_f). With two
+                # bodies the normals are exactly opposite, so the correction conserves momentum.
+                grad = total_gradient - 2.0 * mass_gradient(grid_mass, f, i, j, k, shape)
+                g = wp.length(grad)
+                if g > 0.0:
+                    normal = grad / g
+                    relative = vel - v_cm
+                    approach = wp.dot(relative, normal)
+                    if approach > 0.0:
+                        tangential = relative - approach * normal
+                        t_len = wp.length(tangential)
+                        if t_len <= contact_friction * approach:
+                            tangential = wp.vec3()
+                        else:
+                            tangential = tangential * ((t_len - contact_friction * approach) / t_len)
+                        vel = v_cm + tangential
+            if on_ground:
+                v_ref = wp.vec3()
+                for kf in range(num_kinematic):
+                    if kinematic_body[kf] == f:
+                        v_ref += kinematic_momentum[kf, i, j, k] / m
+                vel = v_ref + ground_contact(vel - v_ref, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
+            grid_momentum[f, i, j, k] = wall_contact(vel, i, j, k, shape, wall_cells)
+    for f in range(num_kinematic_fields):
+        mk = kinematic_mass[f, i, j, k]
+        if mk > 0.0:
+            kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk

@@ -1,0 +1,83 @@
+"""Active grid region: node boxes written by P2G, and the kernels that reset, reduce and clear them.
+
+Boxes of grid nodes are rows of six ints, ``(lo_i, lo_j, lo_k, hi_i, hi_j, hi_k)`` inclusive; a box with
+``hi < lo`` is empty. ``transfer.p2g`` folds each particle's stencil box into ``REGION_SLOTS`` slots,
+``region_reduce`` combines them into the rows, ``clear_region`` zeroes the grids inside the rows.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+REGION_PHYSICS = 0  # row of the nodes the latest P2G wrote on the physics grid (grid work is limited to it)
+REGION_KINEMATIC = 1  # row of the nodes the latest P2G that fed the kinematic grids wrote on them
+REGION_ROWS = 2
+REGION_SLOTS = 64  # P2G folds particle p into slot p % REGION_SLOTS first (spreads the atomics' contention)
+REGION_EMPTY_LO = 2147483647
+REGION_EMPTY_HI = -1
+
+
+@wp.kernel
+def region_reset(num_kinematic_fields: int, region: wp.array2d(dtype=int)):
+    """Empty the physics row of ``region`` (and the kinematic row when the kinematic grids are in
+    use); one thread, launched after the grids were cleared inside these rows."""
+    for d in range(3):
+        region[REGION_PHYSICS, d] = REGION_EMPTY_LO
+        region[REGION_PHYSICS, d + 3] = REGION_EMPTY_HI
+        if num_kinematic_fields > 0:
+            region[REGION_KINEMATIC, d] = REGION_EMPTY_LO
+            region[REGION_KINEMATIC, d + 3] = REGION_EMPTY_HI
+
+
+@wp.kernel
+def region_reduce(region_slots: wp.array2d(dtype=int), num_kinematic_fields: int, region: wp.array2d(dtype=int)):
+    """Fold slot ``s`` of P2G's per-slot boxes into the physics row of ``region`` (and the
+    kinematic row when P2G fed the kinematic grids), then empty the slot. One thread per slot."""
+    s = wp.tid()
+    if region_slots[s, 3] >= region_slots[s, 0]:
+        for d in range(3):
+            wp.atomic_min(region, REGION_PHYSICS, d, region_slots[s, d])
+            wp.atomic_max(region, REGION_PHYSICS, d + 3, region_slots[s, d + 3])
+            if num_kinematic_fields > 0:
+                wp.atomic_min(region, REGION_KINEMATIC, d, region_slots[s, d])
+                wp.atomic_max(region, REGION_KINEMATIC, d + 3, region_slots[s, d + 3])
+    for d in range(3):
+        region_slots[s, d] = REGION_EMPTY_LO
+        region_slots[s, d + 3] = REGION_EMPTY_HI
+
+
+@wp.func
+def in_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -> bool:
+    """Whether node ``(i, j, k)`` lies in the box ``region[row]`` (never for an empty box)."""
+    return (region[row, 0] <= i and i <= region[row, 3] and region[row, 1] <= j and j <= region[row, 4]
+            and region[row, 2] <= k and k <= region[row, 5])
+
+
+@wp.kernel
+def clear_region(
+    region: wp.array2d(dtype=int),
+    offset: wp.vec3i,
+    num_kinematic_fields: int,
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+):
+    """Zero every physics field at node ``offset + tid`` if it lies in the physics box, and every
+    kinematic field (with kinematic grids) if it lies in the kinematic box. Launched over the whole
+    grid (``offset`` 0) or over a box holding both."""
+    a, b, c = wp.tid()
+    i = a + offset[0]
+    j = b + offset[1]
+    k = c + offset[2]
+    if in_region(region, REGION_PHYSICS, i, j, k):
+        for f in range(grid_mass.shape[0]):
+            grid_mass[f, i, j, k] = 0.0
+            grid_momentum[f, i, j, k] = wp.vec3()
+    if num_kinematic_fields > 0:
+        if in_region(region, REGION_KINEMATIC, i, j, k):
+            for f in range(num_kinematic_fields):
+                kinematic_mass[f, i, j, k] = 0.0
+                kinematic_momentum[f, i, j, k] = wp.vec3()

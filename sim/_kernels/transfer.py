@@ -1,0 +1,282 @@
+"""Particle-grid transfers (MLS-MPM / APIC, quadratic B-splines): P2G with stress, G2P with the F
+update, plastic return mapping and the device-side health check; per-particle scans.
+
+Units: metres, seconds, kilograms, pascals. Node ``(i, j, k)`` sits at ``origin + dx * (i, j, k)``.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+from .constitutive import MATERIAL_VON_MISES, kirchhoff_stress, von_mises_return
+
+# Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
+HEALTH_POSITION = 1  # non-finite x
+HEALTH_VELOCITY = 2  # non-finite v
+HEALTH_DEFORMATION = 3  # non-finite F
+HEALTH_SPEED = 4  # |v| above the speed bound
+HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
+
+
+@wp.func
+def quadratic_weights(fx: wp.vec3) -> wp.mat33:
+    """Quadratic B-spline weights: row ``a`` holds the weights of stencil offset ``a`` per axis.
+
+    ``fx`` is the particle position relative to the stencil's base node, in cells, in [0.5, 1.5).
+    """
+    w0 = wp.vec3(0.5 * (1.5 - fx[0]) * (1.5 - fx[0]), 0.5 * (1.5 - fx[1]) * (1.5 - fx[1]), 0.5 * (1.5 - fx[2]) * (1.5 - fx[2]))
+    w1 = wp.vec3(0.75 - (fx[0] - 1.0) * (fx[0] - 1.0), 0.75 - (fx[1] - 1.0) * (fx[1] - 1.0), 0.75 - (fx[2] - 1.0) * (fx[2] - 1.0))
+    w2 = wp.vec3(0.5 * (fx[0] - 0.5) * (fx[0] - 0.5), 0.5 * (fx[1] - 0.5) * (fx[1] - 0.5), 0.5 * (fx[2] - 0.5) * (fx[2] - 0.5))
+    return wp.mat33(w0[0], w0[1], w0[2], w1[0], w1[1], w1[2], w2[0], w2[1], w2[2])
+
+
+@wp.func
+def stencil_base(xg: wp.vec3) -> wp.vec3i:
+    return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
+
+
+@wp.kernel
+def p2g(
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    C: wp.array(dtype=wp.mat33),
+    F: wp.array(dtype=wp.mat33),
+    mass: wp.array(dtype=float),
+    volume: wp.array(dtype=float),
+    mu: wp.array(dtype=float),
+    lam: wp.array(dtype=float),
+    gravity_scale: wp.array(dtype=float),
+    material: wp.array(dtype=int),
+    apic: int,
+    contact_field: wp.array(dtype=int),
+    kinematic_field: wp.array(dtype=int),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+    kinematic_C: wp.array(dtype=wp.mat33),
+    origin: wp.vec3,
+    inv_dx: float,
+    dt: float,
+    gravity: wp.vec3,
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    track_region: int,
+    region_slots: wp.array2d(dtype=int),
+):
+    """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
+
+    ``material[p]`` picks the stress model; ``apic = 0`` drops the affine momentum term (PIC).
+    ``contact_field[p]`` is the physics-grid field particle ``p`` belongs to (one field for the
+    shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
+    of the kinematic grid particle ``p`` feeds, or -1.
+    Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
+    A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
+    reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
+    is not evaluated (nor its F read).
+    With ``track_region`` the particle's stencil box (base node + 0..2 per axis, clamped to the
+    grid) is folded into ``region_slots[p % slots]`` by atomic min/max (``region_reduce`` then
+    combines the slots into the active region).
+    """
+    p = wp.tid()
+    if not wp.isfinite(x[p]):
+        return
+    dx = 1.0 / inv_dx
+    xg = (x[p] - origin) * inv_dx
+    base = stencil_base(xg)
+    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    w = quadratic_weights(fx)
+    if track_region != 0:
+        slot = p % region_slots.shape[0]
+        for d in range(3):
+            top = grid_mass.shape[d + 1] - 1
+            wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
+            wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
+
+    m = mass[p]
+    tau = wp.mat33()
+    if mu[p] != 0.0 or lam[p] != 0.0:
+        tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
+    affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
+    if apic != 0:
+        affine = affine + m * C[p]
+    mv = m * (v[p] + (dt * gravity_scale[p]) * gravity)
+
+    body = contact_field[p]
+    field = kinematic_field[p]
+    vk = wp.vec3()
+    Ck = wp.mat33()
+    if field >= 0:
+        vk = kinematic_velocity[p]
+        Ck = kinematic_C[p]
+
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                weight = w[a, 0] * w[b, 1] * w[c, 2]
+                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
+                i = base[0] + a
+                j = base[1] + b
+                k = base[2] + c
+                wp.atomic_add(grid_momentum, body, i, j, k, weight * (mv + affine * dpos))
+                wp.atomic_add(grid_mass, body, i, j, k, weight * m)
+                if field >= 0:
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, (weight * m) * (vk + Ck * dpos))
+                    wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+
+
+@wp.func
+def report_bad(health: wp.array(dtype=int), health_speed: wp.array(dtype=float), substep: int, p: int, code: int,
+               speed: float):
+    """Record a bad particle: ``health[0]`` <- the first substep with one, ``health[1]`` <- the
+    smallest ``p * HEALTH_CODES + code`` of that substep, ``health_speed[0]`` <- its largest
+    offending speed [m/s]. Substeps after the first bad one leave the record alone (launches run in
+    order, so ``health[0]`` is final once a later substep reads it). No host round trip; the solver
+    reads the record once per frame. Reset: ``health = (INT_MAX, INT_MAX)``, ``health_speed = 0``.
+    """
+    if health[0] >= substep:
+        wp.atomic_min(health, 0, substep)
+        wp.atomic_min(health, 1, p * HEALTH_CODES + code)
+        if code == HEALTH_SPEED:
+            wp.atomic_max(health_speed, 0, speed)
+
+
+@wp.kernel
+def g2p(
+    grid_velocity: wp.array4d(dtype=wp.vec3),
+    kinematic_grid_velocity: wp.array4d(dtype=wp.vec3),
+    contact_field: wp.array(dtype=int),
+    kinematic_field: wp.array(dtype=int),
+    kinematic_velocity: wp.array(dtype=wp.vec3),
+    decoupled: int,
+    exact_kinematics: int,
+    origin: wp.vec3,
+    inv_dx: float,
+    dt: float,
+    lower: wp.vec3,
+    upper: wp.vec3,
+    ground_y: float,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    C: wp.array(dtype=wp.mat33),
+    F: wp.array(dtype=wp.mat33),
+    kinematic_C: wp.array(dtype=wp.mat33),
+    escaped: wp.array(dtype=int),
+    material: wp.array(dtype=int),
+    mu: wp.array(dtype=float),
+    yield_stress: wp.array(dtype=float),
+    substep: int,
+    max_speed: float,
+    health: wp.array(dtype=int),
+    health_speed: wp.array(dtype=float),
+):
+    """Gather velocity and its affine part; update F (decoupled or basic), plastic return, advect, check.
+
+    Decoupled: ``F <- (I + dt grad v)(I + dt grad v_k)^-1 F`` for particles on a kinematic field;
+    basic: ``F <- (I + dt grad v) F``. With ``exact_kinematics`` a driven particle's velocity is
+    its own commanded velocity plus the physical response, the difference of the two grid fields:
+    ``v_p = v_k,p + sum_i w_ip (v_i - v_i^k)`` (instead of ``sum_i w_ip v_i``), so commanded
+    motion is not smoothed by the grid while contact, stress and gravity act as usual. Particles that would leave ``[lower, upper]`` are stopped at
+    the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
+
+    ``MATERIAL_VON_MISES`` particles with ``yield_stress > 0`` get the von Mises return mapping
+    after the F update. A particle whose new x, v or F is not finite, or whose speed exceeds
+    ``max_speed`` [m/s], is recorded in ``health`` (``report_bad``) with this ``substep`` index.
+    """
+    p = wp.tid()
+    if not wp.isfinite(x[p]):
+        report_bad(health, health_speed, substep, p, HEALTH_POSITION, 0.0)
+        return
+    dx = 1.0 / inv_dx
+    xg = (x[p] - origin) * inv_dx
+    base = stencil_base(xg)
+    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    w = quadratic_weights(fx)
+    body = contact_field[p]
+    field = kinematic_field[p]
+    use_kinematic = field >= 0 and decoupled != 0
+
+    new_v = wp.vec3()
+    B = wp.mat33()
+    Bk = wp.mat33()
+    vk_grid = wp.vec3()
+    for a in range(3):
+        for b in range(3):
+            for c in range(3):
+                weight = w[a, 0] * w[b, 1] * w[c, 2]
+                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
+                i = base[0] + a
+                j = base[1] + b
+                k = base[2] + c
+                gv = grid_velocity[body, i, j, k]
+                new_v += weight * gv
+                B += weight * wp.outer(gv, dpos)
+                if use_kinematic:
+                    gvk = kinematic_grid_velocity[field, i, j, k]
+                    vk_grid += weight * gvk
+                    Bk += weight * wp.outer(gvk, dpos)
+
+    new_C = (4.0 * inv_dx * inv_dx) * B
+    identity = wp.identity(n=3, dtype=float)
+    new_F = F[p]
+    if use_kinematic:
+        Ck = (4.0 * inv_dx * inv_dx) * Bk
+        new_F = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * new_F
+        kinematic_C[p] = Ck
+        if exact_kinematics != 0:
+            new_v = new_v - vk_grid + kinematic_velocity[p]
+    else:
+        new_F = (identity + dt * new_C) * new_F
+    if material[p] == MATERIAL_VON_MISES:
+        new_F = von_mises_return(new_F, mu[p], yield_stress[p])
+    F[p] = new_F
+
+    speed = wp.length(new_v)  # checked before the wall stop below: a particle flung into a wall counts
+    new_x = x[p] + dt * new_v
+    # Leaving the grid's box is an escape; going below a ground plane inside the box is a contact.
+    outside = new_x[1] > upper[1] or (new_x[1] < lower[1] and ground_y < lower[1])
+    for d in range(0, 3, 2):
+        if new_x[d] < lower[d] or new_x[d] > upper[d]:
+            outside = True
+    if outside:
+        wp.atomic_add(escaped, 0, 1)
+    clamped = wp.vec3(
+        wp.clamp(new_x[0], lower[0], upper[0]),
+        wp.clamp(new_x[1], wp.max(lower[1], ground_y), upper[1]),
+        wp.clamp(new_x[2], lower[2], upper[2]),
+    )
+    for d in range(3):
+        if clamped[d] != new_x[d] and new_v[d] * (new_x[d] - clamped[d]) > 0.0:
+            new_v[d] = 0.0
+    x[p] = clamped
+    v[p] = new_v
+    C[p] = new_C
+    code = int(0)
+    if not wp.isfinite(speed):
+        code = HEALTH_VELOCITY
+    elif not wp.isfinite(new_x):
+        code = HEALTH_POSITION
+    elif not wp.isfinite(new_F):
+        code = HEALTH_DEFORMATION
+    elif speed > max_speed:
+        code = HEALTH_SPEED
+    if code != 0:
+        report_bad(health, health_speed, substep, p, code, speed)
+
+
+@wp.kernel
+def max_speed(v: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+    p = wp.tid()
+    wp.atomic_max(out, 0, wp.length(v[p]))
+
+
+@wp.kernel
+def find_nonfinite(
+    x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.mat33), first_bad: wp.array(dtype=int)
+):
+    """``first_bad[0]`` <- the smallest index whose x, v or F is NaN/Inf (left as is when none)."""
+    p = wp.tid()
+    ok = wp.isfinite(x[p]) and wp.isfinite(v[p]) and wp.isfinite(F[p])
+    if not ok:
+        wp.atomic_min(first_bad, 0, p)
