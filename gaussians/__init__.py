@@ -4,14 +4,16 @@ Importing this package imports only NumPy: ``anny``/``torch`` (avatar building),
 (particle filling, sampling) and ``plyfile`` (PLY I/O) are imported inside the functions that use them.
 """
 
+from ._geometry import frames_from_normals, triangle_areas
 from ._types import SH_C0, Avatar, AvatarParticles, GaussianCloud, ParticleKind, Rig
-from .anny_avatar import build_anny_avatar
 from .amass import AmassClip, amass_motion, read_amass
+from .anny_avatar import build_anny_avatar
 from .anny_walk import anny_walk_motion
 from .bone_meshes import bone_mesh_particles, read_bone_meshes, voxel_downsample
 from .bvh import BvhClip, read_bvh
-from .joint_matching import JointMatch, match_joints
 from .canonical_pose import POSE_HYPOTHESES, RebasedMotion, hypothesis_rotations, posed_rig, rebase_motion
+from .gaussian_fill import GaussianFill, fill_from_gaussians
+from .joint_matching import JointMatch, match_joints
 from .motion import (
     KeyframedMotion,
     KickContact,
@@ -20,23 +22,24 @@ from .motion import (
     joint_rotations,
     kick_contact,
     kick_contact_point,
-    procedural_motion,
 )
 from .objects import euler_xyz_matrix, make_box, make_capsule, make_sphere
-from .gaussian_fill import GaussianFill, fill_from_gaussians
 from .particles import fill_avatar
 from .ply import read_ply, write_ply
-from .ply_object import load_ply_object, object_from_cloud, ply_object_cloud
 from .ply_avatar import Template, build_ply_avatar, read_template, transfer_weights, transform_cloud, write_template
+from .ply_object import load_ply_object, object_from_cloud, ply_object_cloud
+from .procedural import procedural_motion
 from .retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, retarget_bvh
 from .rig_io import load_avatar, read_rig, save_avatar, write_rig
-from .skinning import lbs_numpy
 from .sh_rotation import rotate_sh
-from .smplx_avatar import SMPLX_JOINT_NAMES, SMPL_JOINT_NAMES, build_smplx_avatar, read_body_model
+from .skinning import lbs_numpy
+from .smplx_avatar import SMPL_JOINT_NAMES, SMPLX_JOINT_NAMES, build_smplx_avatar, read_body_model
 from .splat_frame import NotAHumanError, SplatFrame, detect_frame
 from .template_fit import FitError, FitOptions, TemplateFit, fit_template
 
 __all__ = [
+    "frames_from_normals",
+    "triangle_areas",
     "JointMatch",
     "match_joints",
     "POSE_HYPOTHESES",

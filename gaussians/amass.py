@@ -45,7 +45,7 @@ import numpy as np
 from ._geometry import matrix_from_quat, quat_from_axis_angle
 from ._types import Rig
 from .motion import forward_kinematics
-from .retarget import SampledMotion, _check_playback, _contact_lift, _FOOT_WORDS, _heading, _ry
+from .retarget import _FOOT_WORDS, SampledMotion, _check_playback, _contact_lift, _heading, _ry
 from .smplx_avatar import SMPL_BODY_JOINT_NAMES, smpl_joint_names
 
 __all__ = ["AmassClip", "read_amass", "amass_motion", "AMASS_TO_WORLD"]

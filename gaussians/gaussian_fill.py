@@ -21,7 +21,7 @@ shell get interior particles:
    (inside cells grown back by ``close_cells`` steps, never into a cell holding a Gaussian).
 
 Interior particles sit at the centres of the inside cells that hold no Gaussian. Volumes follow
-``gaussians.particles.cell_volumes``: a particle's volume is its share of its cell's
+``gaussians._lattice.cell_volumes``: a particle's volume is its share of its cell's
 ``spacing^3 * fraction``, with fraction 1 for inside cells and for Gaussian cells whose six
 neighbours are all inside or shell, and 0.5 for the other shell cells (a surface cuts them).
 """
@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._lattice import cell_volumes
 from ._types import GaussianCloud
-from .particles import cell_volumes
 
 __all__ = ["GaussianFill", "fill_from_gaussians"]
 

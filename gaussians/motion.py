@@ -17,7 +17,6 @@ Bone lengths are preserved: ``S_j h_j = S_parent h_j`` and every ``S`` is rigid.
 
 from __future__ import annotations
 
-import inspect
 import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -34,7 +33,6 @@ __all__ = [
     "KeyframedMotion",
     "forward_kinematics",
     "joint_rotations",
-    "procedural_motion",
     "KickContact",
     "kick_contact",
     "kick_contact_point",
@@ -234,34 +232,6 @@ class KeyframedMotion(Motion):
         """Posed joint heads [m] at ``times``, shape (T, J, 3), float64."""
         q, r = self.local_state(times)
         return posed_heads(self.rig.heads, _fk64(self.rig, matrix_from_quat(q), r))
-
-
-def procedural_motion(name: str, rig: Rig, **params) -> KeyframedMotion:
-    """A procedural motion by name (see ``gaussians._procedural``):
-
-    * ``"idle"`` (``duration_s``): hold the rest pose.
-    * ``"kick"`` (``side``, ``duration_s``, ``height``, ``reach``): a standing kick, >= 2 s by default.
-    * ``"punch"`` (``side``, ``duration_s``, ``speed``, ``reach``): a straight punch, the fist
-      extended ``reach`` [m] forward (+z) at shoulder height with a torso twist, then retracted.
-    * ``"push"`` (``duration_s``, ``speed``, ``lean_deg``): a two-handed push, palms out, torso
-      leaning forward.
-    * ``"jump"`` (``duration_s``, ``height``, ``crouch_depth``): crouch, take-off, ballistic flight
-      (root rising ``height`` [m] under g = 9.81 m/s^2, feet off the ground), landing crouch.
-    * ``"walk_in_place"`` (``duration_s``, ``period_s``, ``lift_deg``, ``arm_swing_deg``): marching.
-
-    Raises:
-        ValueError: for an unknown name or parameter (the message lists the allowed ones).
-    """
-    from ._procedural import PROCEDURAL_MOTIONS
-
-    if name not in PROCEDURAL_MOTIONS:
-        raise ValueError(f"motion name must be one of {sorted(PROCEDURAL_MOTIONS)}, got {name!r}")
-    fn = PROCEDURAL_MOTIONS[name]
-    allowed = [p for p in inspect.signature(fn).parameters if p != "rig"]
-    unknown = sorted(set(params) - set(allowed))
-    if unknown:
-        raise ValueError(f"motion {name!r} parameters must be among {allowed}, got unknown {unknown}")
-    return fn(rig, **params)
 
 
 @dataclass(frozen=True)

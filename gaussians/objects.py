@@ -14,8 +14,8 @@ import logging
 import numpy as np
 
 from ._geometry import frames_from_normals
+from ._lattice import cell_volumes
 from ._types import GaussianCloud
-from .particles import cell_volumes
 from .sampling import surface_gaussians
 
 __all__ = ["make_sphere", "make_box", "make_capsule", "fibonacci_sphere", "euler_xyz_matrix"]

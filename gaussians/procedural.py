@@ -8,6 +8,7 @@ arms of the punch and the push by a 3D two-link IK with the elbow as a hinge (``
 
 from __future__ import annotations
 
+import inspect
 import logging
 from typing import Callable
 
@@ -16,6 +17,8 @@ import numpy as np
 from ._geometry import quat_from_matrix
 from ._types import Rig
 from .motion import KeyframedMotion, forward_kinematics, joint_rotations
+
+__all__ = ["PROCEDURAL_MOTIONS", "procedural_motion"]
 
 logger = logging.getLogger(__name__)
 
@@ -666,3 +669,29 @@ PROCEDURAL_MOTIONS: dict[str, Callable[..., KeyframedMotion]] = {
     "jump": jump_motion,
     "walk_in_place": walk_in_place_motion,
 }
+
+
+def procedural_motion(name: str, rig: Rig, **params) -> KeyframedMotion:
+    """A procedural motion by name (defined below):
+
+    * ``"idle"`` (``duration_s``): hold the rest pose.
+    * ``"kick"`` (``side``, ``duration_s``, ``height``, ``reach``): a standing kick, >= 2 s by default.
+    * ``"punch"`` (``side``, ``duration_s``, ``speed``, ``reach``): a straight punch, the fist
+      extended ``reach`` [m] forward (+z) at shoulder height with a torso twist, then retracted.
+    * ``"push"`` (``duration_s``, ``speed``, ``lean_deg``): a two-handed push, palms out, torso
+      leaning forward.
+    * ``"jump"`` (``duration_s``, ``height``, ``crouch_depth``): crouch, take-off, ballistic flight
+      (root rising ``height`` [m] under g = 9.81 m/s^2, feet off the ground), landing crouch.
+    * ``"walk_in_place"`` (``duration_s``, ``period_s``, ``lift_deg``, ``arm_swing_deg``): marching.
+
+    Raises:
+        ValueError: for an unknown name or parameter (the message lists the allowed ones).
+    """
+    if name not in PROCEDURAL_MOTIONS:
+        raise ValueError(f"motion name must be one of {sorted(PROCEDURAL_MOTIONS)}, got {name!r}")
+    fn = PROCEDURAL_MOTIONS[name]
+    allowed = [p for p in inspect.signature(fn).parameters if p != "rig"]
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
+        raise ValueError(f"motion {name!r} parameters must be among {allowed}, got unknown {unknown}")
+    return fn(rig, **params)

@@ -35,12 +35,16 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._types import GaussianCloud, Rig
 from .canonical_pose import POSE_HYPOTHESES, classify_pose, hypothesis_rotations
 from .splat_frame import SplatFrame, check_humanlike, dense_mask, detect_frame
+
+if TYPE_CHECKING:
+    from .ply_avatar import Template
 
 __all__ = ["FitOptions", "TemplateFit", "FitError", "fit_template", "PHENOTYPE_KEYS"]
 
@@ -427,7 +431,7 @@ def fit_template(
     """
     import torch
 
-    from .ply_avatar import Template, transform_cloud, transfer_weights
+    from .ply_avatar import Template, transfer_weights, transform_cloud
     from .skinning import dense_weights, topk_weights
 
     opt = options or FitOptions()

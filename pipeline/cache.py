@@ -69,7 +69,8 @@ def prepare_scene_cached(cfg: Config, cache_dir: str | Path | None):
 
     ``cache_dir=None`` disables the cache.
     """
-    from .scene import load_scene, prepare_scene, save_scene
+    from .scene import load_scene, save_scene
+    from .scene_build import prepare_scene
 
     if cache_dir is None:
         return prepare_scene(cfg), False

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template"]
+__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template", "main_render_ply"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -142,7 +142,8 @@ def main_benchmark(argv: list[str] | None = None) -> int:
             print("wrote " + ", ".join(str(p) for p in bench.write_table3(result, args.out)))
         return 0
     if cfg is not None:
-        from .scene import prepare_scene, save_scene
+        from .scene import save_scene
+        from .scene_build import prepare_scene
 
         scene = prepare_scene(cfg)
         settings = bench.bench_settings(cfg, scene)
@@ -198,7 +199,7 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     else:
         from .config import load_config
         from .run import solver_options
-        from .scene import prepare_scene
+        from .scene_build import prepare_scene
 
         cfg = load_config(args.scene, args.overrides)
         frames = frames or [f for f in cfg.eval_frames() if f < cfg.sim.frames]
@@ -357,4 +358,40 @@ def main_fit_template(argv: list[str] | None = None) -> int:
           f"{100 * g['far_fraction']:.1f} % over {100 * g['far_m']:.0f} cm; {report['seconds']:.1f} s on {report['device']}")
     print(f"use it: avatar: {{type: ply, path: {args.ply}, template: {Path(out) / 'template.npz'}, "
           f"ply_transform: <fit_report.json ply_to_canonical>}} (or leave template unset: the same fit runs automatically)")
+    return 0
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"must be three comma-separated numbers x,y,z, got {text!r}")
+    return values
+
+
+def main_render_ply(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="render_ply.py", description="Render a 3D Gaussian Splatting PLY (INRIA layout) to a PNG; the default view frames the 2nd-98th percentile box of the means, --up defaults to 0,-1,0 for a trained scene far from the origin (COLMAP y-down) else 0,1,0.")
+    parser.add_argument("ply", type=Path, help="input .ply")
+    parser.add_argument("--out", type=Path, required=True, help="output .png (written atomically)")
+    parser.add_argument("--width", type=int, default=1280)
+    parser.add_argument("--height", type=int, default=720)
+    parser.add_argument("--fov-deg", type=float, default=45.0, help="vertical field of view [deg]")
+    parser.add_argument("--eye", type=_triple, default=None, help="camera centre x,y,z (world units)")
+    parser.add_argument("--target", type=_triple, default=None, help="look-at point x,y,z")
+    parser.add_argument("--up", type=_triple, default=None, help="world up x,y,z (default: guessed)")
+    parser.add_argument("--background", type=_triple, default=(1.0, 1.0, 1.0), help="RGB in [0, 1]")
+    parser.add_argument("--antialiased", action="store_true", help="gsplat antialiased opacity compensation")
+    parser.add_argument("--device", default=None, help="Warp device (default: auto)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        from render import render_ply
+
+        render_ply(args.ply, args.out, width=args.width, height=args.height, fov_deg=args.fov_deg, eye=args.eye,
+                   target=args.target, up=args.up, background=args.background, antialiased=args.antialiased,
+                   device=args.device)
+    except ValueError as e:
+        parser.error(str(e))
     return 0

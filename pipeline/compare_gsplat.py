@@ -2,15 +2,15 @@
 
 Run (on a CUDA machine with gsplat; third-party imports: numpy, warp, torch, gsplat)::
 
-    python3 -m render.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 20 [--scene SCENE.npz]
-    python3 -m render.compare_gsplat --no-gsplat --device cpu --gaussians 5000 --size 128   # ours only
+    python3 -m pipeline.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 20 [--scene SCENE.npz]
+    python3 -m pipeline.compare_gsplat --no-gsplat --device cpu --gaussians 5000 --size 128   # ours only
 
 Both renderers get identical inputs: world means, world covariances (gsplat's ``covars=``, so no
 quaternion round trip), post-activation RGB, opacities, one pinhole camera (gsplat's world-to-camera
 ``viewmats`` and ``Ks`` are ``render.Camera``'s OpenCV convention, pixel centres at +0.5), the same
 near plane (``render._kernels.NEAR_PLANE``), background and low-pass (``LOW_PASS`` = gsplat's
 ``eps2d``); gsplat in ``classic`` mode with ``packed=False``. The Gaussians are the synthetic
-avatar-like cloud of ``render._bench`` or, with ``--scene``, a prepared scene's render groups at
+avatar-like cloud of ``pipeline.render_bench`` or, with ``--scene``, a prepared scene's render groups at
 frame 0 (particle positions, rest covariances, SH colours seen from the camera).
 
 Known differences that bound the PSNR: we cut each Gaussian at its 3-sigma ellipse and clamp
@@ -38,11 +38,9 @@ import time
 import numpy as np
 import warp as wp
 
-from . import _kernels as k
-from ._bench import bench_inputs
-from .camera import Camera, frame_points
-from .rasterize import rasterize
-from .sh import colors_from_sh
+from render import LOW_PASS, NEAR_PLANE, Camera, colors_from_sh, frame_points, rasterize
+
+from .render_bench import bench_inputs
 
 __all__ = ["gsplat_camera", "psnr", "scene_inputs", "time_ours", "time_gsplat", "main"]
 
@@ -72,7 +70,7 @@ def scene_inputs(path: str, width: int, height: int) -> tuple:
     rotation is not applied: both renderers see the same Gaussians either way), colours the SH
     evaluated from the camera (framing all the Gaussians from the front, slightly above).
     """
-    from pipeline.scene import load_scene
+    from .scene import load_scene
 
     scene = load_scene(path)
     if not scene.render_groups:
@@ -135,7 +133,7 @@ def time_gsplat(gsplat, torch, means, covariances, colors, opacities, camera: Ca
 
     args = dict(means=t(means), quats=None, scales=None, opacities=t(opacities), colors=t(colors),
                 viewmats=t(viewmat)[None], Ks=t(K)[None], width=camera.width, height=camera.height,
-                near_plane=float(k.NEAR_PLANE), eps2d=float(k.LOW_PASS), packed=False,
+                near_plane=float(NEAR_PLANE), eps2d=float(LOW_PASS), packed=False,
                 backgrounds=t(np.asarray(background, np.float32))[None], render_mode="RGB",
                 rasterize_mode="classic", covars=t(covariances))
     with torch.no_grad():
@@ -175,7 +173,7 @@ def _import_gsplat():
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python3 -m render.compare_gsplat", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python3 -m pipeline.compare_gsplat", description=__doc__.split("\n\n")[0])
     parser.add_argument("--gaussians", type=int, default=300000, help="synthetic Gaussians (ignored with --scene)")
     parser.add_argument("--size", type=int, default=512, help="square image side (unless --width/--height)")
     parser.add_argument("--width", type=int, default=None)
@@ -208,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             means, covariances, colors, opacities, camera, _ = bench_inputs(args.gaussians, width, height)
         except ValueError as e:
             parser.error(str(e))
-        source = "render._bench.avatar_like_cloud"
+        source = "pipeline.render_bench.avatar_like_cloud"
     ours = time_ours(means, covariances, colors, opacities, camera, background, device, args.frames)
     result = {
         "source": source, "gaussians": int(len(means)), "width": width, "height": height, "frames": args.frames,

@@ -1,6 +1,6 @@
 """CPU/GPU timing of ``render.rasterize`` on a synthetic avatar-like cloud.
 
-Run: ``python -m render._bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``;
+Run: ``python -m pipeline.render_bench --gaussians 25000 --size 512 --frames 10 [--device cpu]``;
 ``--width 1920 --height 1080 --ground 5 --antialiased`` for a full-HD frame with a checkerboard ground
 of half-size 5 m (its Gaussians count towards ``--gaussians``); ``--threads N`` composites on N CPU
 threads (default: all usable cores). Logs per-stage medians.
@@ -28,11 +28,7 @@ import time
 import numpy as np
 import warp as wp
 
-from .camera import frame_points
-from .camera_paths import orbit_camera
-from .ground import concatenate_gaussians, ground_checkerboard
-from .rasterize import rasterize
-from .video import to_uint8
+from render import concatenate_gaussians, frame_points, ground_checkerboard, orbit_camera, rasterize, to_uint8
 
 logger = logging.getLogger(__name__)
 

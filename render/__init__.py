@@ -5,9 +5,9 @@ Importing this package defines Warp kernels but compiles nothing and does not in
 kernels compile on the first ``rasterize`` call per device.
 """
 
+from ._kernels import LOW_PASS, NEAR_PLANE
 from .camera import Camera, frame_points
-from .camera_paths import (AUTO_DIRECTION, FollowCamera, OrbitPath, auto_camera, framing_distance, orbit_camera,
-                           with_intrinsics)
+from .camera_paths import AUTO_DIRECTION, FollowCamera, OrbitPath, auto_camera, framing_distance, orbit_camera, with_intrinsics
 from .ground import concatenate_gaussians, ground_checkerboard
 from .image import gallery, video_key_frames, write_png
 from .ply_view import PlyRender, default_view, render_ply
@@ -17,6 +17,8 @@ from .sh import colors_from_sh, colors_from_sh_device, eval_sh
 from .video import VideoWriter, read_video_frame_count, to_uint8, write_video
 
 __all__ = [
+    "NEAR_PLANE",
+    "LOW_PASS",
     "Camera",
     "frame_points",
     "orbit_camera",

@@ -128,7 +128,7 @@ def test_avatar_counts_and_scene_paths_are_checked(tmp_path):
 
 
 def test_compare_gsplat_times_ours_alone_without_gsplat(tmp_path, capsys):
-    from render import compare_gsplat
+    from pipeline import compare_gsplat
 
     out = tmp_path / "cmp.json"
     assert compare_gsplat.main(["--no-gsplat", "--device", "cpu", "--gaussians", "3000", "--width", "64",
@@ -143,7 +143,7 @@ def test_compare_gsplat_times_ours_alone_without_gsplat(tmp_path, capsys):
 
 
 def test_compare_gsplat_exits_2_when_gsplat_is_missing(monkeypatch, capsys):
-    from render import compare_gsplat
+    from pipeline import compare_gsplat
 
     monkeypatch.setitem(sys.modules, "gsplat", None)
     assert compare_gsplat.main(["--gaussians", "100", "--size", "32", "--frames", "1"]) == 2
@@ -151,7 +151,7 @@ def test_compare_gsplat_exits_2_when_gsplat_is_missing(monkeypatch, capsys):
 
 
 def test_psnr():
-    from render.compare_gsplat import psnr
+    from pipeline.compare_gsplat import psnr
 
     a = np.zeros((4, 4, 3))
     assert psnr(a, a) == math.inf
@@ -182,9 +182,9 @@ def _our_projection(means, covariances, camera):
 
 
 def test_gsplat_camera_projects_like_ours():
-    from render._bench import avatar_like_cloud
+    from pipeline.compare_gsplat import gsplat_camera
+    from pipeline.render_bench import avatar_like_cloud
     from render.camera import frame_points
-    from render.compare_gsplat import gsplat_camera
 
     means, covariances, _, _ = avatar_like_cloud(200, seed=3)
     camera = frame_points(means, width=80, height=60)

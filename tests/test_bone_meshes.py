@@ -283,7 +283,7 @@ def test_config_paths_validation_and_cache_key(tmp_path, avatar):
 
 def test_prepare_scene_uses_the_bone_meshes(tmp_path, avatar):
     from pipeline.config import load_config
-    from pipeline.scene import prepare_scene
+    from pipeline.scene_build import prepare_scene
 
     rig = avatar.rig
     spec = capsule_spec(rig, ["LeftUpLeg", "RightUpLeg"])

@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 
+from gaussians._geometry import quat_from_matrix
 from gaussians.bvh import (
     CMU_UNIT_M,
     BvhClip,
@@ -24,7 +25,6 @@ from gaussians.bvh import (
     skeleton_height,
     slice_frames,
 )
-from gaussians._geometry import quat_from_matrix
 
 # Three joints, channels in unusual orders (6 on the root, 2 on a middle joint), "JOINT x {" on
 # one line, an End Site; written with CRLF line ends. Line numbers matter for the error tests.

@@ -228,7 +228,7 @@ def test_configs_with_moving_cameras_render_two_frames(name, tmp_path):
 
 
 def test_cpu_rendering_does_not_depend_on_the_thread_count(monkeypatch):
-    from render._bench import avatar_like_cloud
+    from pipeline.render_bench import avatar_like_cloud
 
     means, covariances, colors, opacities = avatar_like_cloud(4000, seed=3)
     cam = OrbitPath((0.0, 0.9, 0.0), 3.0, 30.0, 10.0, fov_deg=40.0, width=80, height=72).camera(0)

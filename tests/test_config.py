@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.config import (ConfigError, apply_overrides, config_from_dict, config_to_dict, load_config)
+from pipeline.config import ConfigError, apply_overrides, config_from_dict, config_to_dict, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 

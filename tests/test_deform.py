@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_sim import spinning_block_solver
 
 from pipeline.deform import GaussianDeformer
 from pipeline.scene import AvatarTrack, RenderGroup, Scene
-
-from test_sim import spinning_block_solver
 
 
 @pytest.mark.parametrize("method", ["decoupled", "basic"])

@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.evaluate import evaluate_methods, skeleton_errors, write_tables
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 
 
 def rot_z(deg: float) -> np.ndarray:

@@ -2,7 +2,7 @@
 where gsplat is installed (see ../shared/gpu/README.md); skipped elsewhere, with the reason.
 
 Both get world means, world covariances (gsplat's ``covars=``), post-activation RGB and opacities,
-one pinhole camera, the same near plane, low-pass and background (``render.compare_gsplat``).
+one pinhole camera, the same near plane, low-pass and background (``pipeline.compare_gsplat``).
 Recorded runs: ``bench/NOTES.md`` (56.6 dB at 300k Gaussians, 1920x1080, H100).
 """
 
@@ -19,10 +19,10 @@ if not torch.cuda.is_available():
     pytest.skip("gsplat needs a CUDA device and torch sees none", allow_module_level=True)
 
 
+from pipeline.compare_gsplat import psnr, time_gsplat  # noqa: E402
+from pipeline.render_bench import bench_inputs  # noqa: E402
 from render import Camera, rasterize  # noqa: E402
-from render._bench import bench_inputs  # noqa: E402
 from render.camera import frame_points  # noqa: E402
-from render.compare_gsplat import psnr, time_gsplat  # noqa: E402
 from render.sh import colors_from_sh  # noqa: E402
 
 DEVICE = "cuda:0"

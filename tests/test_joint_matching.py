@@ -473,7 +473,8 @@ def test_chosen_map_logged_and_on_the_motion(tmp_path, caplog):
 def test_scene_keeps_the_joint_map_through_its_file(tmp_path):
     """The prepared scene carries each avatar's joint map (for metrics.json), also after save / load (cache hits)."""
     from pipeline.config import config_from_dict
-    from pipeline.scene import load_scene, prepare_scene, save_scene
+    from pipeline.scene import load_scene, save_scene
+    from pipeline.scene_build import prepare_scene
 
     path = tmp_path / "clip.bvh"
     path.write_text(bvh_text(SYNTHETIC["mixamo"][0]))

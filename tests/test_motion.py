@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gaussians import KeyframedMotion, Rig, forward_kinematics, joint_rotations, kick_contact, kick_contact_point, procedural_motion
+from gaussians import (
+    KeyframedMotion,
+    Rig,
+    forward_kinematics,
+    joint_rotations,
+    kick_contact,
+    kick_contact_point,
+    procedural_motion,
+)
 from gaussians.skinning import lbs_numpy, posed_heads
 
 

@@ -10,7 +10,7 @@ import pytest
 from pipeline.cache import scene_cache_key
 from pipeline.config import ConfigError, config_from_dict, config_to_dict, load_config
 from pipeline.run import run
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 
 
 def _two(gap_m: float, frames: int = 20, contact: str = "multi_field") -> dict:

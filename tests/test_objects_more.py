@@ -17,7 +17,7 @@ from gaussians import (
 )
 from pipeline.cache import scene_cache_key
 from pipeline.config import ConfigError, config_from_dict, load_config
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 from render.sh import eval_sh
 
 UDON = "ply/udon_sh3.ply"

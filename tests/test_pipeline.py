@@ -12,7 +12,8 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.run import run
-from pipeline.scene import load_scene, prepare_scene, save_scene
+from pipeline.scene import load_scene, save_scene
+from pipeline.scene_build import prepare_scene
 from render import read_video_frame_count
 from render.video import probe_video
 
@@ -101,7 +102,6 @@ def test_a_run_that_blows_up_keeps_its_video_and_metrics_so_far(tmp_path):
 
     from pipeline.config import load_config
     from pipeline.run import run
-    from render.video import probe_video
     from sim import SimulationError
 
     # A ball thrown far faster than the speed bound allows: the bound trips in the third frame.

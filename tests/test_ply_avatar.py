@@ -7,8 +7,8 @@ import pytest
 
 import gaussians
 from gaussians import ParticleKind
-from gaussians._mesh_query import MeshQuery
 from gaussians._geometry import mesh_volume
+from gaussians._mesh_query import MeshQuery
 from gaussians.anny_avatar import cached_anny_avatar
 from gaussians.gaussian_fill import fill_from_gaussians
 from gaussians.objects import make_sphere
@@ -203,7 +203,7 @@ def test_real_trained_ply_fills_without_hanging(shared_data):
 # ------------------------------------------------------------------------------ through the config
 def test_a_ply_avatar_config_prepares_a_scene_with_its_interior_rendered(anny, tmp_path):
     from pipeline.config import config_from_dict
-    from pipeline.scene import prepare_scene
+    from pipeline.scene_build import prepare_scene
 
     gaussians.write_ply(tmp_path / "anny.ply", anny.cloud)
     gaussians.write_template(tmp_path / "template.npz", _template_of(anny))

@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-from gaussians import ParticleKind
 from gaussians.regions import REGION_NAMES, label_regions
 from pipeline.config import ConfigError, config_from_dict, load_config
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 from sim.materials import MATERIALS
 
 

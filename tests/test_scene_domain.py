@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import ConfigError, config_from_dict
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 
 BASE = {
     "avatar": {"num_gaussians": 1500},

@@ -16,13 +16,12 @@ import math
 import os
 
 import numpy as np
+from blocks import lattice_block
 
 from pipeline.deform import GaussianDeformer
 from pipeline.scene import AvatarTrack, RenderGroup, Scene
 from render import Camera, colors_from_sh, colors_from_sh_device, rasterize
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
-
-from blocks import lattice_block
 
 DEVICE = os.environ.get("PIAVATAR_TEST_DEVICE", "cpu")
 

@@ -16,10 +16,9 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from gaussians import (SMPL_JOINT_NAMES, SMPLX_JOINT_NAMES, Rig, amass_motion, build_smplx_avatar, read_amass,
-                       read_body_model)
+from gaussians import SMPL_JOINT_NAMES, SMPLX_JOINT_NAMES, Rig, amass_motion, build_smplx_avatar, read_amass, read_body_model
 from pipeline.config import ConfigError, config_from_dict, load_config
-from pipeline.scene import prepare_scene
+from pipeline.scene_build import prepare_scene
 
 HAS_SMPLX = importlib.util.find_spec("smplx") is not None
 

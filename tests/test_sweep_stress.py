@@ -15,8 +15,20 @@ import pytest
 
 from pipeline.cli import main_sweep
 from pipeline.config import ConfigError
-from pipeline.stress import (BASELINE, ENVELOPE, StressCase, case_overrides, classify, envelope_failures, full_cases,
-                             heatmap_grid, in_envelope, quick_cases, speed_bound, write_heatmap)
+from pipeline.stress import (
+    BASELINE,
+    ENVELOPE,
+    StressCase,
+    case_overrides,
+    classify,
+    envelope_failures,
+    full_cases,
+    heatmap_grid,
+    in_envelope,
+    quick_cases,
+    speed_bound,
+    write_heatmap,
+)
 from pipeline.sweep import ALIASES, cheapest_within, expand_grid, pareto_front, parse_grid, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]

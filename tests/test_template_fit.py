@@ -14,8 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaussians import (FitError, FitOptions, NotAHumanError, build_ply_avatar, detect_frame, fit_template, posed_rig,
-                       rebase_motion, write_ply)
+from gaussians import (
+    FitError,
+    FitOptions,
+    NotAHumanError,
+    build_ply_avatar,
+    detect_frame,
+    fit_template,
+    posed_rig,
+    rebase_motion,
+    write_ply,
+)
 from gaussians.skinning import lbs_numpy
 from gaussians.synthetic_human import FILE_FRAMES, fit_errors, random_phenotype, synthetic_splat
 
