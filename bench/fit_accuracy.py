@@ -22,7 +22,7 @@ p.add_argument("--gaussians", type=int, default=6000)
 p.add_argument("--device", default="cpu")
 p.add_argument("--cases", default="t:z_up_cm,a:y_down_m,star:z_up_mm,da:y_up_m")
 args = p.parse_args()
-print(f"| case | Gaussians (all) | pose found | body Gaussian->surface mean | joints mean / max | weights within L1 0.1 | fit s |")
+print("| case | Gaussians (all) | pose found | body Gaussian->surface mean | joints mean / max | weights within L1 0.1 | fit s |")
 print("|---|---|---|---|---|---|---|")
 for seed, case in enumerate(args.cases.split(","), start=1):
     pose, frame = case.split(":")

@@ -129,7 +129,7 @@ def write_fit_outputs(out_dir: str | os.PathLike, template, report: dict, cloud=
 
 def _mesh_gaussians(vertices: np.ndarray, faces: np.ndarray):
     """The mesh drawn as Gaussians: one per triangle, flat in its plane, grey shaded by a head light."""
-    from gaussians._geometry import frames_from_normals, triangle_areas
+    from gaussians import frames_from_normals, triangle_areas
 
     v = vertices.astype(np.float64)
     tri = v[faces]

@@ -6,20 +6,15 @@
 
 Table 3 (one row per avatar count; scenes of N side-by-side copies of the config's scene):
 
-    python scripts/benchmark.py CONFIG --avatars 1,4 --frames 10 --warmup 2 --save-scene 'bench/table3_n{n}.npz' \
-        --prepare-only                                          # here: writes the scenes (+ .bench.json)
-    python3 scripts/benchmark.py 'bench/table3_n{n}.npz' --avatars 1,4 --device cuda --frames 10 --warmup 2 \
-        [--repeats R] [--method decoupled|basic] [--width W --height H] [--no-render] --out DIR   # DIR/table3.{md,json}
+    python scripts/benchmark.py CONFIG --avatars 1,4 --frames 10 --warmup 2 --save-scene 'bench/table3_n{n}.npz'         --prepare-only                                          # here: writes the scenes (+ .bench.json)
+    python3 scripts/benchmark.py 'bench/table3_n{n}.npz' --avatars 1,4 --device cuda --frames 10 --warmup 2         [--repeats R] [--method decoupled|basic] [--width W --height H] [--no-render] --out DIR   # DIR/table3.{md,json}
 
 A scene .npz needs only NumPy and Warp (no anny, trimesh, plyfile, yaml): that is how GPU runs go.
 """
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_benchmark  # noqa: E402
+from pipeline.cli import main_benchmark
 
 if __name__ == "__main__":
     sys.exit(main_benchmark())

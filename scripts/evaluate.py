@@ -8,11 +8,8 @@ Writes DIR/table1.{md,csv,json} and DIR/table2.{md,csv,json}. A scene .npz needs
 """
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_evaluate  # noqa: E402
+from pipeline.cli import main_evaluate
 
 if __name__ == "__main__":
     sys.exit(main_evaluate())

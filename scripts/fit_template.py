@@ -7,14 +7,9 @@
 See ``gaussians.template_fit`` and the README section "Bring your own trained avatar".
 """
 
-from __future__ import annotations
-
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_fit_template  # noqa: E402
+from pipeline.cli import main_fit_template
 
 if __name__ == "__main__":
     sys.exit(main_fit_template())

@@ -7,16 +7,9 @@
 CONFIG defaults to configs/default.yaml; DIR to outputs/<config name>/.
 """
 
-from __future__ import annotations
-
-import argparse
-import logging
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_simulate  # noqa: E402
+from pipeline.cli import main_simulate
 
 if __name__ == "__main__":
     sys.exit(main_simulate())

@@ -10,11 +10,8 @@ pipeline/stress.py and the README's "Numerical stability" section.
 """
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_stress  # noqa: E402
+from pipeline.cli import main_stress
 
 if __name__ == "__main__":
     sys.exit(main_stress())

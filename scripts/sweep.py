@@ -11,11 +11,8 @@ and, with matplotlib (pip install -e ".[plots]"), sweep.png; see pipeline/sweep.
 """
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.cli import main_sweep  # noqa: E402
+from pipeline.cli import main_sweep
 
 if __name__ == "__main__":
     sys.exit(main_sweep())

@@ -18,6 +18,6 @@ step 40 python3 ${CODE:-.}/scripts/evaluate.py $S/scene_eval_walk_cmu.npz --no-g
 step 120 python3 ${CODE:-.}/scripts/benchmark.py 'bench/table3_n{n}.npz' --avatars 1,4 --device cuda --frames 8 --warmup 2 --repeats 20 --out $OUT/table3
 step 45 bash -c "cd ${CODE:-.} && PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 $PWD/bench/gpu/check_cuda.py"
 step 40 python3 -c "from pipeline.benchmark import load_bench_scene as L, benchmark_simulation as B; s, st = L('bench/table3_n1.npz'); o = st['solver_options']; [print('active_region', a, B(s, device='cuda', frames=3, warmup_frames=1, options={**o, 'active_region': a})) for r in range(2) for a in (True, False)]"
-step 30 python3 -m render._bench --device cuda --gaussians 300000 --width 1920 --height 1080 --frames 20 --modes host8,full,rgb8,device
-step 150 python3 -m render.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 20 --out $OUT/gsplat_300k_1080p.json
-step 40 python3 -m render.compare_gsplat --scene bench/table3_n1.npz --width 512 --height 512 --frames 20 --out $OUT/gsplat_scene_512.json
+step 30 python3 -m pipeline.render_bench --device cuda --gaussians 300000 --width 1920 --height 1080 --frames 20 --modes host8,full,rgb8,device
+step 150 python3 -m pipeline.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 20 --out $OUT/gsplat_300k_1080p.json
+step 40 python3 -m pipeline.compare_gsplat --scene bench/table3_n1.npz --width 512 --height 512 --frames 20 --out $OUT/gsplat_scene_512.json

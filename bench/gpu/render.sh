@@ -18,8 +18,8 @@ step() { local limit=$1; shift; echo "=== $* (limit ${limit}s)"; local t0=$(date
 GPU_TESTS="tests/test_sh_device.py tests/test_sh_follows_limb.py"
 [ "${CHECKS:-1}" = 1 ] && step 60 bash -c "PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/check_cuda.py 2>&1 | grep -v '^ '"
 step 180 bash -c "PIAVATAR_TEST_DEVICE=cuda:0 PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/run_tests.py $GPU_TESTS"
-step 60 python3 -m render._bench --device cuda --gaussians 300000 --width 1920 --height 1080 --frames 20 --modes device,rgb8,full --kernel-times
-step 180 python3 -m render.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 50 --out $OUT/gsplat_300k_1080p.json
+step 60 python3 -m pipeline.render_bench --device cuda --gaussians 300000 --width 1920 --height 1080 --frames 20 --modes device,rgb8,full --kernel-times
+step 180 python3 -m pipeline.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 50 --out $OUT/gsplat_300k_1080p.json
 [ -d /tmp/torch_ext ] && [ ! -f .gsbuild/part.aa ] && (cd /tmp/torch_ext && tar cz . | split -b 15M - $OUT/gsbuild.part.) && ls -la $OUT
-step 40 python3 -m render.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 50 --out $OUT/gsplat_300k_1080p_b.json
-step 40 python3 -m render.compare_gsplat --scene bench/table3_n1.npz --width 512 --height 512 --frames 20 --out $OUT/gsplat_scene_512.json
+step 40 python3 -m pipeline.compare_gsplat --gaussians 300000 --width 1920 --height 1080 --frames 50 --out $OUT/gsplat_300k_1080p_b.json
+step 40 python3 -m pipeline.compare_gsplat --scene bench/table3_n1.npz --width 512 --height 512 --frames 20 --out $OUT/gsplat_scene_512.json

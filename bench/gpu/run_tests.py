@@ -7,7 +7,11 @@ it on PYTHONPATH and copy the PLY to ../shared/data/ply/ there (../shared does n
 Parametrized tests run with the values of their ``@pytest.mark.parametrize`` lists (one decorator per test).
 Test files that read ``$PIAVATAR_TEST_DEVICE`` run on that device (``bench/gpu/render.sh``: ``GPU_TESTS`` on cuda:0).
 """
-import importlib.util, inspect, sys, time, traceback
+import importlib.util
+import inspect
+import sys
+import time
+import traceback
 
 sys.path.insert(0, "tests")
 import pytest  # the shim
