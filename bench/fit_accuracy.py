@@ -3,7 +3,7 @@
     python bench/fit_accuracy.py [--gaussians 6000] [--device cpu|cuda] [--cases t:z_up_cm,a:y_down_m,...]
 
 Each case: Anny's Gaussians with a random adult phenotype in a canonical pose, a skirt layer,
-10 % floaters, moved to a file frame and unit (``gaussians.synthetic_human``); prints a markdown
+10 % floaters, moved to a file frame and unit (``gaussians.avatars.synthetic_human``); prints a markdown
 row per case (pose found, body Gaussian -> surface mean, joint error, weights within L1 0.1, fit time).
 """
 
@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from gaussians import FitOptions, fit_template
-from gaussians.synthetic_human import fit_errors, random_phenotype, synthetic_splat
+from gaussians.avatars.synthetic_human import fit_errors, random_phenotype, synthetic_splat
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("--gaussians", type=int, default=6000)

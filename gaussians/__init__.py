@@ -4,17 +4,28 @@ Importing this package imports only NumPy: ``anny``/``torch`` (avatar building),
 (particle filling, sampling) and ``plyfile`` (PLY I/O) are imported inside the functions that use them.
 """
 
-from ._geometry import frames_from_normals, triangle_areas
-from ._types import SH_C0, Avatar, AvatarParticles, GaussianCloud, ParticleKind, Rig
-from .amass import AmassClip, amass_motion, read_amass
-from .anny_avatar import build_anny_avatar
-from .anny_walk import anny_walk_motion
-from .bone_meshes import bone_mesh_particles, read_bone_meshes, voxel_downsample
-from .bvh import BvhClip, read_bvh
-from .canonical_pose import POSE_HYPOTHESES, RebasedMotion, hypothesis_rotations, posed_rig, rebase_motion
-from .gaussian_fill import GaussianFill, fill_from_gaussians
-from .joint_matching import JointMatch, match_joints
-from .motion import (
+from gaussians.avatars.anny import build_anny_avatar
+from gaussians.avatars.canonical_pose import POSE_HYPOTHESES, RebasedMotion, hypothesis_rotations, posed_rig, rebase_motion
+from gaussians.avatars.ply_template import (
+    Template,
+    build_ply_avatar,
+    read_template,
+    transfer_weights,
+    transform_cloud,
+    write_template,
+)
+from gaussians.avatars.rig_io import load_avatar, read_rig, save_avatar, write_rig
+from gaussians.avatars.smplx import SMPL_JOINT_NAMES, SMPLX_JOINT_NAMES, build_smplx_avatar, read_body_model
+from gaussians.avatars.splat_frame import NotAHumanError, SplatFrame, detect_frame
+from gaussians.avatars.template_fit import FitError, FitOptions, TemplateFit, fit_template
+from gaussians.core.geometry import frames_from_normals, triangle_areas
+from gaussians.core.ply import read_ply, write_ply
+from gaussians.core.sh_rotation import rotate_sh
+from gaussians.core.skinning import lbs_numpy
+from gaussians.core.types import SH_C0, Avatar, AvatarParticles, GaussianCloud, ParticleKind, Rig
+from gaussians.motion.amass import AmassClip, amass_motion, read_amass
+from gaussians.motion.anny_walk import anny_walk_motion
+from gaussians.motion.base import (
     KeyframedMotion,
     KickContact,
     Motion,
@@ -23,19 +34,15 @@ from .motion import (
     kick_contact,
     kick_contact_point,
 )
-from .objects import euler_xyz_matrix, make_box, make_capsule, make_sphere
-from .particles import fill_avatar
-from .ply import read_ply, write_ply
-from .ply_avatar import Template, build_ply_avatar, read_template, transfer_weights, transform_cloud, write_template
-from .ply_object import load_ply_object, object_from_cloud, ply_object_cloud
-from .procedural import procedural_motion
-from .retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, retarget_bvh
-from .rig_io import load_avatar, read_rig, save_avatar, write_rig
-from .sh_rotation import rotate_sh
-from .skinning import lbs_numpy
-from .smplx_avatar import SMPL_JOINT_NAMES, SMPLX_JOINT_NAMES, build_smplx_avatar, read_body_model
-from .splat_frame import NotAHumanError, SplatFrame, detect_frame
-from .template_fit import FitError, FitOptions, TemplateFit, fit_template
+from gaussians.motion.bvh import BvhClip, read_bvh
+from gaussians.motion.joint_matching import JointMatch, match_joints
+from gaussians.motion.procedural import procedural_motion
+from gaussians.motion.retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, retarget_bvh
+from gaussians.objects.ply_object import load_ply_object, object_from_cloud, ply_object_cloud
+from gaussians.objects.primitives import euler_xyz_matrix, make_box, make_capsule, make_sphere
+from gaussians.particles.avatar_fill import fill_avatar
+from gaussians.particles.bone_meshes import bone_mesh_particles, read_bone_meshes, voxel_downsample
+from gaussians.particles.gaussian_fill import GaussianFill, fill_from_gaussians
 
 __all__ = [
     "frames_from_normals",

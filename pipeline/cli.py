@@ -332,7 +332,7 @@ def main_fit_template(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
     _setup_warp()
     import gaussians
-    from gaussians.template_fit import FitOptions, fit_template
+    from gaussians.avatars.template_fit import FitOptions, fit_template
 
     from .fit_template import write_fit_outputs
 

@@ -41,13 +41,13 @@ class AvatarConfig:
     from the ``template`` mesh, ``gaussians.build_ply_avatar``) or ``smplx`` (an SMPL-X / SMPL-H / SMPL body model
     from your own licensed files at ``model_path``, ``gaussians.build_smplx_avatar``)."""
     path: Optional[str] = None
-    """``anny``: folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one;
+    """``anny``: folder of a saved avatar (gaussians.core.ply + rig.npz) to load instead of building one;
     ``ply``: the Gaussian PLY file. A relative path is taken from the config's folder."""
     template: Optional[str] = None
     """``ply``: the skinned template (a template ``.npz`` or a saved avatar folder with mesh.npz, see
-    ``gaussians.ply_avatar``) whose nearest surface point gives each Gaussian its weights and rig;
+    ``gaussians.avatars.ply_template``) whose nearest surface point gives each Gaussian its weights and rig;
     None or ``auto`` = fit Anny to the Gaussians (frame, unit, shape and canonical pose;
-    ``gaussians.template_fit``), cached in the scene cache folder."""
+    ``gaussians.avatars.template_fit``), cached in the scene cache folder."""
     ply_transform: Optional[list[list[float]]] = None
     """``ply``: 4x4 matrix (rows) from the PLY's frame into the template's canonical frame (rotation,
     uniform scale, translation); None = already aligned (with a given template) or detected (auto fit)."""
@@ -112,7 +112,7 @@ class MotionConfig:
     joint_map: dict = field(default_factory=dict)
     """Source joint name -> rig joint name, for retargeting file motions (empty = the shipped CMU -> Anny
     map for CMU names, else matched by names and hierarchy: CMU, CMU ASF, Mixamo, SMPL, Biped, Unreal;
-    ``gaussians.joint_matching``; the map used is in ``metrics.json``)."""
+    ``gaussians.motion.joint_matching``; the map used is in ``metrics.json``)."""
     params: dict = field(default_factory=dict)
     """Parameters of the motion: procedural (e.g. ``{side: right, duration_s: 2.5}``), ``bvh``
     (``start_frame``, ``end_frame``, ``yaw_deg``, ``end``: hold|loop), ``anny_walk`` (``speed``, ``cycles``)."""
@@ -267,7 +267,7 @@ class MaterialConfig:
     is its most-weighted joint's, and ``belly`` is the front of the torso between the hips and the chest;
     ``torso`` covers the belly too unless ``belly`` has its own entry; garments: shirt, shorts, shoes,
     hair, from the avatar's own segmentation (Anny's outfit), the surface Gaussians and the filling within
-    1.5 fill spacings under them, overriding the body region's entry; ``gaussians.regions``), e.g. ``{belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}}``.
+    1.5 fill spacings under them, overriding the body region's entry; ``gaussians.avatars.regions``), e.g. ``{belly: {youngs_modulus_pa: 2.0e4, kinematic_attenuation: 0.5}}``.
     Bone particles keep the bone modulus."""
 
 
@@ -566,7 +566,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         _validate_motion(motion, prefix + "motion", errors)
     region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
                    "kinematic_attenuation": float, "yield_stress_pa": float}
-    from gaussians.regions import REGION_NAMES as region_names
+    from gaussians.avatars.regions import REGION_NAMES as region_names
     models = ("fixed_corotated", "neo_hookean", "linear_corotated", "von_mises")
     for region, values in m.regions.items():
         key = f"material.regions.{region}"

@@ -27,12 +27,13 @@ log = logging.getLogger(__name__)
 __all__ = ["fit_options", "template_cache_key", "fitted_template", "write_fit_outputs", "fit_preview"]
 
 _REPO = Path(__file__).resolve().parents[1]
-_FIT_CODE = ("template_fit.py", "canonical_pose.py", "splat_frame.py", "ply_avatar.py", "anny_avatar.py")
+_FIT_CODE = ("avatars/template_fit.py", "avatars/canonical_pose.py", "avatars/splat_frame.py", "avatars/ply_template.py",
+             "avatars/anny.py")
 
 
 def fit_options(avatar_config, device: str | None = None):
     """``gaussians.FitOptions`` from an ``AvatarConfig`` (``fit_pose_hint``, ``fit_up``, ``fit_device``)."""
-    from gaussians.template_fit import FitOptions
+    from gaussians.avatars.template_fit import FitOptions
 
     return FitOptions(pose_hint=avatar_config.fit_pose_hint, up=avatar_config.fit_up,
                       device=device or avatar_config.fit_device)
@@ -88,7 +89,7 @@ def fitted_template(ply_path: str | os.PathLike, options=None, transform=None, c
             file, the numbers and the options to change).
     """
     import gaussians
-    from gaussians.template_fit import FitOptions, fit_template
+    from gaussians.avatars.template_fit import FitOptions, fit_template
 
     ply_path = Path(ply_path)
     options = options or FitOptions()

@@ -1,6 +1,6 @@
 """Per-particle materials of an avatar: the avatar's material, then ``material.regions`` by body region.
 
-Regions come from the skinning weights (``gaussians.regions``): torso (with the belly), head, arms,
+Regions come from the skinning weights (``gaussians.avatars.regions``): torso (with the belly), head, arms,
 legs; garments (shirt, shorts, shoes, hair) from the avatar's own labels. Entries apply in order:
 body regions, then ``belly`` (inside the torso), then garments, each overriding the one before.
 """
@@ -52,7 +52,7 @@ def avatar_materials(m, particles, avatar, spacing: float) -> AvatarMaterials:
     model = material_codes(m.model, n_av)
     kinematic_scale = np.ones(n_av, np.float32)
     yield_stress = np.zeros(n_av, np.float32)
-    from gaussians.regions import GARMENT_REGIONS, REGION_NAMES, garment_labels, label_regions
+    from gaussians.avatars.regions import GARMENT_REGIONS, REGION_NAMES, garment_labels, label_regions
 
     # Body region of every particle: for region materials, and named by solver errors.
     region = label_regions(particles.skin_indices, particles.skin_weights, avatar.rig.joint_names,

@@ -86,7 +86,7 @@ class Scene:
 
     def target_positions(self, avatar: int, frame: int) -> np.ndarray:
         """LBS of the avatar's canonical surface Gaussians under the target pose of ``frame``, (N, 3)."""
-        from gaussians.skinning import lbs_numpy
+        from gaussians.core.skinning import lbs_numpy
 
         a = self.avatars[avatar]
         r = self.rigs[a.rig]

@@ -67,7 +67,7 @@ def _build_body_avatar(a: "AvatarConfig", key: str):
     if a.path is not None:
         path = Path(a.path)
         if not path.is_dir():
-            raise ValueError(f"{key}.path: {path} is not a folder holding gaussians.ply and rig.npz")
+            raise ValueError(f"{key}.path: {path} is not a folder holding gaussians.core.ply and rig.npz")
         return gaussians.load_avatar(path)
     return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
 
@@ -178,7 +178,7 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
                     spacing: float, cache_dir=None) -> _PreparedAvatar:
     """Avatar ``index`` (its particles starting at global row ``start``): particles, materials, rig, render groups."""
     import gaussians
-    from gaussians.skinning import lbs_numpy
+    from gaussians.core.skinning import lbs_numpy
 
     s = cfg.sim
     avatar, provenance = _build_avatar(a, prefix + "avatar", cache_dir)
@@ -211,7 +211,7 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
     mat = avatar_materials(cfg.material, particles, avatar, spacing)
     E, poisson, densities, model = mat.youngs_modulus, mat.poisson_ratio, mat.densities, mat.model
     yield_stress, kinematic_scale, region = mat.yield_stress, mat.kinematic_scale, mat.region
-    from gaussians.regions import REGION_NAMES
+    from gaussians.avatars.regions import REGION_NAMES
 
     avatar_set = ParticleSet(
         positions=x0, velocities=np.zeros((n_av, 3), np.float32), volumes=particles.volumes,

@@ -31,10 +31,10 @@ from typing import Any
 
 import warp as wp
 
-from gaussians.sh_rotation import SH_C0 as _C0
-from gaussians.sh_rotation import SH_C1 as _C1
-from gaussians.sh_rotation import SH_C2 as _C2
-from gaussians.sh_rotation import SH_C3 as _C3
+from gaussians.core.sh_rotation import SH_C0 as _C0
+from gaussians.core.sh_rotation import SH_C1 as _C1
+from gaussians.core.sh_rotation import SH_C2 as _C2
+from gaussians.core.sh_rotation import SH_C3 as _C3
 
 wp.set_module_options({"enable_backward": False})
 
@@ -408,7 +408,7 @@ def rgb_to_uint8(rgb: wp.array2d(dtype=wp.vec3), rgb8: wp.array3d(dtype=wp.uint8
 
 # ------------------------------------------------------------------------------------------- SH colours
 
-# The 3DGS real-SH constants, from their one home (``gaussians.sh_rotation``).
+# The 3DGS real-SH constants, from their one home (``gaussians.core.sh_rotation``).
 SH_C0 = wp.constant(_C0)
 SH_C1 = wp.constant(_C1)
 SH_C2_0, SH_C2_1, SH_C2_2, SH_C2_3, SH_C2_4 = (wp.constant(c) for c in _C2)

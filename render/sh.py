@@ -16,8 +16,8 @@ from ._arrays import resolve_device, to_warp
 __all__ = ["SH_C0", "SH_C1", "SH_C2", "SH_C3", "eval_sh", "colors_from_sh", "colors_from_sh_device"]
 
 # The one home of the basis and its constants (gaussians imports nothing from render).
-from gaussians.sh_rotation import SH_C0, SH_C1, SH_C2, SH_C3  # noqa: E402
-from gaussians.sh_rotation import sh_basis as _sh_basis  # noqa: E402
+from gaussians.core.sh_rotation import SH_C0, SH_C1, SH_C2, SH_C3  # noqa: E402
+from gaussians.core.sh_rotation import sh_basis as _sh_basis  # noqa: E402
 
 
 def eval_sh(sh, dirs) -> np.ndarray:

@@ -4,7 +4,7 @@
     python scripts/fit_template.py AVATAR.ply --out DIR [--pose-hint t|a|star|da|auto] [--up auto|+y|-y|+z]
                                    [--device auto|cpu|cuda]
 
-See ``gaussians.template_fit`` and the README section "Bring your own trained avatar".
+See ``gaussians.avatars.template_fit`` and the README section "Bring your own trained avatar".
 """
 
 import sys

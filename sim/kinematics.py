@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from gaussians.skinning import lbs_numpy  # the NumPy LBS reference, shared with asset preparation
+from gaussians.core.skinning import lbs_numpy  # the NumPy LBS reference, shared with asset preparation
 
 from ._kernels import kinematics as K
 

@@ -27,6 +27,6 @@ def avatar():
     modify it); skips the test where anny or torch is not installed."""
     pytest.importorskip("anny")
     pytest.importorskip("torch")
-    from gaussians.anny_avatar import cached_anny_avatar
+    from gaussians.avatars.anny import cached_anny_avatar
 
     return cached_anny_avatar()

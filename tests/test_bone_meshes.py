@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gaussians import ParticleKind, bone_mesh_particles, fill_avatar, read_bone_meshes, voxel_downsample
-from gaussians._geometry import mesh_volume
+from gaussians.core.geometry import mesh_volume
 from sim.kinematics import kabsch_numpy
 
 trimesh = pytest.importorskip("trimesh")
@@ -180,7 +180,7 @@ def test_thin_part_falls_back_to_surface_points(avatar, caplog):
     j = rig.index("LeftForeArm")
     a, b = rig.heads[j].astype(np.float64), rig.tails[j].astype(np.float64)
     thin = capsule_mesh(a, b, 0.003)
-    with caplog.at_level(logging.INFO, logger="gaussians.bone_meshes"):
+    with caplog.at_level(logging.INFO, logger="gaussians.particles.bone_meshes"):
         pos, ids = bone_mesh_particles({j: (np.asarray(thin.vertices, np.float32), np.asarray(thin.faces, np.int32))}, 0.02)
     assert "thin or small" in caplog.text
     assert len(pos) >= 10 and np.all(ids == j)
@@ -223,8 +223,8 @@ def test_voxel_downsample_tenfold_keeps_bones_fittable(filled):
 
 
 def test_fill_avatar_with_meshes_and_downsampling(avatar, spec, meshes):
-    from gaussians._mesh_query import MeshQuery
-    from gaussians.particles import _bone_particles
+    from gaussians.particles.avatar_fill import _bone_particles
+    from gaussians.particles.mesh_query import MeshQuery
 
     s, sb = 0.02, 0.01
     default = fill_avatar(avatar, s, bone_spacing_m=sb)

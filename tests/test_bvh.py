@@ -7,8 +7,8 @@ import re
 import numpy as np
 import pytest
 
-from gaussians._geometry import quat_from_matrix
-from gaussians.bvh import (
+from gaussians.core.geometry import quat_from_matrix
+from gaussians.motion.bvh import (
     CMU_UNIT_M,
     BvhClip,
     bvh_forward_kinematics,

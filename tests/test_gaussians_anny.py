@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gaussians import lbs_numpy, load_avatar, save_avatar
-from gaussians._geometry import mesh_volume
+from gaussians.core.geometry import mesh_volume
 
 pytest.importorskip("anny")
 pytest.importorskip("torch")
@@ -64,7 +64,7 @@ def test_skin_weights(avatar):
 
 
 def test_gaussians_on_surface_and_flat(avatar):
-    from gaussians._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     cloud = avatar.cloud
     q = MeshQuery(avatar.mesh_vertices, avatar.mesh_faces)
@@ -96,12 +96,12 @@ def test_lbs_matches_anny_posed_mesh(avatar):
     """Our frame conversion + skinning reproduce Anny's own posed vertices."""
     import torch
 
-    from gaussians.anny_avatar import ANNY_TO_WORLD, _anny_model
+    from gaussians.avatars.anny import ANNY_TO_WORLD, _anny_model
 
     model = _anny_model("cmu_mb")
     nb = len(model.bone_labels)
     rng = np.random.default_rng(0)
-    from gaussians._geometry import matrix_from_quat, quat_from_axis_angle
+    from gaussians.core.geometry import matrix_from_quat, quat_from_axis_angle
 
     rot = matrix_from_quat(quat_from_axis_angle(rng.normal(size=(nb, 3)), rng.uniform(0, 0.5, nb)))
     pose = torch.eye(4, dtype=model.dtype)[None, None].repeat(1, nb, 1, 1)

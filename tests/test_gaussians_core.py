@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gaussians import lbs_numpy, make_box, make_sphere
-from gaussians._geometry import (
+from gaussians.core.geometry import (
     frames_from_normals,
     matrix_from_quat,
     mesh_volume,
@@ -17,8 +17,8 @@ from gaussians._geometry import (
     quat_slerp,
     rot_about,
 )
-from gaussians.sampling import sample_surface
-from gaussians.skinning import dense_weights, topk_weights
+from gaussians.core.skinning import dense_weights, topk_weights
+from gaussians.particles.sampling import sample_surface
 
 
 def _random_rotations(n, seed=0):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gaussians import Avatar, ParticleKind, fill_avatar
-from gaussians._geometry import mesh_volume
+from gaussians.core.geometry import mesh_volume
 
 pytest.importorskip("anny")
 pytest.importorskip("torch")
@@ -65,7 +65,7 @@ def test_interior_strictly_inside(avatar, particles):
     pick = interior[rng.choice(len(interior), 96, replace=False)]
     w = winding_numbers(pick, avatar.mesh_vertices, avatar.mesh_faces)
     assert np.all(w > 0.9), w.min()
-    from gaussians._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     q = MeshQuery(avatar.mesh_vertices, avatar.mesh_faces)
     assert q.winding_inside(interior).all()
@@ -130,7 +130,7 @@ def test_bone_particles_determine_full_rotation(avatar, particles, bone):
     perp = rel - along[:, None] * axis
     assert np.sqrt(np.mean(np.sum(perp**2, 1))) > 1.5e-3, "spread around the bone axis"
     # Kabsch recovers a rotation about the bone's own axis (the hard case for collinear points).
-    from gaussians._geometry import matrix_from_quat, quat_from_axis_angle
+    from gaussians.core.geometry import matrix_from_quat, quat_from_axis_angle
 
     r = matrix_from_quat(quat_from_axis_angle(axis, np.radians(35.0)))
     moved = pts @ r.T + [0.1, -0.2, 0.3]
@@ -138,7 +138,7 @@ def test_bone_particles_determine_full_rotation(avatar, particles, bone):
 
 
 def test_every_bone_particle_is_inside_its_capsule(avatar, particles):
-    from gaussians._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     q = MeshQuery(avatar.mesh_vertices, avatar.mesh_faces)
     sel = particles.kinds == ParticleKind.BONE

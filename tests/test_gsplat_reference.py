@@ -68,7 +68,7 @@ def test_the_trained_ply_matches_gsplat():
     if not PLY.is_file():
         pytest.skip(f"{PLY} is absent (../shared/data)")
     pytest.importorskip("plyfile", reason="plyfile is not installed")
-    from gaussians.ply import read_ply
+    from gaussians.core.ply import read_ply
 
     cloud = read_ply(PLY)
     camera = frame_points(cloud.means, width=640, height=480)

@@ -1,4 +1,4 @@
-"""Automatic BVH -> rig joint maps (gaussians.joint_matching) and their use in retargeting (CPU, no Anny).
+"""Automatic BVH -> rig joint maps (gaussians.motion.joint_matching) and their use in retargeting (CPU, no Anny).
 
 The rig is a hand-made copy of Anny's ``cmu_mb`` rig (its 31 joint names and hierarchy, rest heads
 and tails rounded from Anny's A-pose), so the shipped CMU map fits it exactly.
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from gaussians import Rig
-from gaussians.bvh import read_bvh
-from gaussians.joint_matching import match_joints, parse_joint_name
-from gaussians.retarget import CMU_TO_ANNY_CMU_MB, resolve_joint_map, retarget_bvh
+from gaussians.motion.bvh import read_bvh
+from gaussians.motion.joint_matching import match_joints, parse_joint_name
+from gaussians.motion.retarget import CMU_TO_ANNY_CMU_MB, resolve_joint_map, retarget_bvh
 
 SIDES = (("Left", 1.0), ("Right", -1.0))
 
@@ -427,7 +427,7 @@ def test_unknown_naming_warns_with_a_suggested_joint_map(tmp_path, caplog):
     assert m.joint_map["Hand_L"] == "LeftHand" and m.how["Hand_L"] == "name"
     for n in ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightArm", "RightForeArm", "Head"):
         assert n in m.important_unmatched
-    with caplog.at_level(logging.WARNING, logger="gaussians.retarget"):
+    with caplog.at_level(logging.WARNING, logger="gaussians.motion.retarget"):
         motion = retarget_bvh(clip, RIG, start_frame=0, translation_scale=1.0)  # no leg joint: k from the scale
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert len(warnings) == 1
@@ -461,7 +461,7 @@ def test_unmatchable_root_raises_with_the_clip_joints(tmp_path):
 def test_chosen_map_logged_and_on_the_motion(tmp_path, caplog):
     rows, expected = SYNTHETIC["smpl"]
     clip = load(tmp_path, rows)
-    with caplog.at_level(logging.INFO, logger="gaussians.retarget"):
+    with caplog.at_level(logging.INFO, logger="gaussians.motion.retarget"):
         motion = retarget_bvh(clip, RIG, start_frame=0)
     lines = [r.getMessage() for r in caplog.records if "joint map (smpl)" in r.getMessage()]
     assert len(lines) == 1 and "\n" not in lines[0] and "left_hip->LeftUpLeg" in lines[0]

@@ -14,7 +14,7 @@ from gaussians import (
     kick_contact_point,
     procedural_motion,
 )
-from gaussians.skinning import lbs_numpy, posed_heads
+from gaussians.core.skinning import lbs_numpy, posed_heads
 
 
 def chain_rig() -> Rig:

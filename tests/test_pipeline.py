@@ -80,7 +80,7 @@ def test_every_config_simulates_two_frames(name, tmp_path):
     overrides = SMALL + ["sim.frames=2", "sim.device=cpu", "eval.frames=[2]"]
     if "my_trained_avatar.ply" in path.read_text():  # bring-your-own example: a synthetic trained splat stands in
         from gaussians import write_ply
-        from gaussians.synthetic_human import synthetic_splat
+        from gaussians.avatars.synthetic_human import synthetic_splat
 
         ply = write_ply(tmp_path / "trained.ply", synthetic_splat("star", "z_up_cm", num_gaussians=3000, seed=7).cloud)
         overrides.append(f"avatar.path={ply}")

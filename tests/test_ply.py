@@ -45,7 +45,7 @@ def _write_raw(path: Path, columns: dict[str, np.ndarray]) -> Path:
 
 
 def _raw_columns(cloud: GaussianCloud) -> dict[str, np.ndarray]:
-    from gaussians.ply import _cloud_columns
+    from gaussians.core.ply import _cloud_columns
 
     return dict(_cloud_columns(cloud))
 

@@ -7,12 +7,12 @@ import pytest
 
 import gaussians
 from gaussians import ParticleKind
-from gaussians._geometry import mesh_volume
-from gaussians._mesh_query import MeshQuery
-from gaussians.anny_avatar import cached_anny_avatar
-from gaussians.gaussian_fill import fill_from_gaussians
-from gaussians.objects import make_sphere
-from gaussians.skinning import dense_weights
+from gaussians.avatars.anny import cached_anny_avatar
+from gaussians.core.geometry import mesh_volume
+from gaussians.core.skinning import dense_weights
+from gaussians.objects.primitives import make_sphere
+from gaussians.particles.gaussian_fill import fill_from_gaussians
+from gaussians.particles.mesh_query import MeshQuery
 
 
 @pytest.fixture(scope="module")

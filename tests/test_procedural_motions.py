@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gaussians import Rig, procedural_motion
-from gaussians.skinning import lbs_numpy, posed_heads
+from gaussians.core.skinning import lbs_numpy, posed_heads
 
 G = 9.81
 

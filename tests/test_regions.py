@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gaussians.regions import REGION_NAMES, label_regions
+from gaussians.avatars.regions import REGION_NAMES, label_regions
 from pipeline.config import ConfigError, config_from_dict, load_config
 from pipeline.scene_build import prepare_scene
 from sim.materials import MATERIALS
@@ -36,7 +36,7 @@ def test_region_materials_reach_the_particles():
 
 
 def test_belly_is_the_front_of_the_torso_between_hips_and_chest():
-    from gaussians.anny_avatar import cached_anny_avatar
+    from gaussians.avatars.anny import cached_anny_avatar
 
     av = cached_anny_avatar()
     x = av.cloud.means
@@ -152,8 +152,8 @@ def test_response_damping_removes_a_fraction_of_the_physical_response_per_frame(
 
 
 def test_garments_come_from_the_outfit_and_reach_the_particles_under_them():
-    from gaussians.anny_avatar import cached_anny_avatar
-    from gaussians.regions import GARMENT_REGIONS, garment_labels
+    from gaussians.avatars.anny import cached_anny_avatar
+    from gaussians.avatars.regions import GARMENT_REGIONS, garment_labels
 
     av = cached_anny_avatar()
     names = av.garment_names

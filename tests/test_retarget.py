@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from gaussians import Rig, forward_kinematics, joint_rotations
-from gaussians.bvh import euler_from_matrices, euler_matrices, global_positions, read_bvh, slice_frames
-from gaussians.retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, default_joint_map, retarget_bvh
-from gaussians.skinning import posed_heads
+from gaussians.core.skinning import posed_heads
+from gaussians.motion.bvh import euler_from_matrices, euler_matrices, global_positions, read_bvh, slice_frames
+from gaussians.motion.retarget import CMU_TO_ANNY_CMU_MB, SampledMotion, bvh_motion, default_joint_map, retarget_bvh
 
 
 def chain_rig() -> Rig:
@@ -92,7 +92,7 @@ def test_sampled_end_modes(chain_motion):
 
 
 def test_importing_gaussians_stays_numpy_only():
-    code = "import sys, gaussians, gaussians.bvh, gaussians.retarget, gaussians.anny_walk; " \
+    code = "import sys, gaussians, gaussians.motion.bvh, gaussians.motion.retarget, gaussians.motion.anny_walk; " \
            "bad = [m for m in ('torch', 'anny', 'warp', 'scipy', 'yaml') if m in sys.modules]; assert not bad, bad"  # fmt: skip
     subprocess.run([sys.executable, "-c", code], check=True)
 
@@ -108,7 +108,7 @@ FEET = ("LeftFoot", "LeftToeBase", "RightFoot", "RightToeBase")
 def anny_rig():
     pytest.importorskip("anny")
     pytest.importorskip("torch")
-    from gaussians.anny_avatar import cached_anny_avatar
+    from gaussians.avatars.anny import cached_anny_avatar
 
     return cached_anny_avatar().rig
 
@@ -137,7 +137,7 @@ def test_walk_retarget_keeps_bone_lengths_and_frame_count(anny_rig, walk30):
 def test_walk_bone_directions_follow_the_capture(anny_rig, walk_path, walk30):
     """Every mapped rig bone points along its BVH bone (after the reported yaw turns)."""
     clip = read_bvh(walk_path)
-    from gaussians.bvh import resample
+    from gaussians.motion.bvh import resample
 
     p = global_positions(resample(slice_frames(clip, 1), 30.0))
     meta = walk30.meta
@@ -241,7 +241,7 @@ def test_joint_map_errors(anny_rig, walk_path):
 
 
 def test_anny_walk_cycle(anny_rig):
-    from gaussians.anny_walk import anny_walk_motion, load_walk_cycle
+    from gaussians.motion.anny_walk import anny_walk_motion, load_walk_cycle
 
     cycle = load_walk_cycle()
     assert cycle.period_frames == 40 and cycle.rig == "default_no_toes"

@@ -1,4 +1,4 @@
-"""SMPL-family avatars (``gaussians.smplx_avatar``) and AMASS motions (``gaussians.amass``).
+"""SMPL-family avatars (``gaussians.avatars.smplx``) and AMASS motions (``gaussians.motion.amass``).
 
 The licensed SMPL-X files are not needed: a synthetic body model in the SMPL ``.npz`` layout
 (capsules per bone, joints regressed from marker vertices, two shape directions) and synthetic

@@ -1,6 +1,6 @@
 """Automatic template fit of a trained human splat: frame, unit, pose hypothesis, shape, weights, refusals.
 
-Ground truth is synthetic (``gaussians.synthetic_human``): Anny's own Gaussians with a random
+Ground truth is synthetic (``gaussians.avatars.synthetic_human``): Anny's own Gaussians with a random
 phenotype in a canonical pose, moved to another frame and unit, with a skirt layer and 10 %
 floaters. The fitted template must recover the pose hypothesis, the body surface, the joints and
 the skinning weights, and play motions from the canonical pose.
@@ -25,8 +25,8 @@ from gaussians import (
     rebase_motion,
     write_ply,
 )
-from gaussians.skinning import lbs_numpy
-from gaussians.synthetic_human import FILE_FRAMES, fit_errors, random_phenotype, synthetic_splat
+from gaussians.avatars.synthetic_human import FILE_FRAMES, fit_errors, random_phenotype, synthetic_splat
+from gaussians.core.skinning import lbs_numpy
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 UDON = SHARED / "ply" / "udon_sh3.ply"
@@ -73,7 +73,7 @@ def test_fit_recovers_pose_surface_joints_and_weights(fits, case):
 def test_posed_gaussians_stay_on_the_posed_fitted_mesh(fits, tmp_path):
     """Skinned to walk frames from the star pose, the Gaussians lie on the fitted mesh posed the same way."""
     from gaussians import anny_walk_motion
-    from gaussians._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     syn, fit = fits[("star", "z_up_mm", 3)]
     write_ply(tmp_path / "star.ply", syn.cloud)
@@ -93,7 +93,7 @@ def test_posed_gaussians_stay_on_the_posed_fitted_mesh(fits, tmp_path):
 def test_idle_brings_the_arms_down_from_a_star_pose(fits):
     """An idle motion of the rest rig, played from the fitted star pose, puts every joint at its rest head."""
     from gaussians import procedural_motion
-    from gaussians.skinning import posed_heads
+    from gaussians.core.skinning import posed_heads
 
     _, fit = fits[("star", "z_up_mm", 3)]
     rest = fit.template.rig

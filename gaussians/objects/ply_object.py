@@ -2,7 +2,7 @@
 
 ``load_ply_object`` = ``ply_object_cloud`` (read, drop faint Gaussians, orient, scale, centre at the
 origin) + ``object_from_cloud`` (move to the requested centre, fill the shell with interior
-particles by ``fill_from_gaussians``). The outputs follow ``gaussians.objects``: ``(cloud, positions,
+particles by ``fill_from_gaussians``). The outputs follow ``gaussians.objects.primitives``: ``(cloud, positions,
 volumes, is_surface)`` with the Gaussians first, then the interior particles.
 
 Transform, in this order (``gaussians.transform_cloud``: means, log-scales, quaternions composed as
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._types import GaussianCloud
-from .objects import euler_xyz_matrix
+from gaussians.core.types import GaussianCloud
+from gaussians.objects.primitives import euler_xyz_matrix
 
 __all__ = ["UP_AXES", "ply_object_cloud", "object_from_cloud", "load_ply_object"]
 
@@ -61,8 +61,8 @@ def ply_object_cloud(
     Raises:
         ValueError: naming the argument, for a missing file, a bad argument, or no Gaussian left.
     """
-    from .ply import read_ply
-    from .ply_avatar import transform_cloud
+    from gaussians.avatars.ply_template import transform_cloud
+    from gaussians.core.ply import read_ply
 
     path = Path(path)
     if not path.is_file():
@@ -110,7 +110,7 @@ def object_from_cloud(
         [m] (S + M, 3) float32, the S Gaussian means first, then the M interior cell centres; rest
         volumes [m^3] (S + M,) float32; surface mask (S + M,) bool (True for the S Gaussians).
     """
-    from .gaussian_fill import fill_from_gaussians
+    from gaussians.particles.gaussian_fill import fill_from_gaussians
 
     center = np.asarray(center_m, dtype=np.float64).reshape(-1)
     if center.shape != (3,) or not np.all(np.isfinite(center)):

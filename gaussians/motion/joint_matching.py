@@ -47,8 +47,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._types import Rig
-from .bvh import BvhClip
+from gaussians.core.types import Rig
+from gaussians.motion.bvh import BvhClip
 
 __all__ = ["JointMatch", "match_joints", "parse_joint_name", "NAMINGS", "ROLES"]
 

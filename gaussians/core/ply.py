@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._types import GaussianCloud
+from gaussians.core.types import GaussianCloud
 
 __all__ = ["write_ply", "read_ply"]
 

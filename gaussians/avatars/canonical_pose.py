@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._types import Rig
-from .motion import Motion, forward_kinematics
+from gaussians.core.types import Rig
+from gaussians.motion.base import Motion, forward_kinematics
 
 __all__ = ["POSE_HYPOTHESES", "hypothesis_rotations", "posed_rig", "RebasedMotion", "rebase_motion", "classify_pose"]
 

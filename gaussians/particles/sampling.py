@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._geometry import frames_from_normals, quat_from_matrix, triangle_areas, vertex_normals
-from ._types import SH_C0, GaussianCloud
+from gaussians.core.geometry import frames_from_normals, quat_from_matrix, triangle_areas, vertex_normals
+from gaussians.core.types import SH_C0, GaussianCloud
 
 __all__ = ["SurfaceSamples", "sample_surface", "surface_gaussians", "rgb_to_sh_dc", "logit"]
 

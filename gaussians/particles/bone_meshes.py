@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._geometry import mesh_volume, triangle_areas
-from ._types import Rig
+from gaussians.core.geometry import mesh_volume, triangle_areas
+from gaussians.core.types import Rig
 
 __all__ = ["MESH_SUFFIXES", "read_bone_meshes", "bone_mesh_particles", "voxel_downsample"]
 
@@ -216,7 +216,7 @@ def bone_mesh_particles(
     """
     import warp as wp
 
-    from ._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     if not (np.isfinite(spacing_m) and spacing_m > 0):
         raise ValueError(f"spacing_m must be a positive number of metres, got {spacing_m}")

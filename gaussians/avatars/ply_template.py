@@ -8,13 +8,13 @@ template get the weights of the body under them, which is what LBS-driven avatar
 
 Template files, format version 1 (``write_template`` / ``read_template``):
 
-* a single ``.npz`` (``allow_pickle=False``) with the rig keys of ``gaussians.rig_io``
+* a single ``.npz`` (``allow_pickle=False``) with the rig keys of ``gaussians.avatars.rig_io``
   (``format_version``, ``joint_names (J,)``, ``parents (J,) int32``, ``rest_transforms (J, 4, 4)
   float32``, ``tails (J, 3) float32``) plus ``vertices (V, 3) float32 [m]``, ``faces (T, 3)
   int32`` and the per-vertex weights, either sparse ``skin_indices (V, k) int32`` +
   ``skin_weights (V, k) float32`` or dense ``weights (V, J) float32`` (rows sum to 1), and optionally
   ``canonical_pose (J, 4, 4) float32``: skinning transforms from the rig's rest pose to the pose the
-  vertices are in (a fitted T / A / star / da pose; ``gaussians.template_fit`` writes it); or
+  vertices are in (a fitted T / A / star / da pose; ``gaussians.avatars.template_fit`` writes it); or
 * an avatar folder written by ``gaussians.save_avatar`` that has a ``mesh.npz`` (its rig and
   mesh are used; its Gaussians are ignored), e.g. a saved Anny or SMPL-X avatar.
 
@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._types import Avatar, GaussianCloud, Rig
-from .rig_io import RIG_FORMAT_VERSION, _check_version, _require, _save_npz_atomic
-from .skinning import dense_weights, topk_weights
+from gaussians.avatars.rig_io import RIG_FORMAT_VERSION, _check_version, _require, _save_npz_atomic
+from gaussians.core.skinning import dense_weights, topk_weights
+from gaussians.core.types import Avatar, GaussianCloud, Rig
 
 __all__ = ["Template", "read_template", "write_template", "transfer_weights", "transform_cloud", "build_ply_avatar"]
 
@@ -54,7 +54,7 @@ class Template:
         canonical_pose: Optional skinning transforms (J, 4, 4), float32, from the rig's rest pose to the
             pose the vertices (and the avatar's Gaussians) are in, e.g. a fitted star pose; None = the
             vertices are in the rest pose. Motions are made for the rest rig and played from this pose
-            (``gaussians.canonical_pose``).
+            (``gaussians.avatars.canonical_pose``).
     """
 
     rig: Rig
@@ -106,7 +106,7 @@ def read_template(path: str | os.PathLike, k_weights: int = 4) -> Template:
     """
     path = Path(path)
     if path.is_dir():
-        from .rig_io import load_avatar
+        from gaussians.avatars.rig_io import load_avatar
 
         if not (path / "mesh.npz").is_file():
             raise ValueError(f"{path}: a template folder must contain mesh.npz (an avatar saved with a mesh), "
@@ -155,7 +155,7 @@ def transfer_weights(
         ``(skin_indices (P, k) int32, skin_weights (P, k) float32, distance (P,) float32 [m])``:
         the barycentric blend of the nearest triangle's vertex weights, top-k, renormalised.
     """
-    from ._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     points = np.asarray(points, np.float64).reshape(-1, 3)
     query = MeshQuery(template.vertices, template.faces, device=device)
@@ -173,7 +173,7 @@ def transfer_weights(
 
 def _quat_from_rotation(r: np.ndarray) -> np.ndarray:
     """(w, x, y, z) of a proper rotation matrix (3, 3), float64."""
-    from ._geometry import quat_from_matrix
+    from gaussians.core.geometry import quat_from_matrix
 
     return np.asarray(quat_from_matrix(r[None]), np.float64)[0]
 
@@ -196,7 +196,7 @@ def transform_cloud(cloud: GaussianCloud, transform: np.ndarray) -> GaussianClou
     Raises:
         ValueError: for a non-uniform scale, a reflection, or a bottom row other than (0, 0, 0, 1).
     """
-    from .sh_rotation import rotate_sh
+    from gaussians.core.sh_rotation import rotate_sh
 
     t = np.asarray(transform, np.float64)
     if t.shape != (4, 4) or not np.all(np.isfinite(t)):
@@ -247,7 +247,7 @@ def build_ply_avatar(
         A template with a ``canonical_pose`` gives the rig in that pose plus ``motion_rig`` /
         ``canonical_pose``, so motions made for the rest rig play from the Gaussians' pose.
     """
-    from .ply import read_ply
+    from gaussians.core.ply import read_ply
 
     ply_path = Path(ply_path)
     tpl = template if isinstance(template, Template) else read_template(template, k_weights)
@@ -265,7 +265,7 @@ def build_ply_avatar(
                 1e3 * float(np.median(dist)), 1e3 * float(np.percentile(dist, 99)))
     rig, motion_rig, canonical = tpl.rig, None, None
     if tpl.canonical_pose is not None:  # the Gaussians are in a fitted pose: motions play from it
-        from .canonical_pose import posed_rig
+        from gaussians.avatars.canonical_pose import posed_rig
 
         canonical = np.asarray(tpl.canonical_pose, np.float32)
         rig, motion_rig = posed_rig(tpl.rig, canonical), tpl.rig

@@ -66,11 +66,19 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ._geometry import matrix_from_quat, quat_from_matrix, quat_slerp
-from ._types import Rig
-from .bvh import BvhClip, bvh_forward_kinematics, end_site_positions, estimate_scale, read_bvh, resample, slice_frames
-from .joint_matching import NAMINGS, match_joints
-from .motion import Motion, forward_kinematics
+from gaussians.core.geometry import matrix_from_quat, quat_from_matrix, quat_slerp
+from gaussians.core.types import Rig
+from gaussians.motion.base import Motion, forward_kinematics
+from gaussians.motion.bvh import (
+    BvhClip,
+    bvh_forward_kinematics,
+    end_site_positions,
+    estimate_scale,
+    read_bvh,
+    resample,
+    slice_frames,
+)
+from gaussians.motion.joint_matching import NAMINGS, match_joints
 
 __all__ = [
     "SampledMotion",

@@ -1,7 +1,7 @@
 """Synthetic "trained" human splats with known ground truth (tests and benchmarks of the template fit).
 
 Anny's own surface Gaussians with a given phenotype are posed in a canonical-pose hypothesis
-(``gaussians.canonical_pose``), dressed in a loose skirt layer (body Gaussians between the hips and
+(``gaussians.avatars.canonical_pose``), dressed in a loose skirt layer (body Gaussians between the hips and
 the knees pushed 3-6 cm out from the body's vertical axis), joined by floaters (uniform in the
 bounding box grown by 0.2 m, random opacity), and moved into another frame and unit (z up, y down,
 centimetres, ...), as trainers write them. The truth (pose, joint heads, weights, which Gaussians
@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._types import GaussianCloud
-from .canonical_pose import hypothesis_rotations
+from gaussians.avatars.canonical_pose import hypothesis_rotations
+from gaussians.core.types import GaussianCloud
 
 __all__ = ["SyntheticSplat", "FILE_FRAMES", "synthetic_splat", "random_phenotype", "fit_errors"]
 
@@ -65,9 +65,9 @@ def synthetic_splat(
     seed: int = 0,
 ) -> SyntheticSplat:
     """Build one (module docstring). ``perturb_deg``: random extra rotation of the limbs (uniform, each axis)."""
-    from .anny_avatar import build_anny_avatar
-    from .motion import forward_kinematics
-    from .skinning import lbs_numpy
+    from gaussians.avatars.anny import build_anny_avatar
+    from gaussians.core.skinning import lbs_numpy
+    from gaussians.motion.base import forward_kinematics
 
     if frame not in FILE_FRAMES:
         raise ValueError(f"frame must be one of {sorted(FILE_FRAMES)}, got {frame!r}")
@@ -145,9 +145,9 @@ def fit_errors(syn: SyntheticSplat, fit) -> dict:
         weights are within L1 0.1 of the truth), ``{"pose_ok"}``, plus the per-Gaussian ``l1`` and
         ``distance_m`` arrays.
     """
-    from .canonical_pose import posed_rig
-    from .ply_avatar import transfer_weights, transform_cloud
-    from .skinning import dense_weights
+    from gaussians.avatars.canonical_pose import posed_rig
+    from gaussians.avatars.ply_template import transfer_weights, transform_cloud
+    from gaussians.core.skinning import dense_weights
 
     canon = transform_cloud(syn.cloud, fit.transform)
     idx, w, dist = transfer_weights(canon.means, fit.template, 4)

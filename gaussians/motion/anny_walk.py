@@ -49,11 +49,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._geometry import orthonormalize
-from ._types import Rig
-from .bvh import euler_matrices
-from .motion import forward_kinematics
-from .retarget import END_MODES, SampledMotion, _contact_lift
+from gaussians.core.geometry import orthonormalize
+from gaussians.core.types import Rig
+from gaussians.motion.base import forward_kinematics
+from gaussians.motion.bvh import euler_matrices
+from gaussians.motion.retarget import END_MODES, SampledMotion, _contact_lift
 
 __all__ = ["WalkCycle", "FCurve", "load_walk_cycle", "walk_cycle_path", "anny_walk_motion", "blender_bone_matrix"]
 

@@ -42,11 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._geometry import matrix_from_quat, quat_from_axis_angle
-from ._types import Rig
-from .motion import forward_kinematics
-from .retarget import _FOOT_WORDS, SampledMotion, _check_playback, _contact_lift, _heading, _ry
-from .smplx_avatar import SMPL_BODY_JOINT_NAMES, smpl_joint_names
+from gaussians.avatars.smplx import SMPL_BODY_JOINT_NAMES, smpl_joint_names
+from gaussians.core.geometry import matrix_from_quat, quat_from_axis_angle
+from gaussians.core.types import Rig
+from gaussians.motion.base import forward_kinematics
+from gaussians.motion.retarget import _FOOT_WORDS, SampledMotion, _check_playback, _contact_lift, _heading, _ry
 
 __all__ = ["AmassClip", "read_amass", "amass_motion", "AMASS_TO_WORLD"]
 

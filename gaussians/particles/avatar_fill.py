@@ -23,7 +23,7 @@ interior filling, then the bone particles.
   of ``spacing^3 / count`` so no particle is massless). The total is therefore close to the mesh
   volume (within ~1% for the Anny avatar at 0.0125-0.02 m).
 
-* OSSO-style bone meshes (``bone_meshes``, see ``gaussians.bone_meshes`` for the file layout): a
+* OSSO-style bone meshes (``bone_meshes``, see ``gaussians.particles.bone_meshes`` for the file layout): a
   bone with a part mesh gets the ``bone_spacing_m`` lattice cell centres inside that mesh (and inside
   the body; a point in two parts goes to the one it is deepest in) instead of its capsule; bones
   without a mesh, or whose mesh leaves fewer than 10 non-collinear particles inside the body, keep
@@ -32,7 +32,7 @@ interior filling, then the bone particles.
   cloud. With the defaults (no meshes, k = 1) the bone particles are the capsules above, unchanged.
 
 * Without a mesh (or with ``interior="gaussians"``, e.g. a trained PLY whose garments leave the
-  template), the interior comes from the Gaussians themselves (``gaussians.gaussian_fill``: a
+  template), the interior comes from the Gaussians themselves (``gaussians.particles.gaussian_fill``: a
   density grid, flood fill and bounded ray parity), the volumes from that fill's cell fractions,
   and the bone radii from the distance to the nearest Gaussian.
 * ``visible``: surface Gaussians are rendered; the interior only with ``render_interior``.
@@ -47,13 +47,13 @@ import time
 
 import numpy as np
 
-from ._geometry import frames_from_normals, mesh_volume
-from ._lattice import cell_volumes
-from ._types import Avatar, AvatarParticles, ParticleKind
-from .bone_meshes import merge_bone_particles
-from .skinning import dense_weights, topk_weights
+from gaussians.core.geometry import frames_from_normals, mesh_volume
+from gaussians.core.skinning import dense_weights, topk_weights
+from gaussians.core.types import Avatar, AvatarParticles, ParticleKind
+from gaussians.particles.bone_meshes import merge_bone_particles
+from gaussians.particles.lattice import cell_volumes
 
-__all__ = ["fill_avatar", "cell_volumes"]  # cell_volumes lives in gaussians._lattice
+__all__ = ["fill_avatar", "cell_volumes"]  # cell_volumes lives in gaussians.particles.lattice
 
 logger = logging.getLogger(__name__)
 
@@ -201,7 +201,7 @@ def fill_avatar(
     import warp as wp
     from scipy.spatial import cKDTree
 
-    from ._mesh_query import MeshQuery
+    from gaussians.particles.mesh_query import MeshQuery
 
     if not (np.isfinite(spacing_m) and spacing_m > 0):
         raise ValueError(f"spacing_m must be a positive number of metres, got {spacing_m}")
@@ -233,7 +233,7 @@ def fill_avatar(
             interior = centers[inside]
             interior = interior[query.unsigned_distance(interior, max_dist=0.2 * s) >= 0.2 * s]
         else:
-            from .gaussian_fill import fill_from_gaussians
+            from gaussians.particles.gaussian_fill import fill_from_gaussians
 
             fill = fill_from_gaussians(avatar.cloud, s, min_opacity=fill_min_opacity)
             query = _GaussianShellQuery(fill, avatar.cloud.means[fill.used])

@@ -4,7 +4,7 @@ Every maker returns ``(cloud, positions, volumes, is_surface)``: flat surface Ga
 evenly by area, interior particles at the centres of the world-aligned lattice cells
 ``floor(x / spacing)`` strictly inside the shape, and rest volumes from each particle's share of its
 cell's exact inside fraction ``clip(0.5 + d / spacing, 0, 1)`` (``d`` the signed distance of the cell
-centre, > 0 inside). PLY objects are in ``gaussians.ply_object``.
+centre, > 0 inside). PLY objects are in ``gaussians.objects.ply_object``.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import logging
 
 import numpy as np
 
-from ._geometry import frames_from_normals
-from ._lattice import cell_volumes
-from ._types import GaussianCloud
-from .sampling import surface_gaussians
+from gaussians.core.geometry import frames_from_normals
+from gaussians.core.types import GaussianCloud
+from gaussians.particles.lattice import cell_volumes
+from gaussians.particles.sampling import surface_gaussians
 
 __all__ = ["make_sphere", "make_box", "make_capsule", "fibonacci_sphere", "euler_xyz_matrix"]
 

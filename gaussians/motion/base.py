@@ -24,9 +24,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ._geometry import matrix_from_quat, quat_from_axis_angle, quat_multiply, quat_slerp, rot_about
-from ._types import Rig
-from .skinning import posed_heads
+from gaussians.core.geometry import matrix_from_quat, quat_from_axis_angle, quat_multiply, quat_slerp, rot_about
+from gaussians.core.skinning import posed_heads
+from gaussians.core.types import Rig
 
 __all__ = [
     "Motion",

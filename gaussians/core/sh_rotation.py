@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._types import SH_C0
-from .objects import fibonacci_sphere
+from gaussians.core.types import SH_C0
+from gaussians.objects.primitives import fibonacci_sphere
 
 __all__ = ["rotate_sh", "sh_basis", "band_rotation_matrices", "SH_C0", "SH_C1", "SH_C2", "SH_C3"]
 

@@ -1,6 +1,6 @@
 """Procedural motions for CMU-named rigs: idle, kick, punch, push, jump, walk in place.
 
-All rotations follow ``gaussians.motion``'s convention (about the rest joint heads, world axes; y
+All rotations follow ``gaussians.motion.base``'s convention (about the rest joint heads, world axes; y
 up, facing +z, left = +x). Leg rotations about x keep x fixed, so the kicking leg (and both legs
 of the jump) are solved exactly in the sagittal (y, z) plane by two-link inverse kinematics; the
 arms of the punch and the push by a 3D two-link IK with the elbow as a hinge (``_Arm``).
@@ -14,9 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from ._geometry import quat_from_matrix
-from ._types import Rig
-from .motion import KeyframedMotion, forward_kinematics, joint_rotations
+from gaussians.core.geometry import quat_from_matrix
+from gaussians.core.types import Rig
+from gaussians.motion.base import KeyframedMotion, forward_kinematics, joint_rotations
 
 __all__ = ["PROCEDURAL_MOTIONS", "procedural_motion"]
 

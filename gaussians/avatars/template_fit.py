@@ -3,12 +3,12 @@
 A trained 3DGS / Animatable-Gaussians / GauHuman avatar has no skeleton. ``fit_template`` finds
 one from the Gaussian centres alone:
 
-1. **Frame** (``gaussians.splat_frame``): up axis, facing and unit, unless a transform is given;
+1. **Frame** (``gaussians.avatars.splat_frame``): up axis, facing and unit, unless a transform is given;
    clouds no standing human could be are refused (``NotAHumanError``).
 2. **Model**: Anny's rest mesh as a differentiable function of six phenotype values (gender, age,
    muscle, weight, height, proportions; Anny's own blendshape coefficients and rest model, reused
    from ``anny`` as they are), posed by our forward kinematics (local rotations about the rest
-   heads, world axes, ``gaussians.motion``) and Anny's vertex skinning weights, then moved by a
+   heads, world axes, ``gaussians.motion.base``) and Anny's vertex skinning weights, then moved by a
    similarity (rotation, uniform scale, translation).
 3. **Objective** (robust two-way distance): each subsampled Gaussian centre to the plane of its
    nearest visible mesh vertex (one-sided: a Gaussian *outside* the body, e.g. clothing, hair or a
@@ -18,7 +18,7 @@ one from the Gaussian centres alone:
    start, the phenotype (age above all) and the scale. Correspondences are re-found every
    iteration (k-d trees), gradients flow through torch (Adam).
 4. **Multi-start**: a short fit from each canonical-pose hypothesis (``t``, ``a``, ``star``, ``da``;
-   ``gaussians.canonical_pose``), with the facing turned by 180 deg too when the facing was unclear;
+   ``gaussians.avatars.canonical_pose``), with the facing turned by 180 deg too when the facing was unclear;
    the best start is refined with the phenotype free. The reported hypothesis is the one nearest
    to the fitted pose (arm elevation and leg abduction).
 5. **Quality gate**: too many Gaussians far from the fitted body -> ``FitError`` with the numbers
@@ -39,12 +39,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._types import GaussianCloud, Rig
-from .canonical_pose import POSE_HYPOTHESES, classify_pose, hypothesis_rotations
-from .splat_frame import SplatFrame, check_humanlike, dense_mask, detect_frame
+from gaussians.avatars.canonical_pose import POSE_HYPOTHESES, classify_pose, hypothesis_rotations
+from gaussians.avatars.splat_frame import SplatFrame, check_humanlike, dense_mask, detect_frame
+from gaussians.core.types import GaussianCloud, Rig
 
 if TYPE_CHECKING:
-    from .ply_avatar import Template
+    from gaussians.avatars.ply_template import Template
 
 __all__ = ["FitOptions", "TemplateFit", "FitError", "fit_template", "PHENOTYPE_KEYS"]
 
@@ -97,7 +97,7 @@ class FitOptions:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from .splat_frame import UP_CHOICES
+        from gaussians.avatars.splat_frame import UP_CHOICES
 
         if self.pose_hint not in ("auto",) + POSE_HYPOTHESES:
             raise ValueError(f"pose_hint must be one of {['auto', *POSE_HYPOTHESES]}, got {self.pose_hint!r}")
@@ -145,7 +145,7 @@ class _AnnyBody:
     def __init__(self, device: str):
         import torch
 
-        from .anny_avatar import _anny_model, _triangles
+        from gaussians.avatars.anny import _anny_model, _triangles
 
         self.torch = torch
         self.model = _anny_model("cmu_mb")
@@ -173,7 +173,7 @@ class _AnnyBody:
 
         import anny
 
-        from ._appearance import visible_face_mask
+        from gaussians.avatars._appearance import visible_face_mask
 
         m = self.model
         uv = m.texture_coordinates.double().cpu().numpy()
@@ -431,8 +431,8 @@ def fit_template(
     """
     import torch
 
-    from .ply_avatar import Template, transfer_weights, transform_cloud
-    from .skinning import dense_weights, topk_weights
+    from gaussians.avatars.ply_template import Template, transfer_weights, transform_cloud
+    from gaussians.core.skinning import dense_weights, topk_weights
 
     opt = options or FitOptions()
     t0 = time.perf_counter()
@@ -500,8 +500,8 @@ def fit_template(
     ply_to_canonical = undo @ frame.transform
     rig = _rig_from(body, scale * h_rest.cpu().numpy(), scale * tails_rest.cpu().numpy() if tails_rest is not None else None,
                     poses_rest.cpu().numpy(), )
-    from .motion import forward_kinematics
-    from .skinning import lbs_numpy
+    from gaussians.core.skinning import lbs_numpy
+    from gaussians.motion.base import forward_kinematics
 
     canonical_pose = forward_kinematics(rig, local).astype(np.float32)
     dense = dense_weights(body.vidx.cpu().numpy(), body.vw.cpu().numpy().astype(np.float64), len(rig))
@@ -514,7 +514,7 @@ def fit_template(
     # Residuals of every Gaussian against the fitted surface, per body part.
     canon = transform_cloud(cloud, ply_to_canonical)
     gidx, gw, dist = transfer_weights(canon.means, template, 4)
-    from .regions import REGION_NAMES, label_regions
+    from gaussians.avatars.regions import REGION_NAMES, label_regions
 
     region = label_regions(gidx, gw, rig.joint_names)
     opaque = op >= opt.min_opacity
@@ -572,7 +572,7 @@ def fit_template(
 
 def _rig_from(body: _AnnyBody, heads: np.ndarray, tails: np.ndarray | None, poses_anny: np.ndarray) -> Rig:
     """A ``Rig`` (our world) from Anny's heads / tails (already in our world) and rest bone poses (Anny frame)."""
-    from ._geometry import orthonormalize
+    from gaussians.core.geometry import orthonormalize
 
     j = len(body.names)
     rest = np.tile(np.eye(4), (j, 1, 1))

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._types import Rig
+from gaussians.core.types import Rig
 
 logger = logging.getLogger(__name__)
 

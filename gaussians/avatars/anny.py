@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._appearance import GARMENT_NAMES, avatar_colors, visible_face_mask
-from ._geometry import mesh_volume, orthonormalize
-from ._types import Avatar, Rig
-from .sampling import sample_surface, surface_gaussians
-from .skinning import dense_weights, topk_weights
+from gaussians.avatars._appearance import GARMENT_NAMES, avatar_colors, visible_face_mask
+from gaussians.core.geometry import mesh_volume, orthonormalize
+from gaussians.core.skinning import dense_weights, topk_weights
+from gaussians.core.types import Avatar, Rig
+from gaussians.particles.sampling import sample_surface, surface_gaussians
 
 __all__ = ["build_anny_avatar", "cached_anny_avatar", "ANNY_TO_WORLD"]
 

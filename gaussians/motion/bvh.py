@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._geometry import matrix_from_quat, quat_from_matrix, quat_slerp
+from gaussians.core.geometry import matrix_from_quat, quat_from_matrix, quat_slerp
 
 __all__ = [
     "BvhClip",

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._lattice import cell_volumes
-from ._types import GaussianCloud
+from gaussians.core.types import GaussianCloud
+from gaussians.particles.lattice import cell_volumes
 
 __all__ = ["GaussianFill", "fill_from_gaussians"]
 

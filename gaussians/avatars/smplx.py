@@ -15,7 +15,7 @@ World orientation: the SMPL family's model frame is already y up, facing +z, the
 +x, like ours, so only a translation is applied: the lowest mesh vertex goes to ``y = 0`` and the
 pelvis (joint 0) above ``x = z = 0``. SMPL's rest joint frames are axis aligned, so every rest
 joint frame is the identity rotation at the joint; hence the axis-angle rotations of SMPL poses
-are directly the ``R_j`` of ``motion.forward_kinematics`` (see ``gaussians.amass``).
+are directly the ``R_j`` of ``motion.forward_kinematics`` (see ``gaussians.motion.amass``).
 
 Joint names: the SMPL-X 55 (``SMPLX_JOINT_NAMES``, as in ``smplx/joint_names.py``), SMPL-H 52
 (the 22 body joints and the 30 finger joints) or SMPL 24 by the model's joint count; ``joint_<i>``
@@ -32,10 +32,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ._geometry import mesh_volume
-from ._types import Avatar, Rig
-from .sampling import sample_surface, surface_gaussians
-from .skinning import topk_weights
+from gaussians.core.geometry import mesh_volume
+from gaussians.core.skinning import topk_weights
+from gaussians.core.types import Avatar, Rig
+from gaussians.particles.sampling import sample_surface, surface_gaussians
 
 __all__ = [
     "build_smplx_avatar",

@@ -1,0 +1,1 @@
+"""Avatars: Anny, SMPL-X, PLY + template (given or fitted), rig files, appearance, body regions."""

@@ -1,0 +1,1 @@
+"""Objects: spheres, boxes and capsules of Gaussians, and PLY objects."""
