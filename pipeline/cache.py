@@ -45,7 +45,8 @@ def _file_digest(path: str | None) -> str | None:
 
 def _code_digest() -> str:
     h = hashlib.sha256()
-    for f in sorted((_REPO / "gaussians").rglob("*.py")) + [_REPO / "pipeline" / "scene.py"]:
+    scene_code = ("scene.py", "scene_build.py", "region_materials.py", "fit_template.py")
+    for f in sorted((_REPO / "gaussians").rglob("*.py")) + [_REPO / "pipeline" / name for name in scene_code]:
         h.update(f.read_bytes())
     return h.hexdigest()
 

@@ -41,7 +41,7 @@ class AvatarConfig:
     from the ``template`` mesh, ``gaussians.build_ply_avatar``) or ``smplx`` (an SMPL-X / SMPL-H / SMPL body model
     from your own licensed files at ``model_path``, ``gaussians.build_smplx_avatar``)."""
     path: Optional[str] = None
-    """``anny``: folder of a saved avatar (gaussians.core.ply + rig.npz) to load instead of building one;
+    """``anny``: folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one;
     ``ply``: the Gaussian PLY file. A relative path is taken from the config's folder."""
     template: Optional[str] = None
     """``ply``: the skinned template (a template ``.npz`` or a saved avatar folder with mesh.npz, see

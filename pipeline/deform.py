@@ -15,19 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from sim import MPMSolver
+from sim import MPMSolver, rotation_part
 
 from .scene import RenderGroup, Scene
 
 __all__ = ["DeformedGaussians", "GaussianDeformer"]
 
 wp.set_module_options({"enable_backward": False})
-
-
-@wp.func
-def rotation_part(T: wp.mat44) -> wp.mat33:
-    """The upper-left 3x3 block of a 4x4 transform."""
-    return wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
 
 
 @wp.func

@@ -69,21 +69,14 @@ def solver_options(cfg: Config) -> dict:
 
 
 def avatar_root_position(scene, solver, avatar: int, x: np.ndarray) -> np.ndarray:
-    """World position [m] of ``avatar``'s root joint in the simulated state, shape (3,), float64.
+    """World position [m] of ``avatar``'s root joint in the simulated state, shape (3,), float64
+    (``sim.kinematics.rig_root_position``: the solver's recovered root transform on the root's pivot
+    when the solver drives rigs, else the mean of the root's bone particles in ``x`` [m], (N, 3))."""
+    from sim.kinematics import rig_root_position
 
-    The solver's recovered root transform applied to the root's pivot (``rig.heads``) when the
-    driver has both, else the mean of the root joint's bone particles in ``x`` (particle positions
-    [m], shape (N, 3)), else the mean of all the avatar's driven particles.
-    """
     a = scene.avatars[avatar]
-    rig = scene.rigs[a.rig]
-    root = int(np.flatnonzero(rig.parents < 0)[0])
-    if solver.driver is not None and rig.heads is not None:
-        S = solver.driver.current.numpy().reshape(-1, 4, 4)[int(solver.driver.joint_offsets[a.rig]) + root]
-        return S[:3, :3].astype(np.float64) @ rig.heads[root] + S[:3, 3]
-    rows = rig.bone_particles[rig.bone_joints == root]
-    rows = rows if len(rows) else np.arange(len(rig.driven_particles))
-    return x[rig.driven_particles[rows]].astype(np.float64).mean(0)
+    transforms = solver.bone_transforms(a.rig) if solver.num_rigs > 0 else None
+    return rig_root_position(scene.rigs[a.rig], transforms, x)
 
 
 class _FrameCameras:

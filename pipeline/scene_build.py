@@ -67,7 +67,7 @@ def _build_body_avatar(a: "AvatarConfig", key: str):
     if a.path is not None:
         path = Path(a.path)
         if not path.is_dir():
-            raise ValueError(f"{key}.path: {path} is not a folder holding gaussians.core.ply and rig.npz")
+            raise ValueError(f"{key}.path: {path} is not a folder holding gaussians.ply and rig.npz")
         return gaussians.load_avatar(path)
     return gaussians.build_anny_avatar(num_gaussians=a.num_gaussians, rig=a.rig, phenotype=a.phenotype or None, seed=a.seed)
 

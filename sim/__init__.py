@@ -3,11 +3,12 @@
 Importing this package compiles nothing; kernels (``sim._kernels``) compile on first launch.
 """
 
+from ._kernels.kinematics import rotation_part
 from .kinematics import KinematicDriver, KinematicRig, kabsch_numpy, lbs_numpy
 from .solver import Control, GridSpec, Model, MPMSolver, ParticleSet, SimulationError, SolverOptions, State, lame_parameters
 
 __all__ = [
     "GridSpec", "MPMSolver", "ParticleSet", "SolverOptions", "SimulationError", "lame_parameters", "Model", "State",
     "Control",
-    "KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy",
+    "KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy", "rotation_part",
 ]

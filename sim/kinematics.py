@@ -29,7 +29,7 @@ from gaussians.core.skinning import lbs_numpy  # the NumPy LBS reference, shared
 
 from ._kernels import kinematics as K
 
-__all__ = ["KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy"]
+__all__ = ["KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy", "rig_root_position"]
 
 
 @dataclass
@@ -253,6 +253,22 @@ class KinematicDriver:
 
 
 # ------------------------------------------------------------------------------ NumPy references
+
+
+def rig_root_position(rig: "KinematicRig", transforms: np.ndarray | None, x: np.ndarray) -> np.ndarray:
+    """World position [m] of ``rig``'s root joint, shape (3,), float64.
+
+    The root's bone transform (``transforms``, the rig's (J, 4, 4)) applied to its pivot
+    (``rig.heads``) when both are given, else the mean of the root joint's bone particles in ``x``
+    (particle positions [m], shape (P, 3)), else the mean of all the rig's driven particles.
+    """
+    root = int(np.flatnonzero(rig.parents < 0)[0])
+    if transforms is not None and rig.heads is not None:
+        S = transforms[root]
+        return S[:3, :3].astype(np.float64) @ rig.heads[root] + S[:3, 3]
+    rows = rig.bone_particles[rig.bone_joints == root]
+    rows = rows if len(rows) else np.arange(len(rig.driven_particles))
+    return x[rig.driven_particles[rows]].astype(np.float64).mean(0)
 
 
 def kabsch_numpy(canonical: np.ndarray, current: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

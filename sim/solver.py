@@ -32,7 +32,7 @@ import numpy as np
 import warp as wp
 
 from . import _kernels as K
-from .kinematics import KinematicDriver, KinematicRig
+from .kinematics import KinematicDriver, KinematicRig, rig_root_position
 from .materials import MATERIALS
 
 __all__ = ["GridSpec", "ParticleSet", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
@@ -828,22 +828,12 @@ class MPMSolver:
         return self.state.bone_transforms.numpy().reshape(-1, 4, 4)[start: start + self._rigs[rig].num_joints]
 
     def root_position(self, rig: int, x: np.ndarray | None = None) -> np.ndarray:
-        """World position [m] of rig ``rig``'s root joint in the simulated state, shape (3,), float64.
-
-        The recovered root transform (``bone_transforms``) applied to the root's pivot
-        (``KinematicRig.heads``) when the rig has pivots, else the mean of the root joint's bone
-        particles in ``x`` (positions [m], shape (P, 3); None = ``positions()``), else the mean of
-        all the rig's driven particles.
-        """
+        """World position [m] of rig ``rig``'s root joint in the simulated state, shape (3,), float64
+        (``sim.kinematics.rig_root_position`` of the recovered bone transforms; ``x``: positions [m],
+        shape (P, 3), for a rig without pivots; None = ``positions()``)."""
         r = self._rig(rig)
-        root = int(np.flatnonzero(r.parents < 0)[0])
-        if r.heads is not None:
-            S = self.bone_transforms(rig)[root]
-            return S[:3, :3].astype(np.float64) @ r.heads[root] + S[:3, 3]
-        x = self.positions() if x is None else x
-        rows = r.bone_particles[r.bone_joints == root]
-        rows = rows if len(rows) else np.arange(len(r.driven_particles))
-        return x[r.driven_particles[rows]].astype(np.float64).mean(0)
+        transforms = self.bone_transforms(rig) if r.heads is not None else None
+        return rig_root_position(r, transforms, self.positions() if x is None and transforms is None else x)
 
     def device_positions(self) -> wp.array:
         """The live particle positions [m] on the device, shape (P,), wp.vec3 (updated in place; do not write)."""

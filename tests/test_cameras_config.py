@@ -48,6 +48,17 @@ class _FakeDriver:
         return SimpleNamespace(numpy=lambda: t)
 
 
+class _FakeSolver:
+    """The solver's read-outs the cameras use (``num_rigs``, ``bone_transforms``), from a fake driver."""
+
+    def __init__(self, driver):
+        self.driver = driver
+        self.num_rigs = 0 if driver is None else 1
+
+    def bone_transforms(self, rig: int) -> np.ndarray:
+        return self.driver.current.numpy()
+
+
 # ---------------------------------------------------------------------------------------- orbit
 
 
@@ -103,7 +114,7 @@ def test_follow_from_config_tracks_the_simulated_root(heads):
     offset = np.array([1.0, 0.5, 3.0])
     cfg = _cfg([{"name": "front"}, {"name": "follow", "type": "follow", "offset_m": offset.tolist(), "smoothing": a}])
     scene, driver = _fake_scene([[-0.5, 0.0, -0.3], [0.5, 1.8, 0.3]], heads=heads), _FakeDriver()
-    solver = SimpleNamespace(driver=driver if heads else None)
+    solver = _FakeSolver(driver if heads else None)
     cams = _FrameCameras(cfg, scene, solver)
     # the root: its pivot (0, 1, 0) under the recovered transform, else the mean of its bone particles
     root0 = np.array([0.0, 1.0, 0.0])
@@ -121,7 +132,7 @@ def test_follow_from_config_tracks_the_simulated_root(heads):
 def test_follow_without_offset_frames_the_avatar():
     cfg = _cfg([{"name": "follow", "type": "follow"}])
     scene = _fake_scene([[0.0, 0.0, 0.0]])
-    (_, cam), = _FrameCameras(cfg, scene, SimpleNamespace(driver=_FakeDriver())).camera_for_frame(0, scene.particles.positions)
+    (_, cam), = _FrameCameras(cfg, scene, _FakeSolver(_FakeDriver())).camera_for_frame(0, scene.particles.positions)
     uv, depth = cam.project(scene.particles.positions)
     assert np.all(depth > 0) and np.all((uv >= 0) & (uv <= [128, 96]))
     np.testing.assert_allclose(cam.project(np.array([[0.0, 1.0, 0.0]]))[0][0], [64.0, 48.0], atol=1e-3)
@@ -191,7 +202,7 @@ def test_camera_config_reports_every_error_at_once():
 def test_follow_avatar_out_of_range_is_rejected_at_run_time():
     cfg = _cfg([{"name": "front"}, {"name": "f", "type": "follow", "avatar": 1}])
     with pytest.raises(ValueError, match=r"render\.cameras\[1\]\.avatar: must lie in \[0, 0\] \(the scene's avatars\), got 1"):
-        _FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), SimpleNamespace(driver=_FakeDriver()))
+        _FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), _FakeSolver(_FakeDriver()))
 
 
 # ---------------------------------------------------------------------------------------- end to end

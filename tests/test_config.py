@@ -80,3 +80,13 @@ def test_resolved_config_round_trips():
 def test_missing_config_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_the_config_reference_is_up_to_date():
+    """docs/config.md is generated from the dataclasses (``python -m pipeline.config_reference --write docs/config.md``)."""
+    from pipeline.config_reference import config_reference
+
+    text = config_reference()
+    assert (REPO / "docs" / "config.md").read_text() == text, "regenerate docs/config.md"
+    for key in ("`dx_m`", "`fit_pose_hint`", "`kinematic_interpolation`", "`azimuth_speed_dps`", "`mass_kg`"):
+        assert key in text

@@ -73,7 +73,7 @@ def test_rig_errors(tmp_path):
 def test_avatar_folder_roundtrip(tmp_path, with_mesh):
     avatar = _avatar(with_mesh)
     folder = save_avatar(tmp_path / "av", avatar)
-    expected = {"gaussians.core.ply", "rig.npz"} | ({"mesh.npz"} if with_mesh else set())
+    expected = {"gaussians.ply", "rig.npz"} | ({"mesh.npz"} if with_mesh else set())
     assert {p.name for p in folder.iterdir()} == expected
     back = load_avatar(folder)
     assert back.name == "tester"
@@ -87,7 +87,7 @@ def test_avatar_folder_roundtrip(tmp_path, with_mesh):
 
 
 def test_load_avatar_errors(tmp_path):
-    with pytest.raises(ValueError, match="avatar folder must contain gaussians.core.ply"):
+    with pytest.raises(ValueError, match="avatar folder must contain gaussians.ply"):
         load_avatar(tmp_path)
     avatar = _avatar(False)
     save_avatar(tmp_path / "av", avatar)

@@ -21,7 +21,7 @@ canonical_pose     (J, 4, 4)    float32   optional: skinning transforms rest -> 
                                           (J, 3) the rest rig motions are made for
 =================  ===========  ========  ====================================================
 
-Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.core.ply`` (see ``gaussians.core.ply``),
+Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.ply`` (see ``gaussians.core.ply``),
 ``rig.npz`` (above; the skinning rows match the PLY rows) and, when the avatar has a mesh,
 ``mesh.npz`` with ``format_version``, ``vertices (V, 3) float32 [m]``, ``faces (T, 3) int32``,
 ``skin_indices (V, k) int32``, ``skin_weights (V, k) float32``.
@@ -136,14 +136,14 @@ def _read_name(path: Path) -> str:
 
 
 def save_avatar(directory: str | os.PathLike, avatar: Avatar) -> Path:
-    """Write ``gaussians.core.ply``, ``rig.npz`` and (if the avatar has a mesh) ``mesh.npz`` into ``directory``.
+    """Write ``gaussians.ply``, ``rig.npz`` and (if the avatar has a mesh) ``mesh.npz`` into ``directory``.
 
     Returns:
         The folder (created if needed).
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    write_ply(directory / "gaussians.core.ply", avatar.cloud)
+    write_ply(directory / "gaussians.ply", avatar.cloud)
     write_rig(directory / "rig.npz", avatar.rig, avatar.skin_indices, avatar.skin_weights, name=avatar.name,
               garments=avatar.garments, garment_names=avatar.garment_names, motion_rig=avatar.motion_rig,
               canonical_pose=avatar.canonical_pose)
@@ -166,10 +166,10 @@ def save_avatar(directory: str | os.PathLike, avatar: Avatar) -> Path:
 def load_avatar(directory: str | os.PathLike) -> Avatar:
     """Read an avatar folder written by ``save_avatar``."""
     directory = Path(directory)
-    for required in ("gaussians.core.ply", "rig.npz"):
+    for required in ("gaussians.ply", "rig.npz"):
         if not (directory / required).is_file():
             raise ValueError(f"{directory}: avatar folder must contain {required}, got {sorted(p.name for p in directory.iterdir()) if directory.is_dir() else 'no folder'}")
-    cloud = read_ply(directory / "gaussians.core.ply")
+    cloud = read_ply(directory / "gaussians.ply")
     rig, idx, w = read_rig(directory / "rig.npz")
     if idx.shape[0] != len(cloud):
         raise ValueError(f"{directory / 'rig.npz'}: skin_indices must have {len(cloud)} rows (one per Gaussian), got {idx.shape[0]}")
