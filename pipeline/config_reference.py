@@ -5,7 +5,7 @@ docstring, so the reference cannot drift from ``pipeline.config``. Regenerate wi
 
     python -m pipeline.config_reference --write docs/config.md
 
-(``tests/test_config.py`` fails when the file is out of date).
+(``tests/pipeline/test_config.py`` fails when the file is out of date).
 """
 
 from __future__ import annotations

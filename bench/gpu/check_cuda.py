@@ -3,7 +3,7 @@ import sys
 import time
 import traceback
 
-sys.path.insert(0, "tests")
+sys.path[:0] = ["tests", "tests/sim"]
 import numpy as np
 import warp as wp
 
@@ -15,11 +15,11 @@ def cuda_init(self, *a, device=None, **k):
     orig_init(self, *a, device="cuda:0", **k)
 S.MPMSolver.__init__ = cuda_init
 
-import test_sim as T
-import test_sim_conservation as C
-import test_sim_errors as E
-import test_sim_kinematic_interpolation as I
-import test_sim_plastic as P
+import test_conservation as C
+import test_health_errors as E
+import test_kinematic_interpolation as I
+import test_plasticity as P
+import test_solver as T
 
 try:
     import test_sim_active_region as A

@@ -15,7 +15,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 step() { local limit=$1; shift; echo "=== $* (limit ${limit}s)"; local t0=$(date +%s); timeout "$limit" "$@"; echo "=== rc=$? in $(( $(date +%s) - t0 )) s"; }
 # Test files that read $PIAVATAR_TEST_DEVICE (default cpu), run here on CUDA after the solver checks
 # (which leave the sim kernels compiled in $WARP_CACHE_PATH).
-GPU_TESTS="tests/test_sh_device.py tests/test_sh_follows_limb.py"
+GPU_TESTS="tests/render/test_sh_device.py tests/pipeline/test_sh_follows_limb.py"
 [ "${CHECKS:-1}" = 1 ] && step 60 bash -c "PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/check_cuda.py 2>&1 | grep -v '^ '"
 step 180 bash -c "PIAVATAR_TEST_DEVICE=cuda:0 PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/run_tests.py $GPU_TESTS"
 step 60 python3 -m pipeline.render_bench --device cuda --gaussians 300000 --width 1920 --height 1080 --frames 20 --modes device,rgb8,full --kernel-times

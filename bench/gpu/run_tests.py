@@ -1,6 +1,6 @@
 """Run test functions of the given test modules on the GPU machine (no pytest there: bench/gpu/shim).
 
-    PYTHONPATH=...:bench/gpu/shim python3 bench/gpu/run_tests.py tests/test_gsplat_reference.py
+    PYTHONPATH=...:bench/gpu/shim python3 bench/gpu/run_tests.py tests/render/test_gsplat_reference.py
 
 For the trained-PLY case, carry an ignored folder (e.g. .gpuextra/) holding plyfile.py and the PLY, put
 it on PYTHONPATH and copy the PLY to ../shared/data/ply/ there (../shared does not travel).

@@ -17,7 +17,7 @@ from pipeline.scene_build import prepare_scene
 from render import read_video_frame_count
 from render.video import probe_video
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 SMALL = ["avatar.num_gaussians=3000", "sim.dx_m=0.04", "render.width=96", "render.height=96"]
 

@@ -222,7 +222,7 @@ def test_a_ply_avatar_config_prepares_a_scene_with_its_interior_rendered(anny, t
     x0 = scene.particles.positions[: len(anny.cloud)]
     np.testing.assert_allclose(x0, anny.cloud.means, atol=1e-4)  # idle: the rest pose
 
-    # no template (or "auto"): the template is fitted (tests/test_template_fit.py); a missing file is an error
+    # no template (or "auto"): the template is fitted (tests/gaussians/test_template_fit.py); a missing file is an error
     assert config_from_dict({"avatar": {"type": "ply", "path": str(tmp_path / "anny.ply")}}).avatar.template is None
     assert config_from_dict({"avatar": {"type": "ply", "path": str(tmp_path / "anny.ply"), "template": "auto"}})
     with pytest.raises(Exception, match=r"avatar.template: .*nowhere.npz does not exist"):

@@ -29,7 +29,7 @@ from render import (
 )
 
 DEVICE = "cpu"
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _psnr(a, b):

@@ -28,7 +28,7 @@ from gaussians import (
 from gaussians.avatars.synthetic_human import FILE_FRAMES, fit_errors, random_phenotype, synthetic_splat
 from gaussians.core.skinning import lbs_numpy
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 UDON = SHARED / "ply" / "udon_sh3.ply"
 
 # (pose, file frame, seed): each hypothesis once, each in another frame and unit.

@@ -27,7 +27,7 @@ from render.sh import colors_from_sh  # noqa: E402
 
 DEVICE = "cuda:0"
 BACKGROUND = (1.0, 1.0, 1.0)
-PLY = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ply" / "udon_sh3.ply"
+PLY = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "ply" / "udon_sh3.ply"
 
 
 def _compare(means, covariances, colors, opacities, camera) -> tuple[float, float]:

@@ -4,25 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from blocks import lattice_block
+from blocks import lattice_block, rotation_y, spinning_block_solver
 
 from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SimulationError, SolverOptions, kabsch_numpy, lbs_numpy
 
 
 def block(lower, size, spacing, density=1000.0, E=1e4, nu=0.3, gravity=1.0, field=-1) -> ParticleSet:
     return lattice_block(lower, size, spacing, density=density, E=E, nu=nu, gravity=gravity, field=field)
-
-
-def rotation_y(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rotation_about(center, R) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = center - R @ center
-    return T
 
 
 def test_free_fall_follows_half_g_t_squared():
@@ -78,23 +66,6 @@ def test_lbs_identity_returns_rest_positions():
     w /= w.sum(1, keepdims=True)
     out = lbs_numpy(pts, idx, w, np.tile(np.eye(4), (5, 1, 1)))
     assert np.allclose(out, pts, atol=1e-6)
-
-
-def spinning_block_solver(method: str, frames: int = 10, device="cpu", with_bones: bool = True) -> MPMSolver:
-    """A block driven kinematically through a rigid rotation of 90 degrees about its centre (no gravity)."""
-    ps = block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.025, E=1e5, nu=0.3, gravity=0.0, field=0)
-    center = np.array([0.0, 0.4, 0.0])
-    frame_dt = 0.02
-    angles = np.linspace(0, np.pi / 2, frames + 1)
-    targets = np.stack([rotation_about(center, rotation_y(a))[None] for a in angles]).astype(np.float32)
-    n = len(ps)
-    bones = np.arange(n, dtype=np.int32) if with_bones else np.zeros(0, np.int32)
-    rig = KinematicRig(np.arange(n, dtype=np.int32), ps.positions.copy(), np.zeros((n, 1), np.int32),
-                       np.ones((n, 1), np.float32), np.array([-1], np.int32), bones, np.zeros(len(bones), np.int32),
-                       targets)
-    grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.3, 0.7, 0.3], 0.025)
-    opts = SolverOptions(method=method, frame_dt=frame_dt, substeps=20, gravity=(0.0, 0.0, 0.0))
-    return MPMSolver(ps, grid, opts, [rig], device=device)
 
 
 @pytest.mark.parametrize("method", ["decoupled", "basic"])

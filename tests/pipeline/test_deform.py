@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sim import spinning_block_solver
+from blocks import spinning_block_solver
 
 from pipeline.deform import GaussianDeformer
 from pipeline.scene import AvatarTrack, RenderGroup, Scene

@@ -31,7 +31,7 @@ from pipeline.stress import (
 )
 from pipeline.sweep import ALIASES, cheapest_within, expand_grid, pareto_front, parse_grid, run_sweep
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # ------------------------------------------------------------------------------------ grid parsing
 

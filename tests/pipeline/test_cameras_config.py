@@ -15,7 +15,7 @@ from pipeline.config import ConfigError, config_from_dict, load_config
 from pipeline.run import _FrameCameras, avatar_root_position, run
 from render import Camera, FollowCamera, OrbitPath, framing_distance, rasterize, read_video_frame_count, with_intrinsics
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SMALL = ["avatar.num_gaussians=3000", "sim.dx_m=0.04", "render.width=96", "render.height=96"]
 
 

@@ -14,7 +14,7 @@ import pytest
 from pipeline import benchmark as bench
 from pipeline.cli import main_benchmark
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 TINY = """\
 avatar: {num_gaussians: 1500}

@@ -230,7 +230,7 @@ def test_reference_projection_agrees_with_camera():
 
 def test_import_does_not_initialise_warp():
     code = "import render, warp._src.context as c; assert c.runtime is None, 'warp was initialised'"
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[2])
 
 
 # ---------------------------------------------------------------------------------------------------- SH

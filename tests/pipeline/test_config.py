@@ -9,7 +9,7 @@ import yaml
 
 from pipeline.config import ConfigError, apply_overrides, config_from_dict, config_to_dict, load_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_default_config_loads_and_has_a_ball_and_a_kick():

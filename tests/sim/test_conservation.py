@@ -1,7 +1,7 @@
 """Momentum conservation of the MPM solver in a head-on collision of two equal elastic balls (CPU).
 
 (Angular momentum of a spinning block under APIC, within 2% over 100 substeps, is
-``tests/test_sim.py::test_apic_keeps_angular_momentum_and_pic_loses_it``.)
+``tests/sim/test_solver.py::test_apic_keeps_angular_momentum_and_pic_loses_it``.)
 """
 
 from __future__ import annotations
