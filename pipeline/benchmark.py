@@ -55,7 +55,7 @@ def _sync(device) -> None:
 
 def _make_solver(scene, method: str, device, options: dict | None = None, substeps: int | None = None):
     """``MPMSolver`` on ``scene`` with ``SolverOptions(method, **options)`` (options: keyword
-    arguments as ``pipeline.run.solver_options``; None = the defaults)."""
+    arguments as ``pipeline.config.solver_options``; None = the defaults)."""
     import dataclasses
 
     from sim import MPMSolver, SolverOptions
@@ -146,7 +146,7 @@ def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu
         substeps: Fixed substeps per frame, or None for the solver's automatic choice.
         regions: Also time P2G, grid update, G2P and grid clearing separately (synchronised per kernel,
             so their sum exceeds the graph-replayed substep).
-        options: Further ``SolverOptions`` keyword arguments (as ``pipeline.run.solver_options``, e.g.
+        options: Further ``SolverOptions`` keyword arguments (as ``pipeline.config.solver_options``, e.g.
             from a scene's ``.bench.json``); None = the defaults.
 
     Returns:
@@ -535,7 +535,7 @@ def parse_counts(text: str) -> list[int]:
 
 def bench_settings(cfg, scene, n: int = 1, gap_m: float = 0.0) -> dict:
     """What a run from the saved scene needs of the config: solver options, method, camera."""
-    from .run import solver_options
+    from .config import solver_options
 
     r = cfg.render
     cam = r.cameras[0] if r.cameras else None

@@ -15,15 +15,11 @@ import json
 import logging
 from pathlib import Path
 
-from .config import Config
+from .config import SCENE_KEYS, Config
 
 __all__ = ["SCENE_KEYS", "scene_cache_key", "prepare_scene_cached"]
 
 log = logging.getLogger(__name__)
-
-#: The ``sim`` keys that change the prepared scene.
-SCENE_KEYS = ("dx_m", "fill_spacing_m", "frame_dt_s", "frames", "avatar_gravity", "ground", "contact", "domain_margin_m",
-              "domain_lower_m", "domain_upper_m")
 
 _REPO = Path(__file__).resolve().parents[1]
 

@@ -197,8 +197,7 @@ def main_evaluate(argv: list[str] | None = None) -> int:
         if args.no_ground:
             options["ground_y"] = float("-inf")
     else:
-        from .config import load_config
-        from .run import solver_options
+        from .config import load_config, solver_options
         from .scene_build import prepare_scene
 
         cfg = load_config(args.scene, args.overrides)

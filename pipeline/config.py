@@ -34,6 +34,20 @@ Vec3 = tuple[float, float, float]
 OptionalVec3 = tuple[Optional[float], Optional[float], Optional[float]]
 
 
+def _option(default, *, solver: str | None = None, convert=None, scene: bool = False):
+    """A config field whose metadata says where it goes: ``solver`` = the ``sim.SolverOptions`` field it
+    sets (through ``convert``, e.g. ``"auto"`` -> None), ``scene`` = it shapes the prepared scene (part
+    of the scene cache key). ``solver_options`` and ``cache.SCENE_KEYS`` are derived from these."""
+    meta = {"scene": scene}
+    if solver is not None:
+        meta["solver"] = solver
+        meta["convert"] = convert
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+
 @dataclass
 class AvatarConfig:
     type: Literal["anny", "ply", "smplx"] = "anny"
@@ -167,80 +181,90 @@ class ObjectConfig:
     """Surface Gaussians of the object (about, for boxes and capsules); not for ``ply`` (the file's)."""
 
 
+def _auto_none(value):
+    """``substeps``: ``"auto"`` -> None (chosen per frame), else the integer."""
+    return None if value == "auto" else int(value)
+
+
+def _ground_y(value: bool) -> float:
+    """``ground``: the ground plane's height [m], -inf for none."""
+    return 0.0 if value else float("-inf")
+
+
 @dataclass
 class SimConfig:
     method: Literal["decoupled", "basic", "no_stress"] = "decoupled"
     """F update: ``decoupled`` (F <- (I + dt grad v)(I + dt grad v_k)^-1 F), ``basic`` ((I + dt grad v) F)
     or ``no_stress`` (the avatar carries no elastic stress: the paper's ablation)."""
-    transfer: Literal["apic", "pic"] = "apic"
+    transfer: Literal["apic", "pic"] = _option("apic", solver="transfer")
     """Particle-grid transfer: ``apic`` (affine, conserves angular momentum) or ``pic`` (for comparison)."""
-    dx_m: float = 0.025
+    dx_m: float = _option(0.025, scene=True)
     """Grid spacing [m]."""
-    fill_spacing_m: Optional[float] = None
+    fill_spacing_m: Optional[float] = _option(None, scene=True)
     """Interior particle spacing [m]; None = dx_m / 2."""
-    frame_dt_s: float = 1.0 / 30.0
+    frame_dt_s: float = _option(1.0 / 30.0, solver="frame_dt", scene=True)
     """Frame duration [s]."""
-    frames: int = 75
+    frames: int = _option(75, scene=True)
     """Frames to simulate."""
-    substeps: Union[int, Literal["auto"]] = "auto"
+    substeps: Union[int, Literal["auto"]] = _option("auto", solver="substeps", convert=_auto_none)
     """Substeps per frame, or ``auto`` (per frame, from CFL and the elastic wave speed)."""
-    cfl: float = 0.5
+    cfl: float = _option(0.5, solver="cfl")
     """Auto substeps: fraction of a cell a particle may move per substep."""
-    wave_safety: float = 0.4
+    wave_safety: float = _option(0.4, solver="wave_safety")
     """Auto substeps: time step as a fraction of dx / c, c = sqrt((lam + 2 mu) / rho)."""
-    gravity_mps2: Vec3 = (0.0, -9.81, 0.0)
+    gravity_mps2: Vec3 = _option((0.0, -9.81, 0.0), solver="gravity", convert=tuple)
     """Gravity [m/s^2]."""
-    avatar_gravity: bool = False
+    avatar_gravity: bool = _option(False, scene=True)
     """Whether gravity acts on avatars (the pose sequence carries no torques to hold the body up)."""
-    ground: bool = True
+    ground: bool = _option(True, solver="ground_y", convert=_ground_y, scene=True)
     """Collide with the ground plane y = 0 (false: no ground, e.g. for the paper's no-contact protocol)."""
-    ground_friction: float = 0.5
+    ground_friction: float = _option(0.5, solver="ground_friction")
     """Coulomb friction coefficient of the ground plane."""
-    pose_recovery_alpha: float = 0.0
+    pose_recovery_alpha: float = _option(0.0, solver="pose_recovery_alpha")
     """Blend of the kinematic velocity toward the simulated pose, in [0, 1]."""
-    bone_pose_recovery_alpha: Optional[float] = None
+    bone_pose_recovery_alpha: Optional[float] = _option(None, solver="bone_pose_recovery_alpha")
     """The same blend for bone particles (None = pose_recovery_alpha); 1 puts them back onto their
     bone's rigid fit every frame."""
-    pose_tracking_gain: float = 0.0
+    pose_tracking_gain: float = _option(0.0, solver="pose_tracking_gain")
     """Fraction of the recovered skeleton's deviation from the target pose removed per frame, in [0, 1]
     (0 = impacts change the pose for good, as in the paper; e.g. 0.1 pulls it back within ~1 s)."""
-    ground_on_response: bool = True
+    ground_on_response: bool = _option(True, solver="ground_on_response")
     """(decoupled) The ground acts on the physical response of driven mass (its velocity minus the
     commanded one), not on the commanded motion itself: a foot that lands where its pose puts it is
     not stopped early by the ground nodes under it. False = the plain velocity meets the ground (the
     reference implementation)."""
-    response_damping: float = 0.0
+    response_damping: float = _option(0.0, solver="response_damping")
     """Fraction of a driven particle's physical response (its velocity minus the commanded one: what an
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
     (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
     instead of drifting."""
-    max_bone_deviation_deg: float = 10.0
+    max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg")
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
-    contact: Literal["shared", "multi_field"] = "shared"
+    contact: Literal["shared", "multi_field"] = _option("shared", scene=True)
     """Body contact: ``shared`` (one physics grid, sticky) or ``multi_field`` (a field per avatar and
     object; bodies meet without tension and can separate)."""
-    contact_friction: float = 0.0
+    contact_friction: float = _option(0.0, solver="contact_friction")
     """Coulomb friction coefficient between bodies with ``multi_field`` contact (0 = free slip)."""
-    exact_kinematics: bool = True
+    exact_kinematics: bool = _option(True, solver="exact_kinematics")
     """Decoupled only: driven particles follow their own commanded velocity plus the physical response."""
-    kinematic_interpolation: Literal["frame", "substep"] = "frame"
+    kinematic_interpolation: Literal["frame", "substep"] = _option("frame", solver="kinematic_interpolation")
     """``frame``: one kinematic velocity per frame (the reference); ``substep``: the target pose is
     interpolated per substep (joint rotations slerped about their heads), so limbs follow arcs."""
-    max_speed_mps: float = 100.0
+    max_speed_mps: float = _option(100.0, solver="max_speed_mps")
     """A particle faster than this [m/s], or NaN/Inf in x, v or F, stops the run with an error naming the
     frame, substep, particle and its body region or object."""
-    active_region: Optional[bool] = None
+    active_region: Optional[bool] = _option(None, solver="active_region")
     """Limit the grid work (clearing, grid update) to the bounding box of the nodes particles occupy,
     found on the device every substep; the results equal the whole-grid version (false). null
     (default): on for the CPU (1.56x faster per substep), off for CUDA (4-8% faster without)."""
-    domain_margin_m: float = 0.5
+    domain_margin_m: float = _option(0.5, scene=True)
     """Free space around the scene's initial bounding box (sides and top) [m]."""
-    domain_lower_m: Optional[OptionalVec3] = None
+    domain_lower_m: Optional[OptionalVec3] = _option(None, scene=True)
     """Extend the domain down to these coordinates [m] (per axis; null on an axis: bounding box minus
     the margin). The domain is never made smaller than box + margin. With the ground on, the floor
     stays at y = 0, so the y entry must be null."""
-    domain_upper_m: Optional[OptionalVec3] = None
+    domain_upper_m: Optional[OptionalVec3] = _option(None, scene=True)
     """Extend the domain up to these coordinates [m] (per axis; null on an axis: bounding box plus the
     margin), e.g. ``[null, null, 4.0]`` so a kicked ball rolls 4 m along +z before the wall stops it."""
     device: str = "auto"
@@ -378,6 +402,21 @@ class Config:
         if not frames or frames[-1] != self.sim.frames:
             frames.append(self.sim.frames)
         return frames
+
+
+def solver_options(cfg: "Config") -> dict:
+    """``sim.SolverOptions`` keyword arguments from the config's ``sim`` section (all but ``method``),
+    derived from the fields' metadata (``_option(solver=..., convert=...)``)."""
+    out = {}
+    for f in dataclasses.fields(SimConfig):
+        if "solver" in f.metadata:
+            convert = f.metadata["convert"] or (lambda v: v)
+            out[f.metadata["solver"]] = convert(getattr(cfg.sim, f.name))
+    return out
+
+
+#: The ``sim`` keys that change the prepared scene (``pipeline.cache``), from the fields' metadata.
+SCENE_KEYS = tuple(f.name for f in dataclasses.fields(SimConfig) if f.metadata.get("scene"))
 
 
 # ---------------------------------------------------------------------------------------- loading

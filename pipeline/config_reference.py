@@ -108,6 +108,10 @@ def config_reference() -> str:
         lines += [f"## `{key}`: {note}", "", "| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
         for f in dataclasses.fields(cls):
             doc = docs.get(f.name, "").replace("|", "\\|")
+            where = [f"`SolverOptions.{f.metadata['solver']}`"] if "solver" in f.metadata else []
+            where += ["shapes the prepared scene (cache key)"] if f.metadata.get("scene") else []
+            if where:
+                doc += f" *({'; '.join(where)})*"
             lines.append(f"| `{f.name}` | {_type(hints[f.name])} | {_default(f)} | {_unit(f.name)} | {doc} |")
         lines.append("")
     return "\n".join(lines)

@@ -26,10 +26,10 @@ import numpy as np
 import yaml
 
 from ._io import write_atomic
-from .config import Config, config_to_dict
+from .config import Config, config_to_dict, solver_options
 from .metrics import tracking_metrics
 
-__all__ = ["RunResult", "resolve_device", "run", "solver_options"]
+__all__ = ["RunResult", "resolve_device", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -50,22 +50,6 @@ def resolve_device(name: str) -> str:
     if name.startswith("cuda") and not wp.is_cuda_available():
         raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
     return name
-
-
-def solver_options(cfg: Config) -> dict:
-    """``SolverOptions`` keyword arguments from the config's ``sim`` section (all but ``method``)."""
-    s = cfg.sim
-    return dict(
-        transfer=s.transfer, frame_dt=s.frame_dt_s, substeps=None if s.substeps == "auto" else int(s.substeps),
-        gravity=tuple(s.gravity_mps2), cfl=s.cfl, wave_safety=s.wave_safety, ground_friction=s.ground_friction,
-        ground_y=0.0 if s.ground else float("-inf"),
-        pose_recovery_alpha=s.pose_recovery_alpha, bone_pose_recovery_alpha=s.bone_pose_recovery_alpha,
-        pose_tracking_gain=s.pose_tracking_gain, response_damping=s.response_damping,
-        ground_on_response=s.ground_on_response,
-        max_bone_deviation_deg=s.max_bone_deviation_deg,
-        contact_friction=s.contact_friction, exact_kinematics=s.exact_kinematics,
-        kinematic_interpolation=s.kinematic_interpolation, max_speed_mps=s.max_speed_mps,
-        active_region=s.active_region)
 
 
 def avatar_root_position(scene, solver, avatar: int, x: np.ndarray) -> np.ndarray:
@@ -149,6 +133,8 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     ``cache_dir``: where prepared scenes are cached (``pipeline.cache``); None prepares every time.
     """
+    import copy
+
     import warp as wp
     from tqdm import tqdm
 
@@ -159,6 +145,7 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    cfg = copy.deepcopy(cfg)  # the resolved device and render switch go into our copy, not the caller's config
     device = resolve_device(cfg.sim.device)
     cfg.sim.device = device
     do_render = cfg.render.enabled if render is None else render

@@ -90,3 +90,23 @@ def test_the_config_reference_is_up_to_date():
     assert (REPO / "docs" / "config.md").read_text() == text, "regenerate docs/config.md"
     for key in ("`dx_m`", "`fit_pose_hint`", "`kinematic_interpolation`", "`azimuth_speed_dps`", "`mass_kg`"):
         assert key in text
+
+
+def test_every_solver_option_is_a_config_key_or_solver_only():
+    """``solver_options`` is derived from the ``sim`` fields' metadata: each ``SolverOptions`` field is set
+    by exactly one config key, except the few that are the solver's own."""
+    import dataclasses
+
+    from pipeline.config import SCENE_KEYS, SimConfig, solver_options
+    from sim import SolverOptions
+
+    solver_only = {"method", "max_substeps", "ground_sticky"}  # method: sim.method, passed apart
+    options = {f.name for f in dataclasses.fields(SolverOptions)}
+    from_config = [f.metadata["solver"] for f in dataclasses.fields(SimConfig) if "solver" in f.metadata]
+    assert len(from_config) == len(set(from_config)), "two config keys set one solver option"
+    assert set(from_config) | solver_only == options, sorted(options ^ (set(from_config) | solver_only))
+    cfg = config_from_dict({"sim": {"substeps": 7, "ground": False, "gravity_mps2": [0.0, -1.0, 0.0]}})
+    opts = solver_options(cfg)
+    assert opts["substeps"] == 7 and opts["ground_y"] == float("-inf") and opts["gravity"] == (0.0, -1.0, 0.0)
+    assert solver_options(config_from_dict({}))["substeps"] is None
+    assert "dx_m" in SCENE_KEYS and "cfl" not in SCENE_KEYS

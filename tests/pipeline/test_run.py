@@ -114,3 +114,13 @@ def test_a_run_that_blows_up_keeps_its_video_and_metrics_so_far(tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert "speed" in metrics["error"] and metrics["frames_completed"] == 0
     assert (tmp_path / "video.mp4").is_file()
+
+
+def test_run_leaves_the_callers_config_as_it_was(tmp_path):
+    import copy
+
+    cfg = load_config(overrides=SMALL + ["sim.frames=1", "eval.frames=[1]", "sim.device=auto"])
+    before = copy.deepcopy(cfg)
+    run(cfg, tmp_path, render=False, progress=False)
+    assert cfg == before, "run() must not write the resolved device or render switch into the caller's config"
+    assert "  device: cpu" in (tmp_path / "config.resolved.yaml").read_text()

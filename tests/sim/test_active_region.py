@@ -245,8 +245,7 @@ def test_switching_the_kinematic_grids_off_for_a_substep_leaves_them_consistent(
 
 
 def test_active_region_is_a_config_key():
-    from pipeline.config import config_from_dict
-    from pipeline.run import solver_options
+    from pipeline.config import config_from_dict, solver_options
 
     assert SolverOptions().active_region is None  # by device: on for the CPU, off for CUDA
     assert SolverOptions(**solver_options(config_from_dict({}))).active_region is None

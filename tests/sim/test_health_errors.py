@@ -121,8 +121,7 @@ def test_labels_and_yield_stress_survive_a_saved_scene_and_old_files_get_default
 
 
 def test_sim_config_keys_reach_the_solver_options():
-    from pipeline.config import ConfigError, config_from_dict
-    from pipeline.run import solver_options
+    from pipeline.config import ConfigError, config_from_dict, solver_options
 
     cfg = config_from_dict({"sim": {"kinematic_interpolation": "substep", "max_speed_mps": 50}})
     opts = SolverOptions(**solver_options(cfg))
