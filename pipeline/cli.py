@@ -51,12 +51,10 @@ def main_simulate(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
-    from gaussians import FitError, NotAHumanError
-
     try:
         result = run(cfg, out, render=False if args.no_render else None,
                      cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
-    except (NotAHumanError, FitError) as e:  # the automatic template fit refused the avatar
+    except ConfigError as e:  # an input met while preparing the scene (a bad file, a refused avatar fit)
         print(f"error: {e}", file=sys.stderr)
         return 2
     t = result.metrics["timing"]

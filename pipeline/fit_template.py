@@ -16,11 +16,12 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from ._io import write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -50,21 +51,6 @@ def template_cache_key(ply_path: str | os.PathLike, options, transform=None) -> 
     return h.hexdigest()[:16]
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _json_ready(value):
     if isinstance(value, dict):
         return {str(k): _json_ready(v) for k, v in value.items()}
@@ -82,7 +68,8 @@ def _json_ready(value):
 
 def fitted_template(ply_path: str | os.PathLike, options=None, transform=None, cache_dir: str | os.PathLike | None = None,
                     progress: bool = False):
-    """``(template, ply_to_canonical 4x4, report)`` for a trained PLY: fitted, or from the cache.
+    """``(template, ply_to_canonical 4x4, report)`` for a trained PLY: fitted, or from the cache (the
+    report's ``cache_entry`` then names the folder holding the three output files).
 
     Raises:
         ValueError: from reading the PLY, ``NotAHumanError`` and ``FitError`` (their messages name the
@@ -101,6 +88,7 @@ def fitted_template(ply_path: str | os.PathLike, options=None, transform=None, c
             try:
                 report = json.loads(rep.read_text())
                 log.info("template fit cache hit: %s (pose %s)", entry, report.get("pose_hypothesis"))
+                report["cache_entry"] = str(entry)
                 return gaussians.read_template(tpl), np.asarray(report["ply_to_canonical"], np.float64), report
             except (OSError, ValueError, KeyError) as e:
                 log.warning("template fit cache entry %s unreadable (%s); fitting again", entry, e)
@@ -109,6 +97,7 @@ def fitted_template(ply_path: str | os.PathLike, options=None, transform=None, c
     report = dict(fit.report, ply_to_canonical=fit.transform.tolist(), options=asdict(options))
     if entry is not None:
         write_fit_outputs(entry, fit.template, report, cloud=cloud)
+        report["cache_entry"] = str(entry)
     return fit.template, fit.transform, report
 
 
@@ -119,7 +108,7 @@ def write_fit_outputs(out_dir: str | os.PathLike, template, report: dict, cloud=
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gaussians.write_template(out / "template.npz", template)
-    _write_atomic(out / "fit_report.json", json.dumps(_json_ready(report), indent=2).encode())
+    write_atomic(out / "fit_report.json", json.dumps(_json_ready(report), indent=2))
     if cloud is not None:
         from render import write_png
 

@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from ._io import write_atomic
-from .config import Config, config_to_dict, solver_options
+from .config import Config, ConfigError, config_to_dict, solver_options
 from .metrics import tracking_metrics
 
 __all__ = ["RunResult", "resolve_device", "run"]
@@ -153,8 +153,11 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     write_atomic(out / "config.resolved.yaml", yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
 
     t_start = time.perf_counter()
-    scene, cache_hit = prepare_scene_cached(cfg, cache_dir)
-    _copy_template_fits(cfg, cache_dir, out)
+    try:
+        scene, cache_hit = prepare_scene_cached(cfg, cache_dir)
+    except ValueError as e:  # a bad input file or value met while building: one message naming it
+        raise ConfigError(f"preparing the scene: {e}") from None
+    _copy_template_fits(scene, out)
     t_scene = time.perf_counter() - t_start
 
     s = cfg.sim
@@ -271,27 +274,23 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     return RunResult(out, metrics, videos)
 
 
-def _copy_template_fits(cfg: Config, cache_dir, out: Path) -> None:
-    """Copy each automatic template fit (``template.npz``, ``fit_report.json``, ``fit_preview.png``) from the
-    cache into ``out/template_fit/`` (``out/template_fit_<i>/`` with several avatars)."""
+def _copy_template_fits(scene, out: Path) -> None:
+    """Copy each automatic template fit (``template.npz``, ``fit_report.json``, ``fit_preview.png``) from its
+    cache folder (``avatars[i].provenance["template_fit"]["cache_entry"]``) into ``out/template_fit/``
+    (``out/template_fit_<i>/`` with several avatars)."""
     import shutil
 
-    from .fit_template import fit_options, template_cache_key
-
-    if cache_dir is None:
-        return
-    entries = cfg.avatar_entries()
-    for i, (a, _) in enumerate(entries):
-        if a.type != "ply" or a.template not in (None, "auto"):
+    for i, a in enumerate(scene.avatars):
+        entry = a.provenance.get("template_fit", {}).get("cache_entry")
+        if entry is None:
             continue
-        transform = None if a.ply_transform is None else np.asarray(a.ply_transform, np.float64)
-        entry = Path(cache_dir) / f"template-{template_cache_key(a.path, fit_options(a), transform)}"
-        dest = out / ("template_fit" if len(entries) == 1 else f"template_fit_{i}")
+        dest = out / ("template_fit" if len(scene.avatars) == 1 else f"template_fit_{i}")
         for name in ("template.npz", "fit_report.json", "fit_preview.png"):
-            if (entry / name).is_file():
+            if (Path(entry) / name).is_file():
                 dest.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(entry / name, dest / (name + ".tmp"))
+                shutil.copyfile(Path(entry) / name, dest / (name + ".tmp"))
                 os.replace(dest / (name + ".tmp"), dest / name)
+
 
 def _write_metrics(out: Path, cfg: Config, device: str, scene, solver, per_frame, objects, avatars, t_render: float,
                    t_scene: float, cache_hit: bool, t_first_frame, t_total: float, error: str | None = None) -> dict:

@@ -52,7 +52,8 @@ def _build_avatar(a: "AvatarConfig", key: str = "avatar", cache_dir=None):
             from .fit_template import _json_ready
 
             summary = _json_ready({k: report[k] for k in ("pose_hypothesis", "frame", "phenotype", "scale", "gaussian_to_surface",
-                                                          "surface_to_gaussian", "seconds", "ply_to_canonical")})
+                                                          "surface_to_gaussian", "seconds", "ply_to_canonical")}
+                                  | ({"cache_entry": report["cache_entry"]} if "cache_entry" in report else {}))
             return gaussians.build_ply_avatar(a.path, template, transform=transform), {"template_fit": summary}
         return gaussians.build_ply_avatar(a.path, a.template, transform=transform), {}
     return _build_body_avatar(a, key), {}

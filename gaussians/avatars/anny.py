@@ -25,7 +25,7 @@ from gaussians.core.skinning import dense_weights, topk_weights
 from gaussians.core.types import Avatar, Rig
 from gaussians.particles.sampling import sample_surface, surface_gaussians
 
-__all__ = ["build_anny_avatar", "cached_anny_avatar", "ANNY_TO_WORLD"]
+__all__ = ["build_anny_avatar", "cached_anny_avatar", "anny_rig", "ANNY_TO_WORLD"]
 
 logger = logging.getLogger(__name__)
 
@@ -60,6 +60,16 @@ def _boundary_edge_count(faces: np.ndarray) -> int:
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
     return int(np.sum(counts != 2))
+
+
+def anny_rig(names, parents, rest_bone_poses, heads, tails) -> Rig:
+    """A ``Rig`` in our world from Anny's rest bone poses (J, 4, 4; their frames in Anny's z-up axes)
+    and the bone heads and tails already in our world [m] (J, 3)."""
+    rest = np.tile(np.eye(4), (len(names), 1, 1))
+    rest[:, :3, :3] = orthonormalize(ANNY_TO_WORLD @ np.asarray(rest_bone_poses, np.float64)[:, :3, :3])
+    rest[:, :3, 3] = heads
+    return Rig(joint_names=list(names), parents=np.asarray([int(p) for p in parents], np.int32),
+               rest_transforms=rest.astype(np.float32), tails=np.asarray(tails, np.float32))
 
 
 def build_anny_avatar(
@@ -105,7 +115,6 @@ def build_anny_avatar(
 
     # Anny frame -> our world.
     verts = verts_a @ ANNY_TO_WORLD.T
-    rot = orthonormalize(ANNY_TO_WORLD @ poses_a[:, :3, :3])
     heads = poses_a[:, :3, 3] @ ANNY_TO_WORLD.T
     tails = tails_a @ ANNY_TO_WORLD.T
     names = [str(s) for s in model.bone_labels]
@@ -114,11 +123,8 @@ def build_anny_avatar(
     verts += offset
     heads += offset
     tails += offset
-    rest = np.tile(np.eye(4), (nb, 1, 1))
-    rest[:, :3, :3] = rot
-    rest[:, :3, 3] = heads
+    rig_out = anny_rig(names, model.bone_parents, poses_a, heads, tails)
 
-    parents = np.asarray([int(p) for p in model.bone_parents], dtype=np.int32)
     if mesh_volume(verts, faces) < 0:
         faces = faces[:, [0, 2, 1]]
     open_edges = _boundary_edge_count(faces)
@@ -141,7 +147,6 @@ def build_anny_avatar(
     gdense = np.einsum("nk,nkj->nj", samples.barycentrics, vdense[tri])
     skin_idx, skin_w = topk_weights(gdense, k_weights)
 
-    rig_out = Rig(joint_names=names, parents=parents, rest_transforms=rest.astype(np.float32), tails=tails.astype(np.float32))
     if has_uv:
         g_uv = np.einsum("nk,nkd->nd", samples.barycentrics, uv[fuv[samples.face_ids]])
     else:  # faces were triangulated here; no matching UVs

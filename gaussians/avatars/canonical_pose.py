@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gaussians.core.geometry import shortest_arc
+from gaussians.core.skinning import posed_heads
 from gaussians.core.types import Rig
 from gaussians.motion.base import Motion, forward_kinematics
 
@@ -42,20 +44,6 @@ _TARGETS = {"t": (0.0, None), "a": (-45.0, None), "da": (0.0, 30.0), "star": (0.
 _ARMS = {"Left": ("LeftArm", "LeftForeArm", "LeftHand"), "Right": ("RightArm", "RightForeArm", "RightHand")}
 _LEGS = {"Left": ("LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase"),
          "Right": ("RightUpLeg", "RightLeg", "RightFoot", "RightToeBase")}
-
-
-def _arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Shortest-arc rotation (3, 3) taking direction ``a`` to direction ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(np.dot(a, b))
-    if c < -1.0 + 1e-9:  # opposite: half turn about any perpendicular axis
-        p = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        p /= np.linalg.norm(p)
-        return 2.0 * np.outer(p, p) - np.eye(3)
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + k + k @ k / (1.0 + c)
 
 
 def _locals_from_globals(rig: Rig, q: np.ndarray) -> np.ndarray:
@@ -99,7 +87,7 @@ def hypothesis_rotations(rig: Rig, name: str) -> np.ndarray:
         for j, child in ((upper, fore), (fore, hand)):
             propagate()
             d = parent_q(j) @ (heads[child] - heads[j])
-            q[j] = _arc(d, arm_dir) @ parent_q(j)
+            q[j] = shortest_arc(d, arm_dir) @ parent_q(j)
             fixed.add(j)
         if leg_deg is not None:
             a = np.radians(leg_deg)
@@ -108,7 +96,7 @@ def hypothesis_rotations(rig: Rig, name: str) -> np.ndarray:
             for j, child in ((thigh, shin), (shin, foot)):
                 propagate()
                 d = parent_q(j) @ (heads[child] - heads[j])
-                q[j] = _arc(d, leg_dir) @ parent_q(j)
+                q[j] = shortest_arc(d, leg_dir) @ parent_q(j)
                 fixed.add(j)
             q[foot] = np.eye(3)  # flat on the ground, as at rest
             fixed.add(foot)
@@ -124,9 +112,7 @@ def classify_pose(rig: Rig, local_rotations: np.ndarray) -> tuple[str, dict[str,
     leg error, the rest's leg angle standing in for ``t`` and ``a``).
     """
     def angles(rot: np.ndarray) -> tuple[float, float]:
-        s = forward_kinematics(rig, rot).astype(np.float64)
-        heads = rig.heads.astype(np.float64)
-        posed = np.einsum("jab,jb->ja", s[:, :3, :3], heads) + s[:, :3, 3]
+        posed = posed_heads(rig.heads, forward_kinematics(rig, rot))
         arm, leg = [], []
         for side, sign in (("Left", 1.0), ("Right", -1.0)):
             u, f, _ = (rig.index(n) for n in _ARMS[side])

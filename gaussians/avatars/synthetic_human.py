@@ -66,7 +66,7 @@ def synthetic_splat(
 ) -> SyntheticSplat:
     """Build one (module docstring). ``perturb_deg``: random extra rotation of the limbs (uniform, each axis)."""
     from gaussians.avatars.anny import build_anny_avatar
-    from gaussians.core.skinning import lbs_numpy
+    from gaussians.core.skinning import lbs_numpy, posed_heads
     from gaussians.motion.base import forward_kinematics
 
     if frame not in FILE_FRAMES:
@@ -85,7 +85,7 @@ def synthetic_splat(
         rot[j] = rz @ ry @ rx @ rot[j]
     skin = forward_kinematics(rig, rot)
     means = lbs_numpy(av.cloud.means, av.skin_indices, av.skin_weights, skin).astype(np.float64)
-    heads = np.einsum("jab,jb->ja", skin[:, :3, :3].astype(np.float64), rig.heads.astype(np.float64)) + skin[:, :3, 3]
+    heads = posed_heads(rig.heads, skin)
     n = len(means)
     parts = [means]
     opac = [av.cloud.opacity_logits]

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from gaussians.avatars.anny import ANNY_TO_WORLD, anny_rig
 from gaussians.avatars.canonical_pose import POSE_HYPOTHESES, classify_pose, hypothesis_rotations
 from gaussians.avatars.splat_frame import SplatFrame, check_humanlike, dense_mask, detect_frame
 from gaussians.core.types import GaussianCloud, Rig
@@ -61,7 +62,6 @@ _POSE_PRIOR = {
     "LeftLeg": 0.1, "RightLeg": 0.1, "LeftFoot": 0.5, "RightFoot": 0.5,
 }
 _COARSE_JOINTS = ("LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg")
-_ANNY_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class FitError(ValueError):
@@ -164,7 +164,7 @@ class _AnnyBody:
         self.facial = torch.zeros((1, len(m.facial_action_labels)), dtype=self.dtype, device=self.device)
         self.vidx = m.vertex_bone_indices.to(self.device).long()  # (V, k)
         self.vw = m.vertex_bone_weights.to(self.device).to(self.dtype)  # (V, k)
-        self.to_world = torch.tensor(_ANNY_TO_WORLD, dtype=self.dtype, device=self.device)
+        self.to_world = torch.tensor(ANNY_TO_WORLD, dtype=self.dtype, device=self.device)
         self.visible = self._visible_vertices()
 
     def _visible_vertices(self) -> np.ndarray:
@@ -280,6 +280,7 @@ class _Fitter:
 
         t = body.torch
         self.t, self.body, self.opt = t, body, options
+        self.tree_type = cKDTree  # rebuilt on the moving vertices every step
         self.points_np = points
         self.points = t.tensor(points, dtype=body.dtype, device=body.device)
         self.cov_np = coverage_points
@@ -340,9 +341,7 @@ class _Fitter:
     def loss(self, p, free_phenotype: bool, trim: bool = True):
         t = self.t
         vis, normals = self.forward(p, free_phenotype)
-        from scipy.spatial import cKDTree
-
-        _, nn = cKDTree(vis.detach().cpu().numpy()).query(self.points_np)
+        _, nn = self.tree_type(vis.detach().cpu().numpy()).query(self.points_np)
         nn_t = t.as_tensor(nn, device=vis.device)
         e = self.points - vis[nn_t]
         n = normals[nn_t].detach()
@@ -458,7 +457,7 @@ def fit_template(
     body = _AnnyBody(device)
     with torch.no_grad():
         v0, h0, tails0, poses0 = body.rest(body.phenotype_tensor({}))
-    rig0 = _rig_from(body, h0.cpu().numpy(), tails0.cpu().numpy() if tails0 is not None else None, poses0.cpu().numpy())
+    rig0 = anny_rig(body.names, body.parents, poses0.cpu().numpy(), h0.cpu().numpy(), _tails(tails0, h0))
     fitter = _Fitter(body, points, world.means[cover].astype(np.float64), rig0, opt, frame.unit in ("m", "cm", "mm"))
 
     poses = POSE_HYPOTHESES if opt.pose_hint == "auto" else (opt.pose_hint,)
@@ -498,8 +497,8 @@ def fit_template(
     undo[:3, :3] = g.T
     undo[:3, 3] = -g.T @ trans
     ply_to_canonical = undo @ frame.transform
-    rig = _rig_from(body, scale * h_rest.cpu().numpy(), scale * tails_rest.cpu().numpy() if tails_rest is not None else None,
-                    poses_rest.cpu().numpy(), )
+    rig = anny_rig(body.names, body.parents, poses_rest.cpu().numpy(), scale * h_rest.cpu().numpy(),
+                   scale * _tails(tails_rest, h_rest))
     from gaussians.core.skinning import lbs_numpy
     from gaussians.motion.base import forward_kinematics
 
@@ -570,14 +569,6 @@ def fit_template(
     return TemplateFit(template, ply_to_canonical, frame, pose_name, phen, local, report)
 
 
-def _rig_from(body: _AnnyBody, heads: np.ndarray, tails: np.ndarray | None, poses_anny: np.ndarray) -> Rig:
-    """A ``Rig`` (our world) from Anny's heads / tails (already in our world) and rest bone poses (Anny frame)."""
-    from gaussians.core.geometry import orthonormalize
-
-    j = len(body.names)
-    rest = np.tile(np.eye(4), (j, 1, 1))
-    rest[:, :3, :3] = orthonormalize(_ANNY_TO_WORLD @ np.asarray(poses_anny, np.float64)[:, :3, :3])
-    rest[:, :3, 3] = heads
-    if tails is None:
-        tails = heads.copy()
-    return Rig(list(body.names), np.asarray(body.parents, np.int32), rest.astype(np.float32), np.asarray(tails, np.float32))
+def _tails(tails, heads) -> np.ndarray:
+    """Anny's rest bone tails (our world, (J, 3)) as NumPy; the heads where the rig has none."""
+    return (tails if tails is not None else heads).cpu().numpy()

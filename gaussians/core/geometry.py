@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "shortest_arc",
     "quat_from_matrix",
     "matrix_from_quat",
     "quat_from_axis_angle",
@@ -214,3 +215,17 @@ def rot_about(pivot: np.ndarray, r: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = pivot - np.einsum("...ij,...j->...i", r, pivot)
     out[..., 3, 3] = 1.0
     return out
+
+
+def shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest-arc rotation taking direction ``a`` to direction ``b`` (both (3,), non-zero), (3, 3)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1 + 1e-12:  # opposite: half turn about any axis perpendicular to a
+        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)

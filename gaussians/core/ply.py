@@ -117,12 +117,18 @@ def read_ply(path: str | os.PathLike) -> GaussianCloud:
 
     Raises:
         ValueError: naming the file, the field and the first bad index, for a missing field, an
-            ``f_rest`` count other than 0, 9, 24, 45, a NaN/Inf value, a zero quaternion.
+            ``f_rest`` count other than 0, 9, 24, 45, a NaN/Inf value, a zero quaternion, a missing,
+            truncated or non-PLY file.
     """
-    from plyfile import PlyData
+    from plyfile import PlyData, PlyParseError
 
     path = Path(path)
-    ply = PlyData.read(str(path))
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file (an INRIA-layout Gaussian .ply)")
+    try:
+        ply = PlyData.read(str(path))
+    except (PlyParseError, EOFError, UnicodeDecodeError) as e:  # truncated, not a PLY, a broken header
+        raise ValueError(f"{path}: not a readable PLY: {e}") from None
     if "vertex" not in [e.name for e in ply.elements]:
         raise ValueError(f"{path}: must have a 'vertex' element, got {[e.name for e in ply.elements]}")
     v = ply["vertex"].data

@@ -66,7 +66,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from gaussians.core.geometry import matrix_from_quat, quat_from_matrix, quat_slerp
+from gaussians.core.geometry import matrix_from_quat, quat_from_matrix, quat_slerp, shortest_arc
 from gaussians.core.types import Rig
 from gaussians.motion.base import Motion, forward_kinematics
 from gaussians.motion.bvh import (
@@ -225,20 +225,6 @@ def check_joint_map(clip: BvhClip, rig: Rig, joint_map: Mapping[str, str], requi
 def _ry(angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Shortest-arc rotation taking direction ``a`` to direction ``b`` (both (3,), non-zero), (3, 3)."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1 + 1e-12:  # opposite: half turn about any axis perpendicular to a
-        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + k + k @ k / (1 + c)
 
 
 def _heading(forward: np.ndarray) -> float:
@@ -428,7 +414,7 @@ def _rest_alignment(
         scale = max(np.linalg.norm(p0 - p0.mean(axis=0), axis=1).max(), 1e-12)
         if np.linalg.norm(d_rig) < 1e-6 or np.linalg.norm(d_bvh) < 1e-6 * scale:
             continue
-        a[j] = _arc(a_parent @ d_rig, d_bvh) @ a_parent
+        a[j] = shortest_arc(a_parent @ d_rig, d_bvh) @ a_parent
     return a
 
 

@@ -162,3 +162,21 @@ def test_write_rejects_invalid_cloud_without_leaving_files(tmp_path):
     with pytest.raises(ValueError, match=r"cannot write .*out\.ply.*'scale_2' must be a finite scale, got nan at index 5"):
         write_ply(tmp_path / "out.ply", cloud)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_truncated_missing_and_non_ply_files_are_one_clear_error(tmp_path, capsys):
+    whole = write_ply(tmp_path / "c.ply", _random_cloud(300, 3)).read_bytes()
+    (tmp_path / "cut.ply").write_bytes(whole[: len(whole) // 2])
+    (tmp_path / "text.ply").write_text("hello\n")
+    with pytest.raises(ValueError, match=r"cut.ply: not a readable PLY: .*early end-of-file"):
+        read_ply(tmp_path / "cut.ply")
+    with pytest.raises(ValueError, match=r"text.ply: not a readable PLY: .*expected 'ply'"):
+        read_ply(tmp_path / "text.ply")
+    with pytest.raises(ValueError, match=r"nowhere.ply: no such file"):
+        read_ply(tmp_path / "nowhere.ply")
+    # the fitting command turns it into one line on stderr and exit code 2, no traceback
+    from pipeline.cli import main_fit_template
+
+    assert main_fit_template([str(tmp_path / "cut.ply"), "--out", str(tmp_path / "fit")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "early end-of-file" in err[0]

@@ -124,3 +124,14 @@ def test_run_leaves_the_callers_config_as_it_was(tmp_path):
     run(cfg, tmp_path, render=False, progress=False)
     assert cfg == before, "run() must not write the resolved device or render switch into the caller's config"
     assert "  device: cpu" in (tmp_path / "config.resolved.yaml").read_text()
+
+
+def test_a_broken_avatar_file_is_one_error_line_from_the_command(tmp_path, capsys):
+    from pipeline.cli import main_simulate
+
+    bad = tmp_path / "broken.ply"
+    bad.write_text("not a ply\n")
+    rc = main_simulate([str(REPO / "configs" / "trained_avatar.yaml"), "--set", f"avatar.path={bad}", "--no-render",
+                        "--no-cache", "--out", str(tmp_path / "out"), "--device", "cpu"])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert rc == 2 and len(err) == 1 and "broken.ply: not a readable PLY" in err[0]
