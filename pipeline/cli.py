@@ -323,6 +323,8 @@ def main_fit_template(argv: list[str] | None = None) -> int:
                         help="the PLY axis that points up (auto: detected)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="torch device of the fit")
     parser.add_argument("--iterations", type=int, default=None, help="refinement steps (default 400)")
+    parser.add_argument("--body", default=None, metavar="FILE.pt",
+                        help="Anny's body exported by python -m gaussians.avatars.anny_body (for machines without anny)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -339,7 +341,7 @@ def main_fit_template(argv: list[str] | None = None) -> int:
         if not Path(args.ply).is_file():
             raise ValueError(f"{args.ply}: no such file (a trained Gaussian .ply)")
         cloud = gaussians.read_ply(args.ply)
-        fit = fit_template(cloud, options, where=args.ply, progress=True)
+        fit = fit_template(cloud, options, where=args.ply, progress=True, body_file=args.body)
     except ValueError as e:  # bad file, not a human, a fit that leaves the Gaussians: one message, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2

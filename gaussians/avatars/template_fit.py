@@ -9,14 +9,14 @@ one from the Gaussian centres alone:
    muscle, weight, height, proportions; Anny's own blendshape coefficients and rest model, reused
    from ``anny`` as they are), posed by our forward kinematics (local rotations about the rest
    heads, world axes, ``gaussians.motion.base``) and Anny's vertex skinning weights, then moved by a
-   similarity (rotation, uniform scale, translation).
+   similarity (rotation, uniform scale, translation) (``gaussians.avatars.anny_body``).
 3. **Objective** (robust two-way distance): each subsampled Gaussian centre to the plane of its
    nearest visible mesh vertex (one-sided: a Gaussian *outside* the body, e.g. clothing, hair or a
    floater, costs a bounded Geman-McClure penalty of scale 1.5 cm; one *inside* a wider, stronger
    one, since a body larger than its Gaussians is wrong), the worst 5 % trimmed; each mesh vertex to
    its nearest Gaussian (coverage, the worst 10 % trimmed); priors on the pose change from the
    start, the phenotype (age above all) and the scale. Correspondences are re-found every
-   iteration (k-d trees), gradients flow through torch (Adam).
+   iteration (k-d trees on the CPU, brute force on a GPU), gradients flow through torch (Adam).
 4. **Multi-start**: a short fit from each canonical-pose hypothesis (``t``, ``a``, ``star``, ``da``;
    ``gaussians.avatars.canonical_pose``), with the facing turned by 180 deg too when the facing was unclear;
    the best start is refined with the phenotype free. The reported hypothesis is the one nearest
@@ -39,7 +39,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gaussians.avatars.anny import ANNY_TO_WORLD, anny_rig
+from gaussians.avatars.anny import anny_rig
+from gaussians.avatars.anny_body import AnnyBody
 from gaussians.avatars.canonical_pose import POSE_HYPOTHESES, classify_pose, hypothesis_rotations
 from gaussians.avatars.splat_frame import SplatFrame, check_humanlike, dense_mask, detect_frame
 from gaussians.core.types import GaussianCloud, Rig
@@ -139,107 +140,6 @@ class TemplateFit:
 # ---------------------------------------------------------------------------------------- model
 
 
-class _AnnyBody:
-    """Anny's rest model as a torch function of the phenotype, posed by our FK and skinning."""
-
-    def __init__(self, device: str):
-        import torch
-
-        from gaussians.avatars.anny import _anny_model, _triangles
-
-        self.torch = torch
-        self.model = _anny_model("cmu_mb")
-        self.device = torch.device(device)
-        if self.model.device != self.device:  # a copy: the process-wide model stays where it is
-            import copy
-
-            self.model = copy.deepcopy(self.model).to(self.device)
-        m = self.model
-        self.dtype = m.dtype
-        self.names = [str(s) for s in m.bone_labels]
-        self.parents = [int(p) for p in m.bone_parents]
-        self.faces = _triangles(m.faces.cpu().numpy().astype(np.int64))
-        self.labels = list(m.phenotype_labels)
-        self.local_changes = torch.zeros((1, len(m.local_change_labels)), dtype=self.dtype, device=self.device)
-        self.facial = torch.zeros((1, len(m.facial_action_labels)), dtype=self.dtype, device=self.device)
-        self.vidx = m.vertex_bone_indices.to(self.device).long()  # (V, k)
-        self.vw = m.vertex_bone_weights.to(self.device).to(self.dtype)  # (V, k)
-        self.to_world = torch.tensor(ANNY_TO_WORLD, dtype=self.dtype, device=self.device)
-        self.visible = self._visible_vertices()
-
-    def _visible_vertices(self) -> np.ndarray:
-        """Indices of the vertices on visible faces (no mouth / eye cavities)."""
-        from pathlib import Path
-
-        import anny
-
-        from gaussians.avatars._appearance import visible_face_mask
-
-        m = self.model
-        uv = m.texture_coordinates.double().cpu().numpy()
-        fuv = m.face_texture_coordinate_indices.cpu().numpy().astype(np.int64)
-        faces = self.faces
-        if fuv.shape != faces.shape:
-            return np.unique(faces)
-        mask = visible_face_mask(uv[fuv].mean(axis=1), Path(anny.__file__).parent / "data")
-        return np.unique(faces[mask])
-
-    def phenotype_tensor(self, values: "dict[str, object]"):
-        """(1, P) phenotype in Anny's label order; missing labels 0.5."""
-        t = self.torch
-        cols = [values[k].reshape(()) if k in values else t.tensor(0.5, dtype=self.dtype, device=self.device) for k in self.labels]
-        return t.stack(cols)[None]
-
-    def rest(self, phenotype):
-        """Rest vertices (V, 3) and heads (J, 3) in our world (feet on y = 0, hips above x = z = 0)."""
-        m = self.model
-        coeffs = m._get_phenotype_blendshape_coefficients(phenotype, self.local_changes, self.facial)
-        out = m.get_rest_model(coeffs)
-        v = out["rest_vertices"][0] @ self.to_world.T
-        h = out["rest_bone_heads"][0] @ self.to_world.T
-        hips = self.names.index("Hips")
-        offset = self.torch.stack([-h[hips, 0], -v[:, 1].min(), -h[hips, 2]])
-        tails = out["rest_bone_tails"][0] @ self.to_world.T if "rest_bone_tails" in out else None
-        return v + offset, h + offset, (tails + offset if tails is not None else None), out["rest_bone_poses"][0]
-
-    def rest_rows(self, phenotype, rows):
-        """Rest vertices of ``rows`` (R, 3) and heads (J, 3) in our world, as ``rest`` but only those rows
-        (Anny's linear blendshapes on a slice; the feet offset from the rows' lowest point)."""
-        from anny.skinning.skinning import apply_linear_blendshape
-
-        m = self.model
-        key = (rows.data_ptr(), len(rows))
-        if getattr(self, "_slice_key", None) != key:  # the slices are reused across iterations
-            self._slice_key, self._slice = key, (m.template_vertices[rows], m.blendshapes[:, rows])
-        coeffs = m._get_phenotype_blendshape_coefficients(phenotype, self.local_changes, self.facial)
-        v = apply_linear_blendshape(*self._slice, coeffs)[0] @ self.to_world.T
-        h = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)[0] @ self.to_world.T
-        hips = self.names.index("Hips")
-        offset = self.torch.stack([-h[hips, 0], -v[:, 1].min(), -h[hips, 2]])
-        return v + offset, h + offset
-
-    def skinning(self, heads, local_rotations):
-        """FK (J, 4, 4): ``S_j = S_parent (T(h_j) R_j T(-h_j))``."""
-        t = self.torch
-        s = [None] * len(self.names)
-        for j, p in enumerate(self.parents):
-            r = local_rotations[j]
-            top = t.cat([r, (heads[j] - r @ heads[j])[:, None]], dim=1)
-            local = t.cat([top, t.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=self.dtype, device=self.device)], dim=0)
-            s[j] = local if p < 0 else s[p] @ local
-        return t.stack(s)
-
-    def posed(self, verts, transforms, rows=None, normals=None):
-        """LBS of vertices (V, 3) (the ``rows`` of the mesh, all when None) by transforms (J, 4, 4),
-        with Anny's weights; with rest ``normals`` (V, 3) also their blended rotation (not renormalised)."""
-        vidx, vw = (self.vidx, self.vw) if rows is None else (self.vidx[rows], self.vw[rows])
-        blended = self.torch.einsum("vk,vkab->vab", vw, transforms[vidx])  # (V, 4, 4)
-        out = (blended[:, :3, :3] @ verts[:, :, None])[:, :, 0] + blended[:, :3, 3]
-        if normals is None:
-            return out
-        return out, (blended[:, :3, :3] @ normals[:, :, None])[:, :, 0]
-
-
 def _rotvec_to_matrix(torch, w):
     """Rodrigues for (..., 3) rotation vectors (smooth at 0)."""
     theta2 = (w * w).sum(-1, keepdim=True)[..., None]
@@ -265,6 +165,41 @@ def _gm(r2, sigma2):
     return r2 / (r2 + sigma2)
 
 
+class _Nearest:
+    """Nearest-neighbour indices for the objective, without gradient: k-d trees on the CPU (SciPy),
+    exact brute force on a GPU (no host round trip per iteration)."""
+
+    def __init__(self, torch, device, coverage_points: np.ndarray, chunk: int = 2048, brute: bool | None = None):
+        self.t, self.device, self.chunk = torch, device, chunk
+        self.on_cpu = device.type == "cpu" if brute is None else not brute
+        if self.on_cpu:
+            from scipy.spatial import cKDTree
+
+            self.tree = cKDTree
+            self.coverage_tree = cKDTree(coverage_points)
+        else:
+            self.coverage = torch.as_tensor(coverage_points, dtype=torch.float64, device=device)
+
+    def _brute(self, queries, refs):
+        t = self.t
+        return t.cat([t.cdist(queries[i:i + self.chunk], refs, compute_mode="donot_use_mm_for_euclid_dist").argmin(1)
+                      for i in range(0, len(queries), self.chunk)])
+
+    def to_moving(self, queries, refs):
+        """(Q,) index of each query's nearest point among ``refs`` (which move every iteration)."""
+        if self.on_cpu:
+            _, i = self.tree(refs.cpu().numpy()).query(queries.cpu().numpy())
+            return self.t.as_tensor(i, device=self.device)
+        return self._brute(queries, refs)
+
+    def to_coverage(self, queries):
+        """(Q,) index of each query's nearest coverage point (fixed)."""
+        if self.on_cpu:
+            _, i = self.coverage_tree.query(queries.cpu().numpy())
+            return self.t.as_tensor(i, device=self.device)
+        return self._brute(queries, self.coverage)
+
+
 @dataclass
 class _Start:
     pose: str
@@ -274,18 +209,13 @@ class _Start:
 
 
 class _Fitter:
-    def __init__(self, body: _AnnyBody, points: np.ndarray, coverage_points: np.ndarray, rig0: Rig, options: FitOptions,
+    def __init__(self, body: AnnyBody, points: np.ndarray, coverage_points: np.ndarray, rig0: Rig, options: FitOptions,
                  known_unit: bool):
-        from scipy.spatial import cKDTree
-
         t = body.torch
         self.t, self.body, self.opt = t, body, options
-        self.tree_type = cKDTree  # rebuilt on the moving vertices every step
-        self.points_np = points
         self.points = t.tensor(points, dtype=body.dtype, device=body.device)
-        self.cov_np = coverage_points
-        self.cov_tree = cKDTree(coverage_points)
         self.cov_points = t.tensor(coverage_points, dtype=body.dtype, device=body.device)
+        self.nearest = _Nearest(t, body.device, coverage_points)
         self.faces_t = t.tensor(body.faces, dtype=t.long, device=body.device)
         rng = np.random.default_rng(options.seed)
         # Vertices the objective sees: visible ones, at most 6000 (about 1.5 cm apart on Anny); the
@@ -341,8 +271,7 @@ class _Fitter:
     def loss(self, p, free_phenotype: bool, trim: bool = True):
         t = self.t
         vis, normals = self.forward(p, free_phenotype)
-        _, nn = self.tree_type(vis.detach().cpu().numpy()).query(self.points_np)
-        nn_t = t.as_tensor(nn, device=vis.device)
+        nn_t = self.nearest.to_moving(self.points, vis.detach())
         e = self.points - vis[nn_t]
         n = normals[nn_t].detach()
         n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-12)
@@ -354,8 +283,7 @@ class _Fitter:
             keep = int(0.95 * len(d2s))
             d2s = t.topk(d2s, keep, largest=False).values
         cv = vis[self.cov_rows]
-        _, gi = self.cov_tree.query(cv.detach().cpu().numpy())
-        e2 = ((self.cov_points[t.as_tensor(gi, device=vis.device)] - cv) ** 2).sum(1)
+        e2 = ((self.cov_points[self.nearest.to_coverage(cv.detach())] - cv) ** 2).sum(1)
         s2d = _gm(e2, 0.02 ** 2)
         if trim:
             s2d = t.topk(s2d, int(0.9 * len(s2d)), largest=False).values
@@ -411,6 +339,7 @@ def fit_template(
     transform: np.ndarray | None = None,
     where: str = "splat",
     progress: bool = False,
+    body_file: str | None = None,
 ):
     """Fit Anny (shape, canonical pose, similarity) to a human splat (module docstring).
 
@@ -420,6 +349,8 @@ def fit_template(
         transform: Optional 4x4 map PLY -> world (``avatar.ply_transform``); skips frame detection.
         where: Name of the input for messages (the file).
         progress: Show a progress bar (tqdm).
+        body_file: Anny's body exported by ``gaussians.avatars.anny_body.export_fit_body`` instead of the
+            installed ``anny`` package (the same result; for machines without ``anny``).
 
     Returns:
         ``TemplateFit``.
@@ -454,7 +385,7 @@ def fit_template(
 
     device = _torch_device(opt.device)
     torch.manual_seed(opt.seed)
-    body = _AnnyBody(device)
+    body = AnnyBody(device, source=body_file)
     with torch.no_grad():
         v0, h0, tails0, poses0 = body.rest(body.phenotype_tensor({}))
     rig0 = anny_rig(body.names, body.parents, poses0.cpu().numpy(), h0.cpu().numpy(), _tails(tails0, h0))
@@ -548,6 +479,7 @@ def fit_template(
         "surface_to_gaussian": {"mean_m": float(gd.mean()), "coverage_1cm": float(np.mean(gd <= 0.01)),
                                 "coverage_2cm": float(np.mean(gd <= 0.02))},
         "device": device,
+        "body": body.source,
         "seconds": seconds,
         "seconds_to_starts_end": t_starts,
         "seconds_refine": t_refine,

@@ -1,0 +1,73 @@
+"""Anny's fit body: the exported TorchScript body equals the installed anny; the GPU nearest-neighbour path
+equals the k-d trees."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gaussians.avatars.anny_body import AnnyBody, export_fit_body
+from gaussians.avatars.template_fit import _Nearest
+
+
+@pytest.fixture(scope="module")
+def bodies(tmp_path_factory):
+    path = export_fit_body(tmp_path_factory.mktemp("body") / "anny_fit_body.pt")
+    return AnnyBody("cpu"), AnnyBody("cpu", source=path), path
+
+
+def test_exported_body_equals_anny(bodies):
+    """Coefficients, full rest model and row slices at extreme and random phenotypes, exact in float64."""
+    live, exported, _ = bodies
+    assert exported.names == live.names and exported.parents == live.parents and exported.labels == live.labels
+    np.testing.assert_array_equal(exported.faces, live.faces)
+    np.testing.assert_array_equal(exported.visible, live.visible)
+    rows = torch.as_tensor(np.sort(np.random.default_rng(0).choice(live.visible, 500, replace=False)))
+    rng = np.random.default_rng(1)
+    for values in [np.zeros(6), np.ones(6), np.full(6, 0.5), *rng.uniform(0, 1, (3, 6))]:
+        ph = {k: torch.tensor(float(v), dtype=torch.float64) for k, v in zip(live.labels, values)}
+        a, b = live.rest(live.phenotype_tensor(ph)), exported.rest(exported.phenotype_tensor(ph))
+        for x, y in zip(a, b):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+        for x, y in zip(live.rest_rows(live.phenotype_tensor(ph), rows), exported.rest_rows(exported.phenotype_tensor(ph), rows)):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+        # the row slice is the full rest model's rows (up to the feet offset taken from the rows)
+        v_rows, _ = live.rest_rows(live.phenotype_tensor(ph), rows)
+        d = (a[0][rows] - v_rows).numpy()
+        assert np.ptp(d, axis=0).max() < 1e-12
+
+
+def test_exported_body_gradients_equal_anny(bodies):
+    live, exported, _ = bodies
+    rows = torch.as_tensor(live.visible[:300])
+    grads = []
+    for body in (live, exported):
+        p = torch.full((6,), 0.3, dtype=torch.float64, requires_grad=True)
+        v, h = body.rest_rows(body.phenotype_tensor({k: torch.sigmoid(p[i]) for i, k in enumerate(body.labels)}), rows)
+        (v.square().sum() + h.sum()).backward()
+        grads.append(p.grad)
+    assert grads[0].abs().max() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-12, atol=1e-14)
+
+
+def test_broken_body_files_are_one_error(bodies, tmp_path):
+    _, _, path = bodies
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(path.read_bytes()[: 1 << 20])
+    with pytest.raises(ValueError, match="cut.pt: not an exported Anny fit body"):
+        AnnyBody("cpu", source=cut)
+    with pytest.raises(ValueError, match="no such exported Anny body"):
+        AnnyBody("cpu", source=tmp_path / "missing.pt")
+
+
+def test_brute_force_nearest_equals_kd_tree():
+    """The GPU path's exact brute force returns the k-d tree's indices (chunked, both directions)."""
+    rng = np.random.default_rng(2)
+    cover = rng.normal(size=(5000, 3))
+    queries = torch.as_tensor(rng.normal(size=(3001, 3)))
+    refs = torch.as_tensor(rng.normal(size=(4000, 3)))
+    cpu = torch.device("cpu")
+    tree, brute = _Nearest(torch, cpu, cover), _Nearest(torch, cpu, cover, chunk=700, brute=True)
+    assert torch.equal(tree.to_moving(queries, refs), brute.to_moving(queries, refs))
+    assert torch.equal(tree.to_coverage(queries), brute.to_coverage(queries))
