@@ -18,6 +18,8 @@ from typing import Any, Literal, Optional, Union
 
 import yaml
 
+from sim.materials import MATERIALS
+
 __all__ = [
     "AvatarConfig", "AvatarEntryConfig", "MotionConfig", "ObjectConfig", "SimConfig", "MaterialConfig", "CameraConfig",
     "RenderConfig", "EvalConfig", "Config", "ConfigError", "load_config", "config_from_dict", "config_to_dict",
@@ -34,11 +36,19 @@ Vec3 = tuple[float, float, float]
 OptionalVec3 = tuple[Optional[float], Optional[float], Optional[float]]
 
 
-def _option(default, *, solver: str | None = None, convert=None, scene: bool = False):
-    """A config field whose metadata says where it goes: ``solver`` = the ``sim.SolverOptions`` field it
-    sets (through ``convert``, e.g. ``"auto"`` -> None), ``scene`` = it shapes the prepared scene (part
-    of the scene cache key). ``solver_options`` and ``cache.SCENE_KEYS`` are derived from these."""
-    meta = {"scene": scene}
+def _option(default, *, solver: str | None = None, convert=None, scene: bool = False, gt=None, ge=None, lt=None,
+            le=None, note: str = "", relative_path: bool = False):
+    """A config field whose metadata says what it is beyond its type: its range (``gt``, ``ge``, ``lt``,
+    ``le``; None values are not checked; ``note`` is appended to the message), ``solver`` = the
+    ``sim.SolverOptions`` field it sets (through ``convert``, e.g. ``"auto"`` -> None), ``scene`` = it
+    shapes the prepared scene (part of the scene cache key), ``relative_path`` = a relative path is taken
+    from the config file's folder. Validation, the config reference, ``solver_options`` and
+    ``cache.SCENE_KEYS`` are derived from these."""
+    meta = {"scene": scene, "relative_path": relative_path}
+    bounds = {k: v for k, v in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le)) if v is not None}
+    if bounds:
+        meta["range"] = bounds
+        meta["note"] = note
     if solver is not None:
         meta["solver"] = solver
         meta["convert"] = convert
@@ -47,6 +57,41 @@ def _option(default, *, solver: str | None = None, convert=None, scene: bool = F
     return field(default=default, metadata=meta)
 
 
+def range_text(bounds: dict) -> str:
+    """``"> 0"``, ``">= 1"``, ``"in [0, 0.5)"``, ... for a field's ``range`` metadata."""
+    lo = [(k, v) for k, v in bounds.items() if k in ("gt", "ge")]
+    hi = [(k, v) for k, v in bounds.items() if k in ("lt", "le")]
+    if lo and hi:
+        (lk, lv), (hk, hv) = lo[0], hi[0]
+        return f"in {'(' if lk == 'gt' else '['}{lv:g}, {hv:g}{')' if hk == 'lt' else ']'}"
+    k, v = (lo or hi)[0]
+    return f"{dict(gt='>', ge='>=', lt='<', le='<=')[k]} {v:g}"
+
+
+def _in_range(value, bounds: dict) -> bool:
+    return all({"gt": value > b, "ge": value >= b, "lt": value < b, "le": value <= b}[k] for k, b in bounds.items())
+
+
+def _check_ranges(obj, prefix: str, errors: list[str]) -> None:
+    """Every ``range`` of ``obj``'s fields, recursively through sections and lists of sections."""
+    for f in dataclasses.fields(obj):
+        value, key = getattr(obj, f.name), f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            _check_ranges(value, key + ".", errors)
+        elif isinstance(value, list) and value and dataclasses.is_dataclass(value[0]):
+            for i, item in enumerate(value):
+                _check_ranges(item, f"{key}[{i}].", errors)
+        elif "range" in f.metadata and isinstance(value, (int, float)) and not isinstance(value, bool):
+            bounds = f.metadata["range"]
+            if not _in_range(value, bounds):
+                text = range_text(bounds)
+                verb = "lie" if text.startswith("in ") else "be"
+                errors.append(f"{key}: must {verb} {text}{f.metadata['note']}, got {value}")
+
+
+#: Constitutive model names (``sim.materials.MATERIALS``).
+MaterialModel = Literal[tuple(MATERIALS)]
+
 
 @dataclass
 class AvatarConfig:
@@ -54,10 +99,10 @@ class AvatarConfig:
     """Avatar source: ``anny`` (the Anny body model), ``ply`` (a trained 3DGS PLY at ``path`` skinned
     from the ``template`` mesh, ``gaussians.build_ply_avatar``) or ``smplx`` (an SMPL-X / SMPL-H / SMPL body model
     from your own licensed files at ``model_path``, ``gaussians.build_smplx_avatar``)."""
-    path: Optional[str] = None
+    path: Optional[str] = _option(None, relative_path=True)
     """``anny``: folder of a saved avatar (gaussians.ply + rig.npz) to load instead of building one;
     ``ply``: the Gaussian PLY file. A relative path is taken from the config's folder."""
-    template: Optional[str] = None
+    template: Optional[str] = _option(None, relative_path=True)
     """``ply``: the skinned template (a template ``.npz`` or a saved avatar folder with mesh.npz, see
     ``gaussians.avatars.ply_template``) whose nearest surface point gives each Gaussian its weights and rig;
     None or ``auto`` = fit Anny to the Gaussians (frame, unit, shape and canonical pose;
@@ -75,21 +120,21 @@ class AvatarConfig:
     """Interior filling: from the body ``mesh`` (inside test), from the ``gaussians`` alone (density grid,
     flood fill, ray parity), or ``auto`` (the mesh for body models, the Gaussians for ``ply`` avatars,
     whose garments and hair leave the template)."""
-    fill_min_opacity: float = 0.05
+    fill_min_opacity: float = _option(0.05, ge=0, lt=1)
     """Gaussians below this opacity do not form the shell when filling from the Gaussians."""
     render_interior: bool = False
     """Render the interior filling too (each filled particle takes the colour and opacity of its
     nearest surface Gaussian and an isotropic extent of half the fill spacing)."""
     rig: Literal["cmu_mb", "default"] = "cmu_mb"
     """Anny rig: ``cmu_mb`` (31 CMU-named bones) or ``default`` (104 bones)."""
-    model_path: Optional[str] = None
+    model_path: Optional[str] = _option(None, relative_path=True)
     """``smplx``: the body model file (``SMPLX_NEUTRAL.npz``; ``.pkl`` needs the ``smplx`` extra) or a folder
     holding ``SMPLX_<GENDER>.npz``; a relative path is taken from the config's folder."""
     gender: Literal["neutral", "male", "female"] = "neutral"
     """``smplx``: which model file of the folder is used."""
     betas: list[float] = field(default_factory=list)
     """``smplx``: shape coefficients (the first ``len(betas)`` shape directions); empty = the mean shape."""
-    num_gaussians: int = 15000
+    num_gaussians: int = _option(15000, gt=0)
     """Surface Gaussians sampled over the body mesh."""
     position_m: Vec3 = (0.0, 0.0, 0.0)
     """Where the avatar's canonical origin (between the feet, on the ground) is placed [m]."""
@@ -99,16 +144,16 @@ class AvatarConfig:
     """Anny phenotype parameters (e.g. ``{gender: 0.5, weight: 0.7}``), values in [0, 1]."""
     seed: int = 0
     """Random seed of the Gaussian sampling."""
-    bone_spacing_m: Optional[float] = None
+    bone_spacing_m: Optional[float] = _option(None, gt=0)
     """Lattice step of the bone particles [m]; None = the interior fill spacing."""
-    bone_radius_cap_m: float = 0.03
+    bone_radius_cap_m: float = _option(0.03, gt=0)
     """Largest radius of a bone's particle capsule [m] (also bounded by half the distance to the skin)."""
-    bone_meshes: Optional[str] = None
+    bone_meshes: Optional[str] = _option(None, relative_path=True)
     """OSSO-style bone meshes: a folder of ``<joint_name>.glb|.obj|.ply|.stl`` files or one ``.glb`` scene
     with nodes named after joints, in metres in the canonical frame (``gaussians.read_bone_meshes``); a
     relative path is taken from the config's folder. Covered bones get particles inside their mesh, the
     others capsules. None = capsules for every bone."""
-    bone_downsample: int = 1
+    bone_downsample: int = _option(1, ge=1)
     """Voxel-grid downsampling factor of the bone particles (>= 1; the paper uses 10 on its OSSO cloud)."""
 
 
@@ -121,7 +166,7 @@ class MotionConfig:
     ``heading``: facing|keep, ``ground``: contact|none)."""
     name: str = "kick"
     """Procedural motion name (``kick``, ``idle``, ...)."""
-    path: Optional[str] = None
+    path: Optional[str] = _option(None, relative_path=True)
     """Motion file (BVH, AMASS .npz) for file-based motion types; a relative path is taken from the config's folder."""
     joint_map: dict = field(default_factory=dict)
     """Source joint name -> rig joint name, for retargeting file motions (empty = the shipped CMU -> Anny
@@ -139,36 +184,36 @@ class ObjectConfig:
     (any 3DGS PLY at ``path``, filled from its Gaussians, ``gaussians.load_ply_object``)."""
     name: Optional[str] = None
     """Name in metrics and logs (default: ``<type><index>``)."""
-    path: Optional[str] = None
+    path: Optional[str] = _option(None, relative_path=True)
     """``ply``: the Gaussian PLY file (INRIA layout); a relative path is taken from the config's folder."""
-    radius_m: float = 0.11
+    radius_m: float = _option(0.11, gt=0)
     """Sphere and capsule radius [m]."""
     size_m: Vec3 = (0.2, 0.2, 0.2)
     """Box edge lengths [m]."""
-    length_m: float = 0.2
+    length_m: float = _option(0.2, ge=0)
     """Capsule: length of the cylinder part [m] (>= 0; the capsule is ``length_m + 2 radius_m`` long)."""
     axis: Vec3 = (0.0, 1.0, 0.0)
     """Capsule: direction of its axis (normalised; then turned by ``rotation_deg``)."""
     rotation_deg: Vec3 = (0.0, 0.0, 0.0)
     """Box, capsule and ``ply`` orientation: xyz Euler angles [deg], about world x first, then y, then z
     (with y up: pitch, yaw, roll); not for spheres."""
-    scale: float = 1.0
+    scale: float = _option(1.0, gt=0)
     """``ply``: uniform scale (file units -> metres), about the object's bounding-box centre."""
     up_axis: Literal["+y", "-y", "+z", "-z", "+x", "-x"] = "+y"
     """``ply``: the file axis that points up, turned onto world +y before ``rotation_deg`` (``-y`` for
     trained scenes in COLMAP / OpenCV coordinates, ``+z`` for z-up exports)."""
-    min_opacity: float = 0.05
+    min_opacity: float = _option(0.05, ge=0, lt=1)
     """``ply``: Gaussians below this opacity (floaters, fuzz) are dropped, in [0, 1)."""
-    mass_kg: float = 0.5
+    mass_kg: float = _option(0.5, gt=0)
     """Total mass [kg]; sets the density."""
-    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated", "von_mises"] = "fixed_corotated"
+    model: MaterialModel = "fixed_corotated"
     """Constitutive model (see ``sim.materials``; ``von_mises``: elastoplastic, set ``yield_stress_pa``)."""
-    yield_stress_pa: float = 0.0
+    yield_stress_pa: float = _option(0.0, ge=0)
     """``von_mises`` only: yield stress [Pa], the bound on the norm of the deviatoric Kirchhoff stress
     (``sqrt(2/3)`` times a uniaxial yield stress); strain beyond it is permanent. 0 = elastic."""
-    youngs_modulus_pa: float = 1.0e4
+    youngs_modulus_pa: float = _option(1.0e4, ge=0)
     """Young's modulus [Pa]."""
-    poisson_ratio: float = 0.3
+    poisson_ratio: float = _option(0.3, ge=0, lt=0.5)
     """Poisson's ratio, in [0, 0.5)."""
     position_m: Optional[Vec3] = None
     """Centre [m] (for ``ply``, of the bounding box of its Gaussians); None puts the object on the ground
@@ -177,7 +222,7 @@ class ObjectConfig:
     """Initial velocity [m/s]."""
     color: Vec3 = (0.9, 0.45, 0.1)
     """Base colour (linear RGB in [0, 1]); not for ``ply`` (the file's colours)."""
-    num_gaussians: int = 1500
+    num_gaussians: int = _option(1500, gt=0)
     """Surface Gaussians of the object (about, for boxes and capsules); not for ``ply`` (the file's)."""
 
 
@@ -198,19 +243,19 @@ class SimConfig:
     or ``no_stress`` (the avatar carries no elastic stress: the paper's ablation)."""
     transfer: Literal["apic", "pic"] = _option("apic", solver="transfer")
     """Particle-grid transfer: ``apic`` (affine, conserves angular momentum) or ``pic`` (for comparison)."""
-    dx_m: float = _option(0.025, scene=True)
+    dx_m: float = _option(0.025, scene=True, gt=0)
     """Grid spacing [m]."""
-    fill_spacing_m: Optional[float] = _option(None, scene=True)
+    fill_spacing_m: Optional[float] = _option(None, scene=True, gt=0)
     """Interior particle spacing [m]; None = dx_m / 2."""
-    frame_dt_s: float = _option(1.0 / 30.0, solver="frame_dt", scene=True)
+    frame_dt_s: float = _option(1.0 / 30.0, solver="frame_dt", scene=True, gt=0)
     """Frame duration [s]."""
-    frames: int = _option(75, scene=True)
+    frames: int = _option(75, scene=True, gt=0)
     """Frames to simulate."""
     substeps: Union[int, Literal["auto"]] = _option("auto", solver="substeps", convert=_auto_none)
     """Substeps per frame, or ``auto`` (per frame, from CFL and the elastic wave speed)."""
-    cfl: float = _option(0.5, solver="cfl")
+    cfl: float = _option(0.5, solver="cfl", gt=0)
     """Auto substeps: fraction of a cell a particle may move per substep."""
-    wave_safety: float = _option(0.4, solver="wave_safety")
+    wave_safety: float = _option(0.4, solver="wave_safety", gt=0)
     """Auto substeps: time step as a fraction of dx / c, c = sqrt((lam + 2 mu) / rho)."""
     gravity_mps2: Vec3 = _option((0.0, -9.81, 0.0), solver="gravity", convert=tuple)
     """Gravity [m/s^2]."""
@@ -218,14 +263,14 @@ class SimConfig:
     """Whether gravity acts on avatars (the pose sequence carries no torques to hold the body up)."""
     ground: bool = _option(True, solver="ground_y", convert=_ground_y, scene=True)
     """Collide with the ground plane y = 0 (false: no ground, e.g. for the paper's no-contact protocol)."""
-    ground_friction: float = _option(0.5, solver="ground_friction")
+    ground_friction: float = _option(0.5, solver="ground_friction", ge=0)
     """Coulomb friction coefficient of the ground plane."""
-    pose_recovery_alpha: float = _option(0.0, solver="pose_recovery_alpha")
+    pose_recovery_alpha: float = _option(0.0, solver="pose_recovery_alpha", ge=0, le=1)
     """Blend of the kinematic velocity toward the simulated pose, in [0, 1]."""
-    bone_pose_recovery_alpha: Optional[float] = _option(None, solver="bone_pose_recovery_alpha")
+    bone_pose_recovery_alpha: Optional[float] = _option(None, solver="bone_pose_recovery_alpha", ge=0, le=1)
     """The same blend for bone particles (None = pose_recovery_alpha); 1 puts them back onto their
     bone's rigid fit every frame."""
-    pose_tracking_gain: float = _option(0.0, solver="pose_tracking_gain")
+    pose_tracking_gain: float = _option(0.0, solver="pose_tracking_gain", ge=0, le=1)
     """Fraction of the recovered skeleton's deviation from the target pose removed per frame, in [0, 1]
     (0 = impacts change the pose for good, as in the paper; e.g. 0.1 pulls it back within ~1 s)."""
     ground_on_response: bool = _option(True, solver="ground_on_response")
@@ -233,32 +278,32 @@ class SimConfig:
     commanded one), not on the commanded motion itself: a foot that lands where its pose puts it is
     not stopped early by the ground nodes under it. False = the plain velocity meets the ground (the
     reference implementation)."""
-    response_damping: float = _option(0.0, solver="response_damping")
+    response_damping: float = _option(0.0, solver="response_damping", ge=0, lt=1)
     """Fraction of a driven particle's physical response (its velocity minus the commanded one: what an
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
     (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
     instead of drifting."""
-    max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg")
+    max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
     contact: Literal["shared", "multi_field"] = _option("shared", scene=True)
     """Body contact: ``shared`` (one physics grid, sticky) or ``multi_field`` (a field per avatar and
     object; bodies meet without tension and can separate)."""
-    contact_friction: float = _option(0.0, solver="contact_friction")
+    contact_friction: float = _option(0.0, solver="contact_friction", ge=0)
     """Coulomb friction coefficient between bodies with ``multi_field`` contact (0 = free slip)."""
     exact_kinematics: bool = _option(True, solver="exact_kinematics")
     """Decoupled only: driven particles follow their own commanded velocity plus the physical response."""
     kinematic_interpolation: Literal["frame", "substep"] = _option("frame", solver="kinematic_interpolation")
     """``frame``: one kinematic velocity per frame (the reference); ``substep``: the target pose is
     interpolated per substep (joint rotations slerped about their heads), so limbs follow arcs."""
-    max_speed_mps: float = _option(100.0, solver="max_speed_mps")
+    max_speed_mps: float = _option(100.0, solver="max_speed_mps", gt=0)
     """A particle faster than this [m/s], or NaN/Inf in x, v or F, stops the run with an error naming the
     frame, substep, particle and its body region or object."""
     active_region: Optional[bool] = _option(None, solver="active_region")
     """Limit the grid work (clearing, grid update) to the bounding box of the nodes particles occupy,
     found on the device every substep; the results equal the whole-grid version (false). null
     (default): on for the CPU (1.56x faster per substep), off for CUDA (4-8% faster without)."""
-    domain_margin_m: float = _option(0.5, scene=True)
+    domain_margin_m: float = _option(0.5, scene=True, gt=0)
     """Free space around the scene's initial bounding box (sides and top) [m]."""
     domain_lower_m: Optional[OptionalVec3] = _option(None, scene=True)
     """Extend the domain down to these coordinates [m] (per axis; null on an axis: bounding box minus
@@ -272,16 +317,34 @@ class SimConfig:
 
 
 @dataclass
+class RegionMaterialConfig:
+    """One entry of ``material.regions``: what that body region overrides (unset keys keep the avatar's)."""
+
+    model: Optional[MaterialModel] = None
+    """Constitutive model of the region."""
+    youngs_modulus_pa: Optional[float] = _option(None, ge=0)
+    """Young's modulus [Pa]."""
+    poisson_ratio: Optional[float] = _option(None, ge=0, lt=0.5)
+    """Poisson's ratio."""
+    density_kgpm3: Optional[float] = _option(None, gt=0)
+    """Density [kg/m^3]."""
+    kinematic_attenuation: Optional[float] = _option(None, ge=0, le=1)
+    """The drive of the region is weakened by this factor, so it follows by stress (the paper's soft belly)."""
+    yield_stress_pa: Optional[float] = _option(None, ge=0)
+    """``von_mises``: yield stress [Pa] (see ``ObjectConfig``)."""
+
+
+@dataclass
 class MaterialConfig:
-    model: Literal["fixed_corotated", "neo_hookean", "linear_corotated", "von_mises"] = "fixed_corotated"
+    model: MaterialModel = "fixed_corotated"
     """Avatar constitutive model (see ``sim.materials``)."""
-    youngs_modulus_pa: float = 1.0e5
+    youngs_modulus_pa: float = _option(1.0e5, ge=0)
     """Avatar Young's modulus [Pa]."""
-    poisson_ratio: float = 0.35
+    poisson_ratio: float = _option(0.35, ge=0, lt=0.5)
     """Avatar Poisson's ratio, in [0, 0.5)."""
-    density_kgpm3: float = 1000.0
+    density_kgpm3: float = _option(1000.0, gt=0)
     """Avatar density [kg/m^3]."""
-    bone_youngs_modulus_pa: Optional[float] = None
+    bone_youngs_modulus_pa: Optional[float] = _option(None, ge=0)
     """Young's modulus of the bone particles [Pa]; None = the avatar's."""
     regions: dict = field(default_factory=dict)
     """Per body region overrides of ``model``, ``youngs_modulus_pa``, ``poisson_ratio``, ``density_kgpm3``,
@@ -308,11 +371,11 @@ class CameraConfig:
     """``static``: look-at point [m]; None = the scene's centre."""
     up: Vec3 = (0.0, 1.0, 0.0)
     """Up direction."""
-    fov_deg: float = 40.0
+    fov_deg: float = _option(40.0, ge=1, le=170)
     """Vertical field of view [deg] (unused when ``fx``/``fy`` are given)."""
-    fx: Optional[float] = None
+    fx: Optional[float] = _option(None, gt=0)
     """Horizontal focal length [px], > 0; overrides ``fov_deg`` (alone it sets ``fy`` too)."""
-    fy: Optional[float] = None
+    fy: Optional[float] = _option(None, gt=0)
     """Vertical focal length [px], > 0; overrides ``fov_deg`` (alone it sets ``fx`` too)."""
     cx: Optional[float] = None
     """Principal point x [px] (pixel centres at i + 0.5); None = ``width / 2``."""
@@ -320,20 +383,20 @@ class CameraConfig:
     """Principal point y [px]; None = ``height / 2``."""
     center_m: Optional[Vec3] = None
     """``orbit``: orbit centre and look-at point [m]; None = the centre of the scene's camera points."""
-    radius_m: Optional[float] = None
+    radius_m: Optional[float] = _option(None, gt=0)
     """``orbit``: distance from ``center_m`` [m], > 0; None = far enough to see the whole scene."""
     azimuth_deg: float = 0.0
     """``orbit``: azimuth at frame 0 [deg] about ``up``; 0 = the +z side, 90 = the +x side."""
-    elevation_deg: float = 15.0
+    elevation_deg: float = _option(15.0, gt=-90, lt=90)
     """``orbit``: elevation above the horizontal [deg], in (-90, 90)."""
     azimuth_speed_dps: float = 30.0
     """``orbit``: azimuth rate [deg/s]; the azimuth advances by this times ``sim.frame_dt_s`` per frame."""
-    avatar: int = 0
+    avatar: int = _option(0, ge=0, note=' (an avatar index)')
     """``follow``: index of the tracked avatar (its simulated root joint)."""
     offset_m: Optional[Vec3] = None
     """``follow``: camera position relative to the smoothed root [m]; None = from the front-right,
     slightly above (as the static camera), far enough to see the avatar's first frame."""
-    smoothing: float = 0.8
+    smoothing: float = _option(0.8, ge=0, lt=1)
     """``follow``: fraction of the previous tracked position kept per frame, in [0, 1); 0 = none."""
 
 
@@ -341,9 +404,9 @@ class CameraConfig:
 class RenderConfig:
     enabled: bool = True
     """Render frames and write the video."""
-    width: int = 512
+    width: int = _option(512, gt=0)
     """Image width [px]."""
-    height: int = 512
+    height: int = _option(512, gt=0)
     """Image height [px]."""
     cameras: list[CameraConfig] = field(default_factory=lambda: [CameraConfig()])
     """Cameras; the first one writes ``video.mp4``."""
@@ -351,7 +414,7 @@ class RenderConfig:
     """Background colour (RGB in [0, 1])."""
     ground: bool = True
     """Draw the ground plane (y = 0) as a checkerboard of flat Gaussians under the scene."""
-    ground_tile_m: float = 0.25
+    ground_tile_m: float = _option(0.25, gt=0)
     """Checkerboard tile size [m]."""
     gallery: bool = True
     """Also write ``gallery.png``: the first, middle and last frame of every camera."""
@@ -523,10 +586,7 @@ def _validate_motion(m: MotionConfig, key: str, errors: list[str]) -> None:
             errors.append(f"{key}.path: {m.path} does not exist")
 
 
-def _validate_avatar(a: AvatarConfig, key: str, errors: list[str], positive) -> None:
-    positive(f"{key}.num_gaussians", a.num_gaussians)
-    positive(f"{key}.bone_spacing_m", a.bone_spacing_m)
-    positive(f"{key}.bone_radius_cap_m", a.bone_radius_cap_m)
+def _validate_avatar(a: AvatarConfig, key: str, errors: list[str]) -> None:
     if a.type == "smplx" and not a.model_path:
         errors.append(f"{key}.model_path: required for avatar.type 'smplx' (your SMPL-X model file or folder)")
     elif a.type == "smplx" and not Path(a.model_path).exists():
@@ -546,12 +606,28 @@ def _validate_avatar(a: AvatarConfig, key: str, errors: list[str], positive) -> 
         m = a.ply_transform
         if len(m) != 4 or any(len(row) != 4 for row in m):
             errors.append(f"{key}.ply_transform: must be a 4x4 matrix (4 rows of 4 numbers), got {m}")
-    if not 0.0 <= a.fill_min_opacity < 1.0:
-        errors.append(f"{key}.fill_min_opacity: must be in [0, 1), got {a.fill_min_opacity}")
-    if a.bone_downsample < 1:
-        errors.append(f"{key}.bone_downsample: must be an integer >= 1, got {a.bone_downsample}")
     if a.bone_meshes is not None and not Path(a.bone_meshes).exists():
         errors.append(f"{key}.bone_meshes: {a.bone_meshes} does not exist (a folder of per-bone meshes or a .glb)")
+
+
+def _validate_regions(regions: dict, errors: list[str]) -> None:
+    """``material.regions``: known region names, each entry a ``RegionMaterialConfig`` (normalised in place:
+    numbers as floats, unset keys left out)."""
+    from gaussians.avatars.regions import REGION_NAMES
+
+    for region, values in list(regions.items()):
+        key = f"material.regions.{region}"
+        if region not in REGION_NAMES:
+            errors.append(f"{key}: unknown region; allowed: {', '.join(REGION_NAMES)}")
+            continue
+        if not isinstance(values, dict):
+            names = ", ".join(f.name for f in dataclasses.fields(RegionMaterialConfig))
+            errors.append(f"{key}: must be a mapping of {names}, got {values!r}")
+            continue
+        entry = _build(RegionMaterialConfig, values, key, errors)
+        if entry is not None:
+            _check_ranges(entry, key + ".", errors)
+            regions[region] = {k: v for k, v in dataclasses.asdict(entry).items() if v is not None}
 
 
 def _entries_with_keys(cfg: Config) -> list[tuple[str, AvatarConfig, MotionConfig]]:
@@ -560,22 +636,9 @@ def _entries_with_keys(cfg: Config) -> list[tuple[str, AvatarConfig, MotionConfi
 
 
 def _validate(cfg: Config, errors: list[str]) -> None:
-    def positive(key: str, value, strict=True):
-        if value is not None and (value <= 0 if strict else value < 0):
-            errors.append(f"{key}: must be {'> 0' if strict else '>= 0'}, got {value}")
-
+    """Ranges (from the fields' metadata), then the rules that tie keys together."""
+    _check_ranges(cfg, "", errors)
     s = cfg.sim
-    positive("sim.dx_m", s.dx_m)
-    positive("sim.fill_spacing_m", s.fill_spacing_m)
-    positive("sim.frame_dt_s", s.frame_dt_s)
-    positive("sim.frames", s.frames)
-    positive("sim.cfl", s.cfl)
-    positive("sim.wave_safety", s.wave_safety)
-    positive("sim.ground_friction", s.ground_friction, strict=False)
-    positive("sim.contact_friction", s.contact_friction, strict=False)
-    positive("sim.max_bone_deviation_deg", s.max_bone_deviation_deg, strict=False)
-    positive("sim.domain_margin_m", s.domain_margin_m)
-    positive("sim.max_speed_mps", s.max_speed_mps)
     if s.ground and s.domain_lower_m is not None and s.domain_lower_m[1] is not None:
         errors.append(f"sim.domain_lower_m[1]: the ground (sim.ground: true) is the domain's floor at y = 0; "
                       f"must be null, got {s.domain_lower_m[1]}")
@@ -585,69 +648,18 @@ def _validate(cfg: Config, errors: list[str]) -> None:
                 errors.append(f"sim.domain_lower_m[{axis}]: must be below sim.domain_upper_m[{axis}], got {lo} >= {hi}")
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
-    if not 0.0 <= s.pose_recovery_alpha <= 1.0:
-        errors.append(f"sim.pose_recovery_alpha: must lie in [0, 1], got {s.pose_recovery_alpha}")
-    if not 0.0 <= s.response_damping < 1.0:
-        errors.append(f"sim.response_damping: must lie in [0, 1), got {s.response_damping}")
-    if not 0.0 <= s.pose_tracking_gain <= 1.0:
-        errors.append(f"sim.pose_tracking_gain: must lie in [0, 1], got {s.pose_tracking_gain}")
-    if s.bone_pose_recovery_alpha is not None and not 0.0 <= s.bone_pose_recovery_alpha <= 1.0:
-        errors.append(f"sim.bone_pose_recovery_alpha: must lie in [0, 1], got {s.bone_pose_recovery_alpha}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
         errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
-    m = cfg.material
-    positive("material.youngs_modulus_pa", m.youngs_modulus_pa, strict=False)
-    positive("material.density_kgpm3", m.density_kgpm3)
-    positive("material.bone_youngs_modulus_pa", m.bone_youngs_modulus_pa, strict=False)
-    if not 0.0 <= m.poisson_ratio < 0.5:
-        errors.append(f"material.poisson_ratio: must lie in [0, 0.5), got {m.poisson_ratio}")
     for prefix, _, motion in _entries_with_keys(cfg):
         _validate_motion(motion, prefix + "motion", errors)
-    region_keys = {"model": str, "youngs_modulus_pa": float, "poisson_ratio": float, "density_kgpm3": float,
-                   "kinematic_attenuation": float, "yield_stress_pa": float}
-    from gaussians.avatars.regions import REGION_NAMES as region_names
-    models = ("fixed_corotated", "neo_hookean", "linear_corotated", "von_mises")
-    for region, values in m.regions.items():
-        key = f"material.regions.{region}"
-        if region not in region_names:
-            errors.append(f"{key}: unknown region; allowed: {', '.join(region_names)}")
-            continue
-        if not isinstance(values, dict):
-            errors.append(f"{key}: must be a mapping of {', '.join(region_keys)}, got {values!r}")
-            continue
-        for k, v in list(values.items()):
-            if k != "model" and isinstance(v, str):  # YAML 1.1 reads "3.0e4" as a string
-                try:
-                    v = values[k] = float(v)
-                except ValueError:
-                    pass
-            if k not in region_keys:
-                errors.append(f"{key}.{k}: unknown key; allowed keys are {', '.join(region_keys)}")
-            elif k == "model" and v not in models:
-                errors.append(f"{key}.model: must be one of {', '.join(models)}, got {v!r}")
-            elif k != "model" and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0
-                                   or (k == "poisson_ratio" and v >= 0.5) or (k == "density_kgpm3" and v <= 0)):
-                errors.append(f"{key}.{k}: must be a valid non-negative number (poisson_ratio < 0.5, density > 0), got {v!r}")
-            elif k == "kinematic_attenuation" and v > 1:
-                errors.append(f"{key}.kinematic_attenuation: must lie in [0, 1], got {v!r}")
+    _validate_regions(cfg.material.regions, errors)
     for prefix, avatar, _ in _entries_with_keys(cfg):
-        _validate_avatar(avatar, prefix + "avatar", errors, positive)
+        _validate_avatar(avatar, prefix + "avatar", errors)
     for i, o in enumerate(cfg.objects):
-        positive(f"objects[{i}].mass_kg", o.mass_kg)
-        positive(f"objects[{i}].radius_m", o.radius_m)
-        positive(f"objects[{i}].youngs_modulus_pa", o.youngs_modulus_pa, strict=False)
-        positive(f"objects[{i}].yield_stress_pa", o.yield_stress_pa, strict=False)
-        positive(f"objects[{i}].num_gaussians", o.num_gaussians)
-        if not 0.0 <= o.poisson_ratio < 0.5:
-            errors.append(f"objects[{i}].poisson_ratio: must lie in [0, 0.5), got {o.poisson_ratio}")
         if any(v <= 0 for v in o.size_m):
             errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")
-        positive(f"objects[{i}].length_m", o.length_m, strict=False)
-        positive(f"objects[{i}].scale", o.scale)
         if all(v == 0 for v in o.axis):
             errors.append(f"objects[{i}].axis: must be a non-zero direction, got {o.axis}")
-        if not 0.0 <= o.min_opacity < 1.0:
-            errors.append(f"objects[{i}].min_opacity: must lie in [0, 1), got {o.min_opacity}")
         if o.type == "sphere" and any(v != 0 for v in o.rotation_deg):
             errors.append(f"objects[{i}].rotation_deg: must be (0, 0, 0) for type 'sphere' (boxes, capsules and ply "
                           f"objects turn), got {o.rotation_deg}")
@@ -659,9 +671,6 @@ def _validate(cfg: Config, errors: list[str]) -> None:
             elif not str(o.path).lower().endswith(".ply"):
                 errors.append(f"objects[{i}].path: must be a .ply file for type 'ply', got {o.path}")
     r = cfg.render
-    positive("render.width", r.width)
-    positive("render.ground_tile_m", r.ground_tile_m)
-    positive("render.height", r.height)
     if r.width * r.height > 1920 * 1080 or max(r.width, r.height) > 1920:
         errors.append(f"render.width/height: at most 1920x1080, got {r.width}x{r.height}")
     if not r.cameras:
@@ -671,21 +680,10 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         errors.append(f"render.cameras: names must be unique, got {names}")
     for i, c in enumerate(r.cameras):
         key = f"render.cameras[{i}]"
-        if not 1.0 <= c.fov_deg <= 170.0:
-            errors.append(f"{key}.fov_deg: must lie in [1, 170], got {c.fov_deg}")
-        positive(f"{key}.fx", c.fx)
-        positive(f"{key}.fy", c.fy)
         only = {"eye_m": "static", "target_m": "static", "center_m": "orbit", "radius_m": "orbit", "offset_m": "follow"}
         for name, kind in only.items():
             if getattr(c, name) is not None and c.type != kind:
                 errors.append(f"{key}.{name}: only for type '{kind}', got type '{c.type}'")
-        positive(f"{key}.radius_m", c.radius_m)
-        if not -90.0 < c.elevation_deg < 90.0:
-            errors.append(f"{key}.elevation_deg: must lie in (-90, 90), got {c.elevation_deg}")
-        if not 0.0 <= c.smoothing < 1.0:
-            errors.append(f"{key}.smoothing: must lie in [0, 1), got {c.smoothing}")
-        if c.avatar < 0:
-            errors.append(f"{key}.avatar: must be >= 0 (an avatar index), got {c.avatar}")
     if cfg.eval.frames is not None:
         bad = [f for f in cfg.eval.frames if not 0 <= f <= s.frames]
         if bad:
@@ -756,6 +754,32 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
+def _relative_keys(cls) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("relative_path"))
+
+
+def _resolve_relative_paths(data: dict, folder: Path) -> None:
+    """Relative asset paths (fields marked ``relative_path``) taken from the config's folder, in place;
+    ``avatar.template: auto`` is a choice, not a path."""
+
+    def resolve(node, cls) -> None:
+        if not isinstance(node, dict):
+            return
+        for key in _relative_keys(cls):
+            value = node.get(key)
+            if isinstance(value, str) and not Path(value).is_absolute() and not (key == "template" and value == "auto"):
+                node[key] = str((folder / value).resolve())
+
+    resolve(data.get("avatar"), AvatarConfig)
+    resolve(data.get("motion"), MotionConfig)
+    for entry in data.get("avatars") or []:
+        if isinstance(entry, dict):
+            resolve(entry.get("avatar"), AvatarConfig)
+            resolve(entry.get("motion"), MotionConfig)
+    for node in data.get("objects") or []:
+        resolve(node, ObjectConfig)
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
     """Load a YAML config (None = ``configs/default.yaml``), apply ``--set`` overrides, validate."""
     path = Path(path) if path is not None else Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
@@ -769,22 +793,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping at the top level")
     apply_overrides(data, overrides or [])
-    for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
-                         ("avatar", "model_path")):
-        node = data.get(section)  # relative asset paths are taken from the config's folder
-        if (isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute()
-                and not (key == "template" and node[key] == "auto")):
-            node[key] = str((path.parent / node[key]).resolve())
-    for entry in data.get("avatars") or []:  # avatars[i].avatar.path, avatars[i].motion.path, ...
-        for section, key in (("motion", "path"), ("avatar", "path"), ("avatar", "bone_meshes"), ("avatar", "template"),
-                             ("avatar", "model_path")):
-            node = entry.get(section) if isinstance(entry, dict) else None
-            if (isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute()
-                    and not (key == "template" and node[key] == "auto")):
-                node[key] = str((path.parent / node[key]).resolve())
-    for node in data.get("objects") or []:  # objects[i].path (ply objects), from the config's folder too
-        if isinstance(node, dict) and isinstance(node.get("path"), str) and not Path(node["path"]).is_absolute():
-            node["path"] = str((path.parent / node["path"]).resolve())
+    _resolve_relative_paths(data, path.parent)
     cfg = config_from_dict(data, str(path))
     if cfg.name is None:
         cfg.name = path.stem

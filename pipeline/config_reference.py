@@ -35,6 +35,7 @@ SECTIONS = [
     ("objects[i]", C.ObjectConfig, "each object of the `objects` list"),
     ("sim", C.SimConfig, "the simulation"),
     ("material", C.MaterialConfig, "the avatar's material"),
+    ("material.regions.<region>", C.RegionMaterialConfig, "a body region's overrides (unset keys keep the avatar's)"),
     ("render", C.RenderConfig, "rendering"),
     ("render.cameras[i]", C.CameraConfig, "each camera"),
     ("eval", C.EvalConfig, "evaluation"),
@@ -100,19 +101,21 @@ def config_reference() -> str:
     lines = ["# Config reference", "",
              "Generated from `pipeline/config.py` by `python -m pipeline.config_reference --write docs/config.md`;",
              "do not edit by hand. Keys are YAML keys; `--set` takes the same dotted paths (`--set sim.frames=10`,",
-             "`--set objects.0.mass_kg=8`). Units come from the key's suffix. Ranges and cross-key rules are checked",
-             "on load (`pipeline.config._validate`), with an error naming the key.", ""]
+             "`--set objects.0.mass_kg=8`). Units come from the key's suffix. Ranges (from the fields' metadata) and",
+             "the rules that tie keys together are checked on load (`pipeline.config._validate`), with an error naming",
+             "the key.", ""]
     for key, cls, note in SECTIONS:
         hints = typing.get_type_hints(cls)
         docs = _field_docs(cls)
-        lines += [f"## `{key}`: {note}", "", "| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
+        lines += [f"## `{key}`: {note}", "", "| key | type | default | range | unit | meaning |", "|---|---|---|---|---|---|"]
         for f in dataclasses.fields(cls):
             doc = docs.get(f.name, "").replace("|", "\\|")
             where = [f"`SolverOptions.{f.metadata['solver']}`"] if "solver" in f.metadata else []
             where += ["shapes the prepared scene (cache key)"] if f.metadata.get("scene") else []
             if where:
                 doc += f" *({'; '.join(where)})*"
-            lines.append(f"| `{f.name}` | {_type(hints[f.name])} | {_default(f)} | {_unit(f.name)} | {doc} |")
+            bounds = C.range_text(f.metadata["range"]) if "range" in f.metadata else ""
+            lines.append(f"| `{f.name}` | {_type(hints[f.name])} | {_default(f)} | {bounds} | {_unit(f.name)} | {doc} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -182,7 +182,7 @@ def test_config_takes_von_mises_objects_and_regions_with_a_yield_stress():
     assert cfg.objects[0].yield_stress_pa == 1500.0 and cfg.material.model == "von_mises"
     with pytest.raises(ConfigError, match=r"objects\[0\]\.yield_stress_pa: must be >= 0, got -1"):
         config_from_dict({"objects": [{"model": "von_mises", "yield_stress_pa": -1.0}]})
-    with pytest.raises(ConfigError, match=r"material\.regions\.torso\.yield_stress_pa: must be a valid non-negative"):
+    with pytest.raises(ConfigError, match=r"material\.regions\.torso\.yield_stress_pa: must be >= 0"):
         config_from_dict({"material": {"regions": {"torso": {"yield_stress_pa": -1.0}}}})
     with pytest.raises(ConfigError, match=r"objects\[0\]\.model: must be one of .*'von_mises', got 'plastic'"):
         config_from_dict({"objects": [{"model": "plastic"}]})
