@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from pipeline.config import ConfigError, config_from_dict, load_config
-from pipeline.run import _FrameCameras, avatar_root_position, run
+from pipeline.frame_renderer import FrameCameras, avatar_root_position
+from pipeline.run import run
 from render import Camera, FollowCamera, OrbitPath, framing_distance, rasterize, read_video_frame_count, with_intrinsics
 
 REPO = Path(__file__).resolve().parents[2]
@@ -79,7 +80,7 @@ def test_orbit_path_keeps_radius_and_elevation_and_advances_azimuth():
 def test_orbit_from_config_defaults_to_the_scene_centre_and_a_framing_radius():
     points = np.array([[-0.5, 0.0, -0.3], [0.5, 1.8, 0.3], [0.1, 0.9, 0.0]])
     cfg = _cfg([{"name": "orbit", "type": "orbit", "elevation_deg": 30.0, "azimuth_speed_dps": 60.0}], frame_dt=0.05)
-    cams = _FrameCameras(cfg, _fake_scene(points), solver=None)
+    cams = FrameCameras(cfg, _fake_scene(points), solver=None)
     centre = np.array([0.0, 0.9, 0.0])
     radius = framing_distance(points, centre, fov_deg=40.0, width=128, height=96, margin=1.05)
     for frame in (0, 1, 7):
@@ -115,7 +116,7 @@ def test_follow_from_config_tracks_the_simulated_root(heads):
     cfg = _cfg([{"name": "front"}, {"name": "follow", "type": "follow", "offset_m": offset.tolist(), "smoothing": a}])
     scene, driver = _fake_scene([[-0.5, 0.0, -0.3], [0.5, 1.8, 0.3]], heads=heads), _FakeDriver()
     solver = _FakeSolver(driver if heads else None)
-    cams = _FrameCameras(cfg, scene, solver)
+    cams = FrameCameras(cfg, scene, solver)
     # the root: its pivot (0, 1, 0) under the recovered transform, else the mean of its bone particles
     root0 = np.array([0.0, 1.0, 0.0])
     static = cams.camera_for_frame(0, scene.particles.positions)[0][1].position
@@ -132,7 +133,7 @@ def test_follow_from_config_tracks_the_simulated_root(heads):
 def test_follow_without_offset_frames_the_avatar():
     cfg = _cfg([{"name": "follow", "type": "follow"}])
     scene = _fake_scene([[0.0, 0.0, 0.0]])
-    (_, cam), = _FrameCameras(cfg, scene, _FakeSolver(_FakeDriver())).camera_for_frame(0, scene.particles.positions)
+    (_, cam), = FrameCameras(cfg, scene, _FakeSolver(_FakeDriver())).camera_for_frame(0, scene.particles.positions)
     uv, depth = cam.project(scene.particles.positions)
     assert np.all(depth > 0) and np.all((uv >= 0) & (uv <= [128, 96]))
     np.testing.assert_allclose(cam.project(np.array([[0.0, 1.0, 0.0]]))[0][0], [64.0, 48.0], atol=1e-3)
@@ -145,7 +146,7 @@ def test_fx_fy_cx_cy_override_the_fov():
     # eye on +z looking at the origin, world y up: camera x = world +x, camera y = world -y, depth 5 m
     cfg = _cfg([{"name": "k", "eye_m": [0.0, 0.0, 5.0], "target_m": [0.0, 0.0, 0.0], "fov_deg": 40.0,
                  "fx": 400.0, "fy": 300.0, "cx": 100.0, "cy": 80.0}], width=256, height=192)
-    (_, cam), = _FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), None).camera_for_frame(0, None)
+    (_, cam), = FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), None).camera_for_frame(0, None)
     assert (cam.fx, cam.fy, cam.cx, cam.cy) == (400.0, 300.0, 100.0, 80.0)
     point = np.array([[40.5 / 400.0 * 5.0, -14.5 / 300.0 * 5.0, 0.0]])  # u = 100 + 40.5, v = 80 + 14.5
     uv, depth = cam.project(point)
@@ -202,7 +203,7 @@ def test_camera_config_reports_every_error_at_once():
 def test_follow_avatar_out_of_range_is_rejected_at_run_time():
     cfg = _cfg([{"name": "front"}, {"name": "f", "type": "follow", "avatar": 1}])
     with pytest.raises(ValueError, match=r"render\.cameras\[1\]\.avatar: must lie in \[0, 0\] \(the scene's avatars\), got 1"):
-        _FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), _FakeSolver(_FakeDriver()))
+        FrameCameras(cfg, _fake_scene([[0.0, 0.0, 0.0]]), _FakeSolver(_FakeDriver()))
 
 
 # ---------------------------------------------------------------------------------------- end to end

@@ -1,0 +1,136 @@
+"""What a run records per frame, and the ``RunMetrics`` it ends with (``metrics.json``).
+
+``RunRecorder.record(frame, x, v)`` appends, per object, its centre of mass [m] and speed [m/s]; per
+avatar, the mean distance of its simulated surface Gaussians to their LBS target [m] and the offset
+of its recovered root from the commanded one [m]; at the evaluated frames, the first avatar's
+tracking metrics (mean, RMSE, PCK@1/2/3 cm; ``pipeline.metrics.tracking_metrics``). ``metrics()``
+turns the tracks and the run's timings into a ``RunMetrics``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._io import write_atomic
+from .metrics import tracking_metrics
+
+__all__ = ["RunMetrics", "RunRecorder"]
+
+
+@dataclass
+class RunMetrics:
+    """The contents of ``metrics.json``.
+
+    Attributes:
+        method: The F update (``sim.method``).
+        device: Where the run simulated (``cpu``, ``cuda``, ...).
+        per_frame: At each evaluated frame, ``{"frame", "mean_m", "rmse_m", "pck_1cm", ...}`` of the first avatar.
+        objects: Per object ``{"name", "com_m": [[x, y, z] per frame], "speed_mps": [per frame]}``.
+        avatars: Per avatar ``{"name", "mean_m", "root_offset_m", "motion_joint_map"[, "template_fit"]}``.
+        timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
+        scene: Particle, Gaussian and bone counts, grid shape and spacing, escaped particle updates.
+        error: Why the run stopped early (None when it finished).
+        frames_completed: Frames simulated before the error (with ``error`` only).
+    """
+
+    method: str
+    device: str
+    per_frame: list = field(default_factory=list)
+    objects: list = field(default_factory=list)
+    avatars: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+    scene: dict = field(default_factory=dict)
+    error: str | None = None
+    frames_completed: int | None = None
+
+    def to_dict(self) -> dict:
+        out = {"method": self.method, "device": self.device, "per_frame": self.per_frame, "objects": self.objects,
+               "avatars": self.avatars, "timing": self.timing, "scene": self.scene}
+        if self.error is not None:
+            out["error"] = self.error
+            out["frames_completed"] = self.frames_completed
+        return out
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write ``out_dir/metrics.json`` atomically; returns its path."""
+        path = Path(out_dir) / "metrics.json"
+        write_atomic(path, json.dumps(self.to_dict(), indent=2))
+        return path
+
+
+class RunRecorder:
+    """Per-frame tracks of a run (module docstring).
+
+    Args:
+        scene: The prepared ``pipeline.scene.Scene``.
+        solver: The ``sim.MPMSolver`` (its recovered bone transforms give the root offset).
+        eval_frames: Frames at which the first avatar's tracking metrics are kept.
+    """
+
+    def __init__(self, scene, solver, eval_frames) -> None:
+        self.scene, self.solver = scene, solver
+        self.eval_frames = set(eval_frames)
+        self.per_frame: list[dict] = []
+        self.objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
+        self.avatars = [{"name": a.name, "mean_m": [], "root_offset_m": [],
+                         "motion_joint_map": a.provenance.get("motion_joint_map"),
+                         **({"template_fit": a.provenance["template_fit"]} if "template_fit" in a.provenance else {})}
+                        for a in scene.avatars]
+
+    def record(self, frame: int, x: np.ndarray, v: np.ndarray, recovered: bool = True) -> None:
+        """Record the state at the start of ``frame``: positions ``x`` [m] and velocities ``v`` [m/s],
+        (N, 3); ``recovered``: the bones were just recovered for this state (root offset recorded)."""
+        scene, solver = self.scene, self.solver
+        masses = scene.particles.masses
+        for o, track in zip(scene.objects, self.objects):
+            sl = slice(o.start, o.start + o.count)
+            m = masses[sl, None]
+            track["com_m"].append(((x[sl] * m).sum(0) / m.sum()).tolist())
+            track["speed_mps"].append(float(np.linalg.norm((v[sl] * m).sum(0) / m.sum())))
+        bones = recovered and solver.num_rigs > 0
+        for a_index, (a, track) in enumerate(zip(scene.avatars, self.avatars)):
+            rig = scene.rigs[a.rig]
+            m = tracking_metrics(x[rig.driven_particles[: a.num_surface]], scene.target_positions(a_index, frame))
+            track["mean_m"].append(m["mean_m"])
+            if bones and rig.heads is not None:
+                root = int(np.flatnonzero(rig.parents < 0)[0])
+                S = solver.bone_transforms(a.rig)[root]
+                T = rig.targets[frame, root]
+                h = rig.heads[root]
+                track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))
+            if frame in self.eval_frames and a_index == 0:
+                self.per_frame.append({"frame": frame, **m})
+
+    def metrics(self, *, method: str, device: str, render_s: float, scene_s: float, cache_hit: bool,
+                first_frame_s: float | None, total_s: float, error: str | None = None) -> RunMetrics:
+        """The ``RunMetrics`` of what was recorded, with the solver's timing and the run's wall times [s]."""
+        scene, solver = self.scene, self.solver
+        timing = solver.timing
+        return RunMetrics(
+            method=method, device=device, per_frame=self.per_frame, objects=self.objects, avatars=self.avatars,
+            timing={
+                "substeps": timing.substeps,
+                "sim_s": timing.substep_s + timing.kinematic_s,
+                "render_s": render_s,
+                "ms_per_substep": 1000.0 * timing.substep_s / max(timing.substeps, 1),
+                "kinematic_ms_per_frame": 1000.0 * timing.kinematic_s / max(timing.frames, 1),
+                "scene_s": scene_s,
+                "scene_cache_hit": cache_hit,
+                "first_frame_s": first_frame_s or 0.0,
+                "total_s": total_s,
+                "dt_s": {"min": min(timing.dt_history, default=0.0), "max": max(timing.dt_history, default=0.0)},
+            },
+            scene={
+                "particles": len(scene.particles),
+                "surface_gaussians": [a.num_surface for a in scene.avatars],
+                "bone_particles": [len(r.bone_particles) for r in scene.rigs],
+                "grid_shape": list(scene.grid.shape),
+                "dx_m": scene.grid.dx,
+                "escaped_particle_updates": solver.escaped_count,
+            },
+            error=error, frames_completed=timing.frames if error is not None else None,
+        )
