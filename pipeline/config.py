@@ -37,9 +37,10 @@ OptionalVec3 = tuple[Optional[float], Optional[float], Optional[float]]
 
 
 def _option(default, *, solver: str | None = None, convert=None, scene: bool = False, gt=None, ge=None, lt=None,
-            le=None, note: str = "", relative_path: bool = False):
+            le=None, note: str = "", noun: str = "", relative_path: bool = False):
     """A config field whose metadata says what it is beyond its type: its range (``gt``, ``ge``, ``lt``,
-    ``le``; None values are not checked; ``note`` is appended to the message), ``solver`` = the
+    ``le``; None values are not checked; ``noun`` goes before the bound and ``note`` after it in the
+    message: "must be an integer >= 1"), ``solver`` = the
     ``sim.SolverOptions`` field it sets (through ``convert``, e.g. ``"auto"`` -> None), ``scene`` = it
     shapes the prepared scene (part of the scene cache key), ``relative_path`` = a relative path is taken
     from the config file's folder. Validation, the config reference, ``solver_options`` and
@@ -49,6 +50,7 @@ def _option(default, *, solver: str | None = None, convert=None, scene: bool = F
     if bounds:
         meta["range"] = bounds
         meta["note"] = note
+        meta["noun"] = noun
     if solver is not None:
         meta["solver"] = solver
         meta["convert"] = convert
@@ -86,7 +88,8 @@ def _check_ranges(obj, prefix: str, errors: list[str]) -> None:
             if not _in_range(value, bounds):
                 text = range_text(bounds)
                 verb = "lie" if text.startswith("in ") else "be"
-                errors.append(f"{key}: must {verb} {text}{f.metadata['note']}, got {value}")
+                noun = f"{f.metadata['noun']} " if f.metadata["noun"] else ""
+                errors.append(f"{key}: must {verb} {noun}{text}{f.metadata['note']}, got {value}")
 
 
 #: Constitutive model names (``sim.materials.MATERIALS``).
@@ -153,7 +156,7 @@ class AvatarConfig:
     with nodes named after joints, in metres in the canonical frame (``gaussians.read_bone_meshes``); a
     relative path is taken from the config's folder. Covered bones get particles inside their mesh, the
     others capsules. None = capsules for every bone."""
-    bone_downsample: int = _option(1, ge=1)
+    bone_downsample: int = _option(1, ge=1, noun='an integer')
     """Voxel-grid downsampling factor of the bone particles (>= 1; the paper uses 10 on its OSSO cloud)."""
 
 
@@ -426,6 +429,10 @@ class RenderConfig:
 class EvalConfig:
     frames: Optional[list[int]] = None
     """Frames at which metrics are computed; None = every 10th frame (and the last)."""
+    image_metrics: bool = True
+    """At the evaluated frames that are rendered, also compare the first avatar's image from its simulated
+    Gaussians with the image of its LBS target, per camera (silhouette IoU, PSNR over the silhouettes;
+    ``pipeline.image_fidelity``): two extra renders per camera and evaluated frame."""
 
 
 @dataclass

@@ -342,6 +342,21 @@ class Model:
     labels: np.ndarray
     label_names: tuple[str, ...]
 
+    def __setattr__(self, name, value) -> None:  # a swapped array makes the device view stale
+        object.__setattr__(self, name, value)
+        if name != "_view":
+            object.__setattr__(self, "_view", None)
+
+    def device_view(self) -> K.structs.ParticleModel:
+        """The arrays as the kernels take them (``K.structs.ParticleModel``), rebuilt after a swap."""
+        if getattr(self, "_view", None) is None:
+            view = K.structs.ParticleModel()
+            for name in ("mass", "volume", "mu", "lam", "gravity_scale", "material", "yield_stress", "contact_field",
+                         "kinematic_field"):
+                setattr(view, name, getattr(self, name))
+            object.__setattr__(self, "_view", view)
+        return self._view
+
 
 @dataclass
 class State:
@@ -365,6 +380,20 @@ class State:
     kinematic_velocity: wp.array
     kinematic_C: wp.array
     bone_transforms: wp.array | None = None
+
+    def __setattr__(self, name, value) -> None:  # a swapped array makes the device view stale
+        object.__setattr__(self, name, value)
+        if name != "_view":
+            object.__setattr__(self, "_view", None)
+
+    def device_view(self) -> K.structs.ParticleState:
+        """The arrays as the kernels take them (``K.structs.ParticleState``), rebuilt after a swap."""
+        if getattr(self, "_view", None) is None:
+            view = K.structs.ParticleState()
+            for name in ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C"):
+                setattr(view, name, getattr(self, name))
+            object.__setattr__(self, "_view", view)
+        return self._view
 
 
 MPMState = State  # the name of earlier versions
@@ -550,6 +579,25 @@ class MPMSolver:
         self._lower = wp.vec3(*lo.astype(np.float32))
         self._upper = wp.vec3(*hi.astype(np.float32))
         self._gravity = wp.vec3(*options.gravity)
+        self._grids = K.structs.Grids()
+        for name, value in (("origin", self._origin), ("dx", float(grid.dx)), ("inv_dx", 1.0 / grid.dx),
+                            ("lower", self._lower), ("upper", self._upper), ("mass", self.grid_mass),
+                            ("momentum", self.grid_momentum), ("kinematic_mass", self.kinematic_mass),
+                            ("kinematic_momentum", self.kinematic_momentum), ("kinematic_body", self.model.kinematic_body)):
+            setattr(self._grids, name, value)
+        o = options
+        self._params = K.structs.StepParams()
+        for name, value in (("apic", int(o.transfer == "apic")), ("decoupled", int(o.method == "decoupled")),
+                            ("exact_kinematics", int(o.exact_kinematics)), ("gravity", self._gravity),
+                            ("ground_y", float(o.ground_y)), ("ground_friction", float(o.ground_friction)),
+                            ("ground_mode", K.grid.BOUNDARY_STICKY if o.ground_sticky else K.grid.BOUNDARY_SLIP),
+                            ("ground_on_response", int(o.ground_on_response)), ("wall_cells", int(grid.wall_cells)),
+                            ("contact_friction", float(o.contact_friction)),
+                            ("max_speed", float(min(o.max_speed_mps, 3.0e38)))):
+            setattr(self._params, name, value)
+        self._health_view = K.structs.Health()
+        self._health_view.record, self._health_view.speed, self._health_view.escaped = (
+            self._health, self._health_speed, self.escaped)
         log.info("MPM: %d particles, grid %s at dx=%.4f m, %d contact field(s), %d kinematic field(s), method %s, "
                  "wave speed %.2f m/s", n, shape, grid.dx, self.num_bodies, self.num_fields, options.method,
                  self.wave_speed)
@@ -595,12 +643,8 @@ class MPMSolver:
         written (``grid_region``)."""
         s = self.state if state is None else state
         wp.launch(K.transfer.p2g, self.num_particles, device=self.device, inputs=[
-            s.x, s.v, s.C, s.F, self.mass, self.volume, self.mu, self.lam, self.gravity_scale,
-            self.material, int(self.options.transfer == "apic"),
-            self.contact_field, self.kinematic_field, s.kinematic_velocity, s.kinematic_C,
-            self._origin, 1.0 / self.grid.dx, dt, self._gravity,
-            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum,
-            int(self._active_region), self._region_slots])
+            self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(self._active_region),
+            self._region_slots])
         if self._active_region:
             wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
                       device=self.device)
@@ -608,13 +652,9 @@ class MPMSolver:
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
         the physics box only (the whole grid without ``active_region``)."""
-        g, o = self.grid, self.options
         dim, offset = self._region_launch((K.region.REGION_PHYSICS,))
         wp.launch(K.grid.grid_update, dim, device=self.device, inputs=[
-            self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum, self.num_fields,
-            self._origin, g.dx, o.ground_y, o.ground_friction,
-            K.grid.BOUNDARY_STICKY if o.ground_sticky else K.grid.BOUNDARY_SLIP, g.wall_cells, o.contact_friction,
-            self.kinematic_body, int(o.ground_on_response), offset, int(self._active_region), self.region])
+            self._grids, self._params, self.num_fields, offset, int(self._active_region), self.region])
 
     def _region_launch(self, rows) -> tuple[tuple[int, int, int], wp.vec3i]:
         """Launch dimensions and node offset of a grid kernel that works inside the boxes ``rows``
@@ -649,14 +689,9 @@ class MPMSolver:
         """G2P into ``state`` (None = ``self.state``): velocity, affine velocity, F update (decoupled
         or basic), plastic return mapping, advection, wall stop, health check (recorded as substep
         ``index``)."""
-        s, o = (self.state if state is None else state), self.options
+        s = self.state if state is None else state
         wp.launch(K.transfer.g2p, self.num_particles, device=self.device, inputs=[
-            self.grid_momentum, self.kinematic_momentum, self.contact_field, self.kinematic_field, s.kinematic_velocity,
-            int(o.method == "decoupled"), int(o.exact_kinematics),
-            self._origin, 1.0 / self.grid.dx, dt, self._lower, self._upper, o.ground_y,
-            s.x, s.v, s.C, s.F, s.kinematic_C, self.escaped,
-            self.material, self.mu, self.yield_stress, int(index), float(min(o.max_speed_mps, 3.0e38)),
-            self._health, self._health_speed])
+            self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(index), self._health_view])
 
     # ---------------------------------------------------------------- one frame
     def choose_substeps(self) -> int:

@@ -10,6 +10,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from .region import REGION_PHYSICS, in_region
+from .structs import Grids, StepParams
 
 # Ground / wall behaviour codes.
 BOUNDARY_SLIP = 0  # remove the inward normal velocity, keep the tangential one (Coulomb friction)
@@ -62,20 +63,9 @@ def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k:
 
 @wp.kernel
 def grid_update(
-    grid_mass: wp.array4d(dtype=float),
-    grid_momentum: wp.array4d(dtype=wp.vec3),
-    kinematic_mass: wp.array4d(dtype=float),
-    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    grids: Grids,
+    params: StepParams,
     num_kinematic_fields: int,
-    origin: wp.vec3,
-    dx: float,
-    ground_y: float,
-    ground_friction: float,
-    ground_mode: int,
-    wall_cells: int,
-    contact_friction: float,
-    kinematic_body: wp.array(dtype=int),
-    ground_on_response: int,
     offset: wp.vec3i,
     check_region: int,
     region: wp.array2d(dtype=int),
@@ -109,6 +99,11 @@ def grid_update(
     if check_region != 0:
         if not in_region(region, REGION_PHYSICS, i, j, k):
             return
+    grid_mass, grid_momentum = grids.mass, grids.momentum
+    kinematic_mass, kinematic_momentum, kinematic_body = grids.kinematic_mass, grids.kinematic_momentum, grids.kinematic_body
+    origin, dx, ground_y = grids.origin, grids.dx, params.ground_y
+    ground_friction, ground_mode, wall_cells = params.ground_friction, params.ground_mode, params.wall_cells
+    contact_friction = params.contact_friction
     num_bodies = grid_mass.shape[0]
     shape = wp.vec3i(grid_mass.shape[1], grid_mass.shape[2], grid_mass.shape[3])
     total_mass = float(0.0)
@@ -122,7 +117,7 @@ def grid_update(
             occupied += 1
     on_ground = origin[1] + dx * float(j) <= ground_y
     num_kinematic = int(0)
-    if ground_on_response != 0:
+    if params.ground_on_response != 0:
         num_kinematic = num_kinematic_fields
     total_gradient = wp.vec3()
     if occupied > 1:

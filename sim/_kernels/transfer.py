@@ -11,6 +11,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from .constitutive import MATERIAL_VON_MISES, kirchhoff_stress, von_mises_return
+from .structs import Grids, Health, ParticleModel, ParticleState, StepParams
 
 # Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
 HEALTH_POSITION = 1  # non-finite x
@@ -39,29 +40,11 @@ def stencil_base(xg: wp.vec3) -> wp.vec3i:
 
 @wp.kernel
 def p2g(
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    C: wp.array(dtype=wp.mat33),
-    F: wp.array(dtype=wp.mat33),
-    mass: wp.array(dtype=float),
-    volume: wp.array(dtype=float),
-    mu: wp.array(dtype=float),
-    lam: wp.array(dtype=float),
-    gravity_scale: wp.array(dtype=float),
-    material: wp.array(dtype=int),
-    apic: int,
-    contact_field: wp.array(dtype=int),
-    kinematic_field: wp.array(dtype=int),
-    kinematic_velocity: wp.array(dtype=wp.vec3),
-    kinematic_C: wp.array(dtype=wp.mat33),
-    origin: wp.vec3,
-    inv_dx: float,
+    model: ParticleModel,
+    state: ParticleState,
+    grids: Grids,
+    params: StepParams,
     dt: float,
-    gravity: wp.vec3,
-    grid_mass: wp.array4d(dtype=float),
-    grid_momentum: wp.array4d(dtype=wp.vec3),
-    kinematic_mass: wp.array4d(dtype=float),
-    kinematic_momentum: wp.array4d(dtype=wp.vec3),
     track_region: int,
     region_slots: wp.array2d(dtype=int),
 ):
@@ -80,8 +63,14 @@ def p2g(
     combines the slots into the active region).
     """
     p = wp.tid()
+    x = state.x
     if not wp.isfinite(x[p]):
         return
+    v, C, F = state.v, state.C, state.F
+    mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
+    origin, inv_dx, gravity = grids.origin, grids.inv_dx, params.gravity
+    grid_mass, grid_momentum = grids.mass, grids.momentum
+    kinematic_mass, kinematic_momentum = grids.kinematic_mass, grids.kinematic_momentum
     dx = 1.0 / inv_dx
     xg = (x[p] - origin) * inv_dx
     base = stencil_base(xg)
@@ -99,17 +88,17 @@ def p2g(
     if mu[p] != 0.0 or lam[p] != 0.0:
         tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
     affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
-    if apic != 0:
+    if params.apic != 0:
         affine = affine + m * C[p]
-    mv = m * (v[p] + (dt * gravity_scale[p]) * gravity)
+    mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
 
-    body = contact_field[p]
-    field = kinematic_field[p]
+    body = model.contact_field[p]
+    field = model.kinematic_field[p]
     vk = wp.vec3()
     Ck = wp.mat33()
     if field >= 0:
-        vk = kinematic_velocity[p]
-        Ck = kinematic_C[p]
+        vk = state.kinematic_velocity[p]
+        Ck = state.kinematic_C[p]
 
     for a in range(3):
         for b in range(3):
@@ -144,32 +133,13 @@ def report_bad(health: wp.array(dtype=int), health_speed: wp.array(dtype=float),
 
 @wp.kernel
 def g2p(
-    grid_velocity: wp.array4d(dtype=wp.vec3),
-    kinematic_grid_velocity: wp.array4d(dtype=wp.vec3),
-    contact_field: wp.array(dtype=int),
-    kinematic_field: wp.array(dtype=int),
-    kinematic_velocity: wp.array(dtype=wp.vec3),
-    decoupled: int,
-    exact_kinematics: int,
-    origin: wp.vec3,
-    inv_dx: float,
+    model: ParticleModel,
+    state: ParticleState,
+    grids: Grids,
+    params: StepParams,
     dt: float,
-    lower: wp.vec3,
-    upper: wp.vec3,
-    ground_y: float,
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    C: wp.array(dtype=wp.mat33),
-    F: wp.array(dtype=wp.mat33),
-    kinematic_C: wp.array(dtype=wp.mat33),
-    escaped: wp.array(dtype=int),
-    material: wp.array(dtype=int),
-    mu: wp.array(dtype=float),
-    yield_stress: wp.array(dtype=float),
     substep: int,
-    max_speed: float,
-    health: wp.array(dtype=int),
-    health_speed: wp.array(dtype=float),
+    health: Health,
 ):
     """Gather velocity and its affine part; update F (decoupled or basic), plastic return, advect, check.
 
@@ -185,17 +155,20 @@ def g2p(
     ``max_speed`` [m/s], is recorded in ``health`` (``report_bad``) with this ``substep`` index.
     """
     p = wp.tid()
+    x, v, C, F = state.x, state.v, state.C, state.F
     if not wp.isfinite(x[p]):
-        report_bad(health, health_speed, substep, p, HEALTH_POSITION, 0.0)
+        report_bad(health.record, health.speed, substep, p, HEALTH_POSITION, 0.0)
         return
+    origin, inv_dx, lower, upper, ground_y = grids.origin, grids.inv_dx, grids.lower, grids.upper, params.ground_y
+    grid_velocity, kinematic_grid_velocity = grids.momentum, grids.kinematic_momentum  # velocities after the grid update
     dx = 1.0 / inv_dx
     xg = (x[p] - origin) * inv_dx
     base = stencil_base(xg)
     fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     w = quadratic_weights(fx)
-    body = contact_field[p]
-    field = kinematic_field[p]
-    use_kinematic = field >= 0 and decoupled != 0
+    body = model.contact_field[p]
+    field = model.kinematic_field[p]
+    use_kinematic = field >= 0 and params.decoupled != 0
 
     new_v = wp.vec3()
     B = wp.mat33()
@@ -223,13 +196,13 @@ def g2p(
     if use_kinematic:
         Ck = (4.0 * inv_dx * inv_dx) * Bk
         new_F = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * new_F
-        kinematic_C[p] = Ck
-        if exact_kinematics != 0:
-            new_v = new_v - vk_grid + kinematic_velocity[p]
+        state.kinematic_C[p] = Ck
+        if params.exact_kinematics != 0:
+            new_v = new_v - vk_grid + state.kinematic_velocity[p]
     else:
         new_F = (identity + dt * new_C) * new_F
-    if material[p] == MATERIAL_VON_MISES:
-        new_F = von_mises_return(new_F, mu[p], yield_stress[p])
+    if model.material[p] == MATERIAL_VON_MISES:
+        new_F = von_mises_return(new_F, model.mu[p], model.yield_stress[p])
     F[p] = new_F
 
     speed = wp.length(new_v)  # checked before the wall stop below: a particle flung into a wall counts
@@ -240,7 +213,7 @@ def g2p(
         if new_x[d] < lower[d] or new_x[d] > upper[d]:
             outside = True
     if outside:
-        wp.atomic_add(escaped, 0, 1)
+        wp.atomic_add(health.escaped, 0, 1)
     clamped = wp.vec3(
         wp.clamp(new_x[0], lower[0], upper[0]),
         wp.clamp(new_x[1], wp.max(lower[1], ground_y), upper[1]),
@@ -259,10 +232,10 @@ def g2p(
         code = HEALTH_POSITION
     elif not wp.isfinite(new_F):
         code = HEALTH_DEFORMATION
-    elif speed > max_speed:
+    elif speed > params.max_speed:
         code = HEALTH_SPEED
     if code != 0:
-        report_bad(health, health_speed, substep, p, code, speed)
+        report_bad(health.record, health.speed, substep, p, code, speed)
 
 
 @wp.kernel

@@ -1,0 +1,89 @@
+"""Device views the transfer and grid kernels take instead of long argument lists.
+
+Each is a ``wp.struct`` of array handles and scalars, filled on the host from the solver's ``Model``,
+``State`` and grids (``sim.solver``) and passed by value at launch, so a captured CUDA graph keeps
+pointing at the same buffers (which stay in place).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.struct
+class ParticleModel:
+    """Static per-particle data (``sim.Model``): mass [kg], rest volume [m^3], Lamé mu and lambda [Pa],
+    gravity multiplier, material code, von Mises yield stress [Pa], physics-grid field, kinematic grid (-1: none)."""
+
+    mass: wp.array(dtype=float)
+    volume: wp.array(dtype=float)
+    mu: wp.array(dtype=float)
+    lam: wp.array(dtype=float)
+    gravity_scale: wp.array(dtype=float)
+    material: wp.array(dtype=int)
+    yield_stress: wp.array(dtype=float)
+    contact_field: wp.array(dtype=int)
+    kinematic_field: wp.array(dtype=int)
+
+
+@wp.struct
+class ParticleState:
+    """Time-varying per-particle data (``sim.State``): x [m], v [m/s], C [1/s], F, and the commanded
+    velocity [m/s] and affine velocity [1/s]."""
+
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+    C: wp.array(dtype=wp.mat33)
+    F: wp.array(dtype=wp.mat33)
+    kinematic_velocity: wp.array(dtype=wp.vec3)
+    kinematic_C: wp.array(dtype=wp.mat33)
+
+
+@wp.struct
+class Grids:
+    """The physics grid (a field per body) and the kinematic grids (one per avatar): node ``(i, j, k)``
+    at ``origin + dx (i, j, k)`` [m]; mass [kg] and momentum [kg m/s] (velocity [m/s] after the grid
+    update); particles stay inside ``[lower, upper]`` [m]; ``kinematic_body[g]``: the physics field of
+    kinematic grid ``g``'s particles."""
+
+    origin: wp.vec3
+    dx: float
+    inv_dx: float
+    lower: wp.vec3
+    upper: wp.vec3
+    mass: wp.array4d(dtype=float)
+    momentum: wp.array4d(dtype=wp.vec3)
+    kinematic_mass: wp.array4d(dtype=float)
+    kinematic_momentum: wp.array4d(dtype=wp.vec3)
+    kinematic_body: wp.array(dtype=int)
+
+
+@wp.struct
+class StepParams:
+    """The solver options the kernels read (``sim.SolverOptions``), as device scalars: transfer (``apic``
+    0/1), F update (``decoupled`` 0/1, ``exact_kinematics`` 0/1), gravity [m/s^2], ground height [m],
+    friction and mode, whether the ground acts on the response only, wall thickness [cells], contact
+    friction between bodies, the speed bound of the health check [m/s]."""
+
+    apic: int
+    decoupled: int
+    exact_kinematics: int
+    gravity: wp.vec3
+    ground_y: float
+    ground_friction: float
+    ground_mode: int
+    ground_on_response: int
+    wall_cells: int
+    contact_friction: float
+    max_speed: float
+
+
+@wp.struct
+class Health:
+    """The first bad particle of a frame (``transfer.report_bad``): ``record`` = [substep, particle *
+    codes + code], ``speed`` = its largest offending speed [m/s]; ``escaped``: particle updates stopped at
+    the domain's walls."""
+
+    record: wp.array(dtype=int)
+    speed: wp.array(dtype=float)
+    escaped: wp.array(dtype=int)
