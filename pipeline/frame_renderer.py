@@ -119,22 +119,25 @@ class FrameRenderer:
         self.writers = [VideoWriter(self.out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps)
                         for i, name in enumerate(self.names)]
         self.seconds = 0.0
+        self.last_cameras: list = []
 
     @property
     def videos(self) -> list[Path]:
         return [w.path for w in self.writers]
 
-    def render(self, frame: int, x: np.ndarray, deformer) -> None:
+    def render(self, frame: int, x: np.ndarray, deformer):
         """Deform the Gaussians to ``x`` (the frame's particle positions [m], (N, 3); the follow cameras
         track the avatar's root in them) with ``deformer`` (``pipeline.deform.GaussianDeformer``), draw
-        ``frame`` from every camera and append it to the videos."""
+        ``frame`` from every camera and append it to the videos. Returns the deformed Gaussians; the
+        frame's ``(name, Camera)`` pairs are left in ``last_cameras``."""
         from render import colors_from_sh_device, concatenate_gaussians, rasterize, write_png
 
         t0 = time.perf_counter()
         g = deformer(x)
         rot = g.rotations if g.sh.shape[1] > 1 else None
         r = self.cfg.render
-        for (name, cam), writer in zip(self.cameras.camera_for_frame(frame, x), self.writers):
+        self.last_cameras = self.cameras.camera_for_frame(frame, x)
+        for (name, cam), writer in zip(self.last_cameras, self.writers):
             # SH colours on the device, each Gaussian's view direction in the rotation of its M
             colors = colors_from_sh_device(g.device_sh, g.device_means, cam.position, rot)
             parts = [(g.device_means, g.covariances, colors, g.device_opacities)]
@@ -147,6 +150,7 @@ class FrameRenderer:
             if r.save_frames:
                 write_png(self.out / "frames" / name / f"{frame:05d}.png", rgb)
         self.seconds += time.perf_counter() - t0
+        return g
 
     def close(self) -> None:
         """Finish the videos and write ``gallery.png`` (when configured)."""

@@ -28,7 +28,8 @@ class RunMetrics:
     Attributes:
         method: The F update (``sim.method``).
         device: Where the run simulated (``cpu``, ``cuda``, ...).
-        per_frame: At each evaluated frame, ``{"frame", "mean_m", "rmse_m", "pck_1cm", ...}`` of the first avatar.
+        per_frame: At each evaluated frame, ``{"frame", "mean_m", "rmse_m", "pck_1cm", ...}`` of the first avatar,
+            and, for a rendered frame, ``"image": {camera: {"iou", "psnr_db"}}`` (``pipeline.image_fidelity``).
         objects: Per object ``{"name", "com_m": [[x, y, z] per frame], "speed_mps": [per frame]}``.
         avatars: Per avatar ``{"name", "mean_m", "root_offset_m", "motion_joint_map"[, "template_fit"]}``.
         timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
@@ -104,6 +105,13 @@ class RunRecorder:
                 track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))
             if frame in self.eval_frames and a_index == 0:
                 self.per_frame.append({"frame": frame, **m})
+
+    def record_image(self, frame: int, per_camera: dict) -> None:
+        """Attach the first avatar's image-space fidelity at ``frame`` (``pipeline.image_fidelity``:
+        ``{camera: {"iou", "psnr_db"}}``) to that frame's evaluated entry."""
+        for entry in self.per_frame:
+            if entry["frame"] == frame:
+                entry["image"] = per_camera
 
     def metrics(self, *, method: str, device: str, render_s: float, scene_s: float, cache_hit: bool,
                 first_frame_s: float | None, total_s: float, error: str | None = None) -> RunMetrics:

@@ -5,7 +5,8 @@
 * ``video.mp4`` (first camera; further cameras as ``<name>.mp4``): H.264, yuv420p, one frame per
   simulated frame, at ``1 / sim.frame_dt_s`` fps;
 * ``metrics.json``: per evaluated frame the avatar's mean distance, RMSE and PCK@1/2/3 cm against
-  its LBS target, the objects' centre of mass and speed per frame, per avatar the BVH -> rig joint
+  its LBS target and, per camera, the silhouette IoU and PSNR of its image against the target's
+  (``pipeline.image_fidelity``; rendered frames, ``eval.image_metrics``), the objects' centre of mass and speed per frame, per avatar the BVH -> rig joint
   map its motion used (``avatars[i].motion_joint_map``), an automatic template fit's summary
   (``avatars[i].template_fit``), and where the time went;
 * ``template_fit/``: for a ``ply`` avatar fitted automatically, the fit's ``template.npz``,
@@ -26,6 +27,7 @@ import yaml
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
 from .frame_renderer import FrameRenderer
+from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
 
 __all__ = ["RunResult", "resolve_device", "run"]
@@ -90,6 +92,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     deformer = GaussianDeformer(scene, solver)
     recorder = RunRecorder(scene, solver, cfg.eval_frames())
     renderer = FrameRenderer(cfg, scene, solver, out, device) if do_render else None
+    eval_frames = set(cfg.eval_frames())
+    fidelity = (ImageFidelity(scene, 0, cfg.render.background, device)
+                if renderer is not None and cfg.eval.image_metrics and scene.avatars else None)
     t_first_frame = None
 
     def metrics(error: str | None = None) -> RunMetrics:
@@ -105,7 +110,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
             x = solver.positions()
             recorder.record(frame, x, solver.velocities())
             if renderer is not None:
-                renderer.render(frame, x, deformer)
+                gaussians = renderer.render(frame, x, deformer)
+                if fidelity is not None and frame in eval_frames:
+                    recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
             n = solver.finish_frame()
             if t_first_frame is None:
                 t_first_frame = time.perf_counter() - t0
