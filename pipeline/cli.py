@@ -177,6 +177,8 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     parser.add_argument("--save-scene", default=None, help="write the prepared scene .npz here")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
     parser.add_argument("--no-ground", action="store_true", help="for a scene .npz: no ground plane")
+    parser.add_argument("--image-size", type=int, default=256,
+                        help="side [px] of the image-space columns' renders (silhouette IoU, PSNR); 0: none")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
     _setup_warp()
@@ -209,7 +211,7 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     if args.save_scene:
         save_scene(args.save_scene, scene)
     result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
-                              solver_options=options)
+                              solver_options=options, image_size=args.image_size)
     out = Path(args.out) if args.out else REPO / "outputs" / name / "eval"
     for p in write_tables(result, out):
         print(p)

@@ -1,7 +1,8 @@
 """Tracking evaluation (the paper's Tables 1 and 2): the same scene once per method.
 
 Table 1, per method and evaluated frame: mean distance (the paper's "MSE"), RMSE, PCK@1/2/3 cm of
-the avatar's surface Gaussians against the LBS of their canonical positions under the target pose.
+the avatar's surface Gaussians against the LBS of their canonical positions under the target pose,
+and the image-space silhouette IoU and PSNR of the avatar against its target (``pipeline.image_fidelity``).
 Table 2, per method and frame: root rotation error [deg], root translation error [m], mean relative
 (parent-local) rotation error [deg] and translation error [m] over the non-root joints, and the mean
 bone-particle distance error [m] ``|T_rec a - T_target a|`` over bone particles ``a``, all between
@@ -26,6 +27,8 @@ from .metrics import tracking_metrics
 __all__ = ["skeleton_errors", "evaluate_methods", "write_tables"]
 
 TABLE1_KEYS = ["mean_m", "rmse_m", "pck_1cm", "pck_2cm", "pck_3cm"]
+#: Table 1's image-space columns (``pipeline.image_fidelity``), when ``image_size`` > 0.
+IMAGE_KEYS = ["iou", "psnr_db"]
 TABLE2_KEYS = ["root_rot_deg", "root_trl_m", "rel_rot_deg", "rel_trl_m", "bone_dist_m"]
 
 
@@ -69,7 +72,7 @@ def skeleton_errors(recovered: np.ndarray, target: np.ndarray, parents: np.ndarr
 
 
 def evaluate_methods(scene, methods: list[str], frames: list[int], device: str = "cpu", progress: bool = True,
-                     solver_options: dict | None = None) -> dict:
+                     solver_options: dict | None = None, image_size: int = 256) -> dict:
     """Run ``scene`` once per method; Table 1 and 2 rows at each of ``frames`` (state at that frame's start).
 
     Args:
@@ -78,12 +81,23 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
         frames: Evaluated frames, each in [0, scene.frames - 1] (Table 2 needs a frame to begin).
         device: Warp device.
         solver_options: Extra ``SolverOptions`` fields (e.g. ``pose_recovery_alpha``).
+        image_size: Side [px] of the square images of the image-space columns (``iou``, ``psnr_db``:
+            the avatar from its simulated vs its target Gaussians, ``pipeline.image_fidelity``, seen by the
+            automatic camera that frames the whole motion); 0 leaves them out.
 
     Returns:
         ``{"methods": {method: {"table1": [...], "table2": [...], "sim_s": float, "substeps": int}}}``.
     """
     from sim import MPMSolver, SolverOptions
 
+    from .deform import GaussianDeformer
+    from .image_fidelity import ImageFidelity
+
+    camera = None
+    if image_size:
+        from render import auto_camera
+
+        camera = auto_camera(scene.camera_points, width=image_size, height=image_size)
     frames = sorted(set(int(f) for f in frames))
     if not frames or frames[0] < 0 or frames[-1] >= scene.frames:
         raise ValueError(f"frames must lie in [0, {scene.frames - 1}] (the scene's frames minus one), got {frames}")
@@ -95,6 +109,8 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
     for method in methods:
         options = SolverOptions(method=method, frame_dt=scene.frame_dt, **(solver_options or {}))
         solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
+        deformer = GaussianDeformer(scene, solver) if camera is not None else None
+        fidelity = ImageFidelity(scene, 0, device=device) if camera is not None else None
         table1, table2 = [], []
         t0 = time.perf_counter()
         iterator = range(frames[-1] + 1)
@@ -108,8 +124,12 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
         for f in iterator:
             solver.begin_frame()
             if f in frames:
-                x = solver.positions()[rig.driven_particles[:n]]
-                table1.append({"frame": f, **tracking_metrics(x, scene.target_positions(0, f))})
+                x_all = solver.positions()
+                x = x_all[rig.driven_particles[:n]]
+                row = {"frame": f, **tracking_metrics(x, scene.target_positions(0, f))}
+                if fidelity is not None:
+                    row.update(fidelity.measure(f, deformer(x_all), [("auto", camera)])["auto"])
+                table1.append(row)
                 current = solver.bone_transforms(avatar.rig)
                 table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
                                                               rig.bone_joints)})
@@ -145,7 +165,9 @@ def write_tables(result: dict, out_dir: str | Path) -> list[Path]:
     """Write ``table1.{md,csv,json}`` and ``table2.{md,csv,json}`` into ``out_dir``."""
     out = Path(out_dir)
     paths = []
-    for name, keys, title in [("table1", TABLE1_KEYS, "Tracking accuracy (surface Gaussians vs LBS target)"),
+    image = all(k in row for r in result["methods"].values() for row in r["table1"] for k in IMAGE_KEYS)
+    table1_keys = TABLE1_KEYS + (IMAGE_KEYS if image else [])
+    for name, keys, title in [("table1", table1_keys, "Tracking accuracy (surface Gaussians vs LBS target)"),
                               ("table2", TABLE2_KEYS, "Skeleton tracking (Kabsch-recovered bones vs target pose)")]:
         write_atomic(out / f"{name}.md", _markdown(result, name, keys, title))
         write_atomic(out / f"{name}.csv", _csv(result, name, keys))

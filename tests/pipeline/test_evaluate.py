@@ -47,6 +47,10 @@ def test_small_walk_evaluation_writes_tables_and_decoupled_wins(tmp_path):
     for b, d in zip(t1["basic"]["rows"], t1["decoupled"]["rows"]):
         assert d["mean_m"] < b["mean_m"] and d["pck_1cm"] >= b["pck_1cm"]
     assert t1["decoupled"]["rows"][-1]["mean_m"] < 0.005
+    # image space: the decoupled avatar's silhouette is its target's; basic MPM's drifts from it
+    for b, d in zip(t1["basic"]["rows"], t1["decoupled"]["rows"]):
+        assert d["iou"] >= 0.97 and d["iou"] > b["iou"] and d["psnr_db"] > b["psnr_db"], (b, d)
+    assert "| decoupled | iou |" in (tmp_path / "table1.md").read_text()
     t2 = json.loads((tmp_path / "table2.json").read_text())["methods"]
     assert t2["decoupled"]["rows"][-1]["root_rot_deg"] < t2["basic"]["rows"][-1]["root_rot_deg"]
     assert "| decoupled | mean_m |" in (tmp_path / "table1.md").read_text()
