@@ -286,6 +286,12 @@ class SimConfig:
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
     (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
     instead of drifting."""
+    settle_time_s: Optional[float] = _option(None, solver="settle_time_s", gt=0)
+    """Time constant [s] of a critically damped pose servo on the recovered skeleton (replaces
+    ``pose_tracking_gain`` and ``response_damping``, which must then be 0): per frame the deviation from
+    the pose and the physical response both shrink by ``exp(-frame_dt / settle_time_s)``, so after a
+    contact the avatar returns to its motion within a few time constants instead of drifting. null =
+    the two fractions as given (0 and 0: the paper's free response)."""
     max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -655,6 +661,9 @@ def _validate(cfg: Config, errors: list[str]) -> None:
                 errors.append(f"sim.domain_lower_m[{axis}]: must be below sim.domain_upper_m[{axis}], got {lo} >= {hi}")
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
+    if s.settle_time_s is not None and (s.pose_tracking_gain or s.response_damping):
+        errors.append(f"sim.settle_time_s: sets pose_tracking_gain and response_damping itself; leave those 0, got "
+                      f"sim.pose_tracking_gain={s.pose_tracking_gain}, sim.response_damping={s.response_damping}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
         errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
     for prefix, _, motion in _entries_with_keys(cfg):

@@ -168,6 +168,8 @@ class KinematicDriver:
         self.current = wp.array(targets[0], dtype=wp.mat44, device=dev)
         #: Per-joint transforms the latest frame drives toward.
         self.following = wp.array(targets[0], dtype=wp.mat44, device=dev)
+        #: The recovered skeleton pulled toward the target by the tracking gain (scratch of ``K.next_pose``).
+        self.tracked = wp.array(targets[0], dtype=wp.mat44, device=dev)
 
         # Per-substep interpolation: each joint's pivot (canonical head, else the skin-weighted
         # centroid of the particles it drives, else its bone particles' centroid), the transforms
@@ -228,7 +230,7 @@ class KinematicDriver:
         wp.launch(K.next_pose, 1, inputs=[self.estimated, self.counts, self.parents, self.heads,
                                           int(self.attach_to_parent), self.tracking_gain, targets, frame,
                                           self.num_joints,
-                                          current, following], device=dev)
+                                          current, self.tracked, following], device=dev)
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             current, following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
             self.alpha, self.kinematic_scale, self.response_damping, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,

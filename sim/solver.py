@@ -239,6 +239,11 @@ class SolverOptions:
         response_damping: Fraction of a driven particle's physical response (``v - v_k``: what
             contacts and stress added to the commanded motion) removed at each frame's kinematic
             update, in [0, 1); 0 = responses persist until stress undoes them (the paper).
+        settle_time_s: Time constant [s] of a critically damped pose servo on the recovered skeleton:
+            ``pose_tracking_gain`` and ``response_damping`` both become ``1 - exp(-frame_dt / tau)``, so
+            per frame the deviation from the pose and the response velocity shrink by the same factor
+            (a repeated root: critical damping, no overshoot); a deviation an impact left decays as
+            ``exp(-t / tau)`` once the response has been damped. None: the two fractions as given.
         max_bone_deviation_deg: Largest rotation [deg] by which a recovered bone may differ from the
             rotation commanded for the frame just simulated (0 = unlimited).
         contact_friction: Coulomb friction coefficient between bodies of different contact fields.
@@ -281,6 +286,7 @@ class SolverOptions:
     bone_pose_recovery_alpha: float | None = None
     pose_tracking_gain: float = 0.0
     response_damping: float = 0.0
+    settle_time_s: float | None = None
     ground_on_response: bool = True
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
@@ -305,6 +311,20 @@ class SolverOptions:
             raise ValueError(f"substeps must be >= 1 or None (auto), got {self.substeps}")
         if not 0.0 <= self.pose_recovery_alpha <= 1.0:
             raise ValueError(f"pose_recovery_alpha must lie in [0, 1], got {self.pose_recovery_alpha}")
+        if self.settle_time_s is not None:
+            if not self.settle_time_s > 0:
+                raise ValueError(f"settle_time_s must be > 0 (or None), got {self.settle_time_s}")
+            if self.pose_tracking_gain or self.response_damping:
+                raise ValueError("give either settle_time_s or pose_tracking_gain / response_damping, not both "
+                                 f"(got settle_time_s={self.settle_time_s}, pose_tracking_gain={self.pose_tracking_gain}, "
+                                 f"response_damping={self.response_damping})")
+
+    def servo_gains(self) -> tuple[float, float]:
+        """``(pose_tracking_gain, response_damping)`` per frame, from ``settle_time_s`` when it is set."""
+        if self.settle_time_s is None:
+            return self.pose_tracking_gain, self.response_damping
+        rate = 1.0 - math.exp(-self.frame_dt / self.settle_time_s)
+        return rate, rate
 
 
 @dataclass
@@ -562,7 +582,7 @@ class MPMSolver:
         self._health_speed = wp.zeros(1, dtype=float, device=dev)
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
-                                      options.pose_tracking_gain, options.response_damping) if rigs else None
+                                      *options.servo_gains()) if rigs else None
         #: Kinematic targets (``Control``); the driver's buffers, shared with ``state.bone_transforms``.
         self.control = Control()
         if self.driver is not None:

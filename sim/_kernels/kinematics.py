@@ -113,6 +113,32 @@ def kabsch_solve(
         estimated[j] = rigid(R, b_mean - R * canonical_centroid[j])
 
 
+@wp.func
+def connected_pose(
+    cur: wp.mat44,
+    j: int,
+    parent: int,
+    count: int,
+    chain: wp.array(dtype=wp.mat44),
+    heads: wp.array(dtype=wp.vec3),
+    attach_to_parent: int,
+    target: wp.array2d(dtype=wp.mat44),
+    frame: int,
+) -> wp.mat44:
+    """Joint ``j``'s transform in a skeleton ``chain`` whose parents are done: a joint with fewer than 3
+    bone particles takes its target pose relative to its parent's; with ``attach_to_parent`` a child keeps
+    its rotation, its pivot (canonical head) put where the parent's transform carries it."""
+    if count < 3:
+        if parent < 0:
+            return target[frame, j]
+        return chain[parent] * rigid_inverse(target[frame, parent]) * target[frame, j]
+    if parent >= 0 and attach_to_parent != 0:
+        R = rotation_part(cur)
+        pivot = wp.transform_point(chain[parent], heads[j])
+        return rigid(R, pivot - R * heads[j])
+    return cur
+
+
 @wp.kernel
 def next_pose(
     estimated: wp.array(dtype=wp.mat44),
@@ -125,45 +151,41 @@ def next_pose(
     frame: int,
     num_joints: int,
     current: wp.array(dtype=wp.mat44),
+    tracked: wp.array(dtype=wp.mat44),
     following: wp.array(dtype=wp.mat44),
 ):
     """One thread walks the joints in topological order.
 
-    ``current[j]``: the Kabsch estimate of joint ``j``, or for a joint without bone particles its
-    target pose relative to its parent's estimate. With ``attach_to_parent`` a child joint keeps its
-    recovered rotation but its pivot (canonical head ``heads[j]``) is put where the parent's
-    transform carries it, so the recovered skeleton stays connected. ``following[j] = current[j] @
+    ``current[j]``: the recovered skeleton: the Kabsch estimate of joint ``j``, or for a joint without
+    bone particles its target pose relative to its parent's (``connected_pose``, which with
+    ``attach_to_parent`` also keeps the skeleton connected). ``following[j] = tracked[j] @
     target_t[j]^-1 @ target_t+1[j]``: the target's incremental transform applied in the joint's
-    canonical frame. With ``tracking_gain`` g > 0 the recovered rotation is first turned the fraction g
-    of the way back to the target's (slerp), and the root's translation likewise: the skeleton's
-    deviation from the target pose then decays by (1 - g) per frame, like a muscle that pulls the
-    body back to its pose (g = 0 keeps every deviation, as the paper does).
+    canonical frame to ``tracked``, which is ``current`` except with ``tracking_gain`` g > 0: each
+    estimated rotation is first turned the fraction g of the way back to the target's (slerp), and the
+    root's translation likewise, then connected the same way. The frame's kinematic velocity carries
+    the particles from ``current`` to ``following``, so it holds the pull back too: the skeleton's
+    deviation from the target pose decays by (1 - g) per frame, like a muscle that pulls the body
+    back to its pose (g = 0: ``tracked == current``, every deviation kept, as in the paper).
     """
     for j in range(num_joints):
-        cur = estimated[j]
+        est = estimated[j]
         parent = parents[j]
+        current[j] = connected_pose(est, j, parent, counts[j], current, heads, attach_to_parent, target, frame)
+        trk = est
         if counts[j] >= 3 and tracking_gain > 0.0:
             T = target[frame, j]
             Rt = rotation_part(T)
-            Re = rotation_part(cur)
+            Re = rotation_part(est)
             q = wp.quat_from_matrix(wp.transpose(Re) * Rt)
             R = Re * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, tracking_gain))
             # keep the bone particles' centroid's image consistent: rotate about the joint's pivot
-            pivot = wp.transform_point(cur, heads[j])
+            pivot = wp.transform_point(est, heads[j])
             if parent < 0:
                 pivot = pivot + tracking_gain * (wp.transform_point(T, heads[j]) - pivot)
-            cur = rigid(R, pivot - R * heads[j])
-        if counts[j] < 3:
-            if parent < 0:
-                cur = target[frame, j]
-            else:
-                cur = current[parent] * rigid_inverse(target[frame, parent]) * target[frame, j]
-        elif parent >= 0 and attach_to_parent != 0:
-            R = rotation_part(cur)
-            pivot = wp.transform_point(current[parent], heads[j])
-            cur = rigid(R, pivot - R * heads[j])
-        current[j] = cur
-        following[j] = cur * rigid_inverse(target[frame, j]) * target[frame + 1, j]
+            trk = rigid(R, pivot - R * heads[j])
+        trk = connected_pose(trk, j, parent, counts[j], tracked, heads, attach_to_parent, target, frame)
+        tracked[j] = trk
+        following[j] = trk * rigid_inverse(target[frame, j]) * target[frame + 1, j]
 
 
 @wp.func

@@ -265,7 +265,7 @@ def test_recovered_child_joint_stays_attached_to_its_parent():
 
 
 @pytest.mark.parametrize("gain, expected_deg", [(0.0, 30.0), (0.5, 15.0), (1.0, 0.0)])
-def test_pose_tracking_gain_pulls_the_recovered_bone_back_to_the_target(gain, expected_deg):
+def test_pose_tracking_gain_drives_the_bone_back_to_the_target(gain, expected_deg):
     import warp as wp
 
     from sim import KinematicDriver
@@ -282,9 +282,17 @@ def test_pose_tracking_gain_pulls_the_recovered_bone_back_to_the_target(gain, ex
     state.v = wp.zeros(n, dtype=wp.vec3, device="cpu")
     state.kinematic_velocity = wp.zeros(n, dtype=wp.vec3, device="cpu")
     driver.update(0, state)
-    R = driver.current.numpy().reshape(4, 4)[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
-    assert abs(angle - expected_deg) < 0.05
+
+    def angle_deg(T):
+        R = T.reshape(4, 4)[:3, :3]
+        return np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+
+    # the recovered bone is where the particles are; the frame drives them toward the pulled-back pose
+    assert abs(angle_deg(driver.current.numpy()) - 30.0) < 0.05
+    assert abs(angle_deg(driver.following.numpy()) - expected_deg) < 0.05
+    R_next = driver.following.numpy().reshape(4, 4)[:3, :3]
+    x_next = state.x.numpy() + 0.02 * state.kinematic_velocity.numpy()
+    np.testing.assert_allclose(x_next, canonical @ R_next.T, atol=2e-5)
 
 
 @pytest.mark.parametrize("name", ["fixed_corotated", "neo_hookean", "linear_corotated"])
