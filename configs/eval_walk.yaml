@@ -14,6 +14,7 @@ sim:
   frame_dt_s: 0.02
   frames: 401
   substeps: auto
+  settle_time_s: null         # the paper's protocol: free response (no pose servo)
   ground: false               # the protocol has no contact: the walk clip's feet slide and dip below y = 0
   domain_margin_m: 0.4
 material:

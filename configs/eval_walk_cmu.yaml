@@ -16,6 +16,7 @@ sim:
   frame_dt_s: 0.02
   frames: 141
   substeps: auto
+  settle_time_s: null         # the paper's protocol: free response (no pose servo)
   ground: false
   domain_margin_m: 0.4
 material:

@@ -18,6 +18,7 @@ sim:
   frames: 60                  # 2 s at 30 fps
   ground_friction: 0.5
   pose_recovery_alpha: 0.1
+  settle_time_s: null         # the two fractions below instead of the pose servo
   pose_tracking_gain: 0.1
   response_damping: 0.2       # the lagging belly's pull on the body decays instead of building up a drift
   domain_margin_m: 0.4

@@ -286,12 +286,12 @@ class SimConfig:
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
     (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
     instead of drifting."""
-    settle_time_s: Optional[float] = _option(None, solver="settle_time_s", gt=0)
+    settle_time_s: Optional[float] = _option(0.3, solver="settle_time_s", gt=0)
     """Time constant [s] of a critically damped pose servo on the recovered skeleton (replaces
     ``pose_tracking_gain`` and ``response_damping``, which must then be 0): per frame the deviation from
     the pose and the physical response both shrink by ``exp(-frame_dt / settle_time_s)``, so after a
-    contact the avatar returns to its motion within a few time constants instead of drifting. null =
-    the two fractions as given (0 and 0: the paper's free response)."""
+    contact the avatar returns to its motion within a few time constants instead of drifting, and a
+    planted foot stays put. null = the two fractions as given (0 and 0: the paper's free response)."""
     max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""

@@ -31,7 +31,8 @@ class RunMetrics:
         per_frame: At each evaluated frame, ``{"frame", "mean_m", "rmse_m", "pck_1cm", ...}`` of the first avatar,
             and, for a rendered frame, ``"image": {camera: {"iou", "psnr_db"}}`` (``pipeline.image_fidelity``).
         objects: Per object ``{"name", "com_m": [[x, y, z] per frame], "speed_mps": [per frame]}``.
-        avatars: Per avatar ``{"name", "mean_m", "root_offset_m", "motion_joint_map"[, "template_fit"]}``.
+        avatars: Per avatar ``{"name", "mean_m", "root_offset_m", "motion_joint_map"[, "template_fit"], "feet",
+            "max_foot_slip_m"}`` (``feet``: per ankle its stance phases and the slip in each, ``foot_slip``).
         timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
         scene: Particle, Gaussian and bone counts, grid shape and spacing, escaped particle updates.
         error: Why the run stopped early (None when it finished).
@@ -77,6 +78,7 @@ class RunRecorder:
         self.eval_frames = set(eval_frames)
         self.per_frame: list[dict] = []
         self.objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
+        self._ankles = [{side: [] for side in a.foot_joints} for a in scene.avatars]  # recovered ankles per frame
         self.avatars = [{"name": a.name, "mean_m": [], "root_offset_m": [],
                          "motion_joint_map": a.provenance.get("motion_joint_map"),
                          **({"template_fit": a.provenance["template_fit"]} if "template_fit" in a.provenance else {})}
@@ -98,8 +100,11 @@ class RunRecorder:
             m = tracking_metrics(x[rig.driven_particles[: a.num_surface]], scene.target_positions(a_index, frame))
             track["mean_m"].append(m["mean_m"])
             if bones and rig.heads is not None:
+                transforms = solver.bone_transforms(a.rig)
+                for side, j in a.foot_joints.items():
+                    self._ankles[a_index][side].append(transforms[j, :3, :3] @ rig.heads[j] + transforms[j, :3, 3])
                 root = int(np.flatnonzero(rig.parents < 0)[0])
-                S = solver.bone_transforms(a.rig)[root]
+                S = transforms[root]
                 T = rig.targets[frame, root]
                 h = rig.heads[root]
                 track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))
@@ -113,11 +118,38 @@ class RunRecorder:
             if entry["frame"] == frame:
                 entry["image"] = per_camera
 
+    def foot_slip(self) -> list[dict]:
+        """Per avatar ``{side: {"stance_phases": [[start, end], ...], "slip_m": [per phase]}}`` from the
+        frames recorded so far (``pipeline.foot_contact``)."""
+        from .foot_contact import phase_slips, stance_phases
+
+        out = []
+        for a, ankles in zip(self.scene.avatars, self._ankles):
+            rig = self.scene.rigs[a.rig]
+            sides = {}
+            for side, sim in ankles.items():
+                if not sim:
+                    continue
+                j = a.foot_joints[side]
+                T = np.asarray(rig.targets[: len(sim), j], np.float64)
+                target = T[:, :3, :3] @ rig.heads[j] + T[:, :3, 3]
+                phases = stance_phases(np.asarray(rig.targets[:, j, :3, :3] @ rig.heads[j] + rig.targets[:, j, :3, 3]),
+                                       self.scene.frame_dt)
+                phases = [(s_, min(e, len(sim) - 1)) for s_, e in phases if s_ < len(sim) - 1]
+                sides[side] = {"stance_phases": [list(p) for p in phases],
+                               "slip_m": phase_slips(np.asarray(sim), target, phases)}
+            out.append(sides)
+        return out
+
     def metrics(self, *, method: str, device: str, render_s: float, scene_s: float, cache_hit: bool,
                 first_frame_s: float | None, total_s: float, error: str | None = None) -> RunMetrics:
         """The ``RunMetrics`` of what was recorded, with the solver's timing and the run's wall times [s]."""
         scene, solver = self.scene, self.solver
         timing = solver.timing
+        for track, feet in zip(self.avatars, self.foot_slip()):
+            slips = [v for f in feet.values() for v in f["slip_m"]]
+            track["feet"] = feet
+            track["max_foot_slip_m"] = max(slips) if slips else None
         return RunMetrics(
             method=method, device=device, per_frame=self.per_frame, objects=self.objects, avatars=self.avatars,
             timing={

@@ -58,6 +58,9 @@ class AvatarTrack:
     provenance: dict = field(default_factory=dict)
     """JSON-ready facts of how the avatar was made, for ``metrics.json``: ``motion_joint_map`` (a BVH
     motion's ``{naming, joint_map, unmatched_rig}``) and ``template_fit`` (an automatic fit's summary)."""
+    foot_joints: dict = field(default_factory=dict)
+    """``{"left": j, "right": j}``: the rig's ankle joints (``pipeline.foot_contact.foot_joints``), for the
+    foot-slip metric; empty when the rig's names have none."""
 
 
 @dataclass

@@ -246,7 +246,10 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
                             for f in range(0, s.frames + 1, max(1, s.frames // 20))] + [sample])
 
     log.info("avatar %d %r: %d particles (%d surface, %d bone)", index, avatar.name, n_av, n_surface, len(bone_rows))
-    return _PreparedAvatar(avatar_set, rig, groups, AvatarTrack(avatar.name, index, n_surface, provenance=provenance), swept, avatar.rig, motion, W)
+    from .foot_contact import foot_joints
+
+    track = AvatarTrack(avatar.name, index, n_surface, provenance=provenance, foot_joints=foot_joints(avatar.rig.joint_names))
+    return _PreparedAvatar(avatar_set, rig, groups, track, swept, avatar.rig, motion, W)
 
 
 def prepare_scene(cfg: "Config", cache_dir=None) -> Scene:

@@ -13,13 +13,14 @@ from pipeline.run import run
 from pipeline.scene_build import prepare_scene
 
 
-def _two(gap_m: float, frames: int = 20, contact: str = "multi_field") -> dict:
-    """Avatar 0 punches straight ahead (+z); avatar 1 stands ``gap_m`` in front of it, facing it."""
+def _two(gap_m: float, frames: int = 20, contact: str = "multi_field", settle_time_s=None) -> dict:
+    """Avatar 0 punches straight ahead (+z); avatar 1 stands ``gap_m`` in front of it, facing it (the paper's
+    free response unless ``settle_time_s`` is given)."""
     return {"avatars": [
         {"avatar": {"num_gaussians": 1500}, "motion": {"name": "punch", "params": {"side": "right", "duration_s": 1.2}}},
         {"avatar": {"num_gaussians": 1500, "position_m": [-0.2, 0.0, gap_m], "yaw_deg": 180.0},
          "motion": {"name": "idle", "params": {"duration_s": 1.2}}}],
-        "sim": {"frames": frames, "dx_m": 0.05, "contact": contact, "domain_margin_m": 0.3},
+        "sim": {"frames": frames, "dx_m": 0.05, "contact": contact, "domain_margin_m": 0.3, "settle_time_s": settle_time_s},
         "render": {"enabled": False}}
 
 
@@ -55,6 +56,10 @@ def test_a_punch_moves_the_avatar_it_reaches_and_no_other(tmp_path):
     assert max(results[1.2][1]["mean_m"]) < 1e-5  # out of reach: nothing happens
     assert max(results[1.2][0]["mean_m"]) < 1e-3  # and the puncher follows its pose
     assert results[0.6][1]["root_offset_m"][-1] > 1e-3  # the one hit is moved as a whole too
+    # with the pose servo the same hit deflects the struck avatar, which then returns toward its pose
+    run(config_from_dict(_two(0.6, frames=30, settle_time_s=0.1)), tmp_path / "servo", progress=False)
+    servo = np.array(json.load(open(tmp_path / "servo" / "metrics.json"))["avatars"][1]["mean_m"])
+    assert servo.max() > 0.002 and servo[-1] < 0.7 * servo.max(), servo
 
 
 def test_avatars_and_avatar_sections_exclude_each_other_and_round_trip(tmp_path):
