@@ -327,8 +327,30 @@ class SolverOptions:
         return rate, rate
 
 
+class _DeviceView:
+    """``device_view()``: the fields named in ``_view_fields`` as one ``_view_struct`` (a ``wp.struct`` the
+    kernels take), cached and rebuilt after any field is reassigned (arrays are updated in place, so a
+    captured CUDA graph keeps pointing at them)."""
+
+    _view_struct = None
+    _view_fields: tuple[str, ...] = ()
+
+    def __setattr__(self, name, value) -> None:
+        object.__setattr__(self, name, value)
+        if name != "_view":
+            object.__setattr__(self, "_view", None)
+
+    def device_view(self):
+        if getattr(self, "_view", None) is None:
+            view = self._view_struct()
+            for name in self._view_fields:
+                setattr(view, name, getattr(self, name))
+            object.__setattr__(self, "_view", view)
+        return self._view
+
+
 @dataclass
-class Model:
+class Model(_DeviceView):
     """Static per-particle data on the device, set when the solver is built (P particles, K kinematic
     grids). Arrays are allocated once (``MPMSolver.without_kinematic_grids`` swaps ``kinematic_field``
     for the duration of a block).
@@ -362,24 +384,14 @@ class Model:
     labels: np.ndarray
     label_names: tuple[str, ...]
 
-    def __setattr__(self, name, value) -> None:  # a swapped array makes the device view stale
-        object.__setattr__(self, name, value)
-        if name != "_view":
-            object.__setattr__(self, "_view", None)
+    _view_struct = K.structs.ParticleModel
+    _view_fields = ("mass", "volume", "mu", "lam", "gravity_scale", "material", "yield_stress", "contact_field",
+                    "kinematic_field")
 
-    def device_view(self) -> K.structs.ParticleModel:
-        """The arrays as the kernels take them (``K.structs.ParticleModel``), rebuilt after a swap."""
-        if getattr(self, "_view", None) is None:
-            view = K.structs.ParticleModel()
-            for name in ("mass", "volume", "mu", "lam", "gravity_scale", "material", "yield_stress", "contact_field",
-                         "kinematic_field"):
-                setattr(view, name, getattr(self, name))
-            object.__setattr__(self, "_view", view)
-        return self._view
 
 
 @dataclass
-class State:
+class State(_DeviceView):
     """Time-varying data on the device, updated in place (so a captured CUDA graph stays valid).
 
     Attributes:
@@ -401,19 +413,9 @@ class State:
     kinematic_C: wp.array
     bone_transforms: wp.array | None = None
 
-    def __setattr__(self, name, value) -> None:  # a swapped array makes the device view stale
-        object.__setattr__(self, name, value)
-        if name != "_view":
-            object.__setattr__(self, "_view", None)
+    _view_struct = K.structs.ParticleState
+    _view_fields = ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C")
 
-    def device_view(self) -> K.structs.ParticleState:
-        """The arrays as the kernels take them (``K.structs.ParticleState``), rebuilt after a swap."""
-        if getattr(self, "_view", None) is None:
-            view = K.structs.ParticleState()
-            for name in ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C"):
-                setattr(view, name, getattr(self, name))
-            object.__setattr__(self, "_view", view)
-        return self._view
 
 
 MPMState = State  # the name of earlier versions
