@@ -2,7 +2,8 @@
 
 ``run_sweep(config, grid)`` runs the cartesian product of ``grid`` (config keys -> values) through
 ``pipeline.run.run`` and records per setting the tracking error at the last evaluated frame (mean
-distance [m], RMSE [m], PCK@2cm), the run time (simulation seconds, ms per substep), the substeps and
+distance [m], RMSE [m], PCK@2cm), how the avatar and the first object responded (peak mean distance [m],
+the object's largest speed [m/s], the largest foot slip [m]), the run time (simulation seconds, ms per substep), the substeps and
 the particle count; ``write_sweep`` writes ``sweep.csv``, ``sweep.json`` and, when matplotlib is
 importable (the ``plots`` extra), ``sweep.png``: run time against mean distance, Pareto front
 highlighted. ``pareto_front`` and ``cheapest_within`` work on plain numbers.
@@ -46,7 +47,8 @@ ALIASES = {
 }
 
 #: The columns of ``sweep.csv`` after the grid keys (units in the names).
-RESULT_COLUMNS = ["status", "eval_frame", "mean_m", "rmse_m", "pck_2cm", "sim_s", "ms_per_substep", "substeps",
+RESULT_COLUMNS = ["status", "eval_frame", "mean_m", "rmse_m", "pck_2cm", "peak_mean_m", "object_max_speed_mps",
+                  "max_foot_slip_m", "sim_s", "ms_per_substep", "substeps",
                   "particles", "run_dir"]
 
 
@@ -221,7 +223,8 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
         bar.set_postfix_str(", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in setting.items()))
         run_dir = out / "runs" / f"{i:03d}"
         row = {**setting, "status": "ok", "eval_frame": None, "mean_m": math.nan, "rmse_m": math.nan,
-               "pck_2cm": math.nan, "sim_s": math.nan, "ms_per_substep": math.nan, "substeps": None,
+               "pck_2cm": math.nan, "peak_mean_m": math.nan, "object_max_speed_mps": math.nan,
+               "max_foot_slip_m": math.nan, "sim_s": math.nan, "ms_per_substep": math.nan, "substeps": None,
                "particles": None, "run_dir": str(run_dir)}
         try:
             metrics = run(cfg, run_dir, render=False, progress=False, cache_dir=cache_dir).metrics
@@ -234,7 +237,7 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
             row.update(eval_frame=last.get("frame"), mean_m=last.get("mean_m", math.nan),
                        rmse_m=last.get("rmse_m", math.nan), pck_2cm=last.get("pck_2cm", math.nan),
                        sim_s=t["sim_s"], ms_per_substep=t["ms_per_substep"], substeps=t["substeps"],
-                       particles=metrics["scene"]["particles"])
+                       particles=metrics["scene"]["particles"], **_response(metrics))
         rows.append(row)
     bar.close()
     costs = [r["sim_s"] for r in rows]
@@ -244,6 +247,18 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
                          cheapest=None if max_error is None else cheapest_within(costs, errors, max_error))
     write_sweep(result, out)
     return result
+
+
+def _response(metrics: dict) -> dict:
+    """How the first avatar and the first object responded: the avatar's largest mean distance to its
+    pose over the run [m], the object's largest speed [m/s] (its exit speed after a kick), the largest
+    stance-phase foot slip [m] (NaN where there is none)."""
+    avatar = metrics["avatars"][0] if metrics.get("avatars") else {}
+    obj = metrics["objects"][0] if metrics.get("objects") else {}
+    slip = avatar.get("max_foot_slip_m")
+    return {"peak_mean_m": max(avatar.get("mean_m") or [math.nan]),
+            "object_max_speed_mps": max(obj.get("speed_mps") or [math.nan]),
+            "max_foot_slip_m": math.nan if slip is None else slip}
 
 
 def _preload_kernels(device: str) -> None:
