@@ -22,14 +22,17 @@ import test_plasticity as P
 import test_solver as T
 
 try:
-    import test_sim_active_region as A
+    import test_active_region as A
 except Exception as e:  # keep the other checks running
     A = None
-    print("cannot import test_sim_active_region:", e)
+    print("cannot import test_active_region:", e)
+import test_settle as S
 runs = ([("active region on CUDA", A.test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box)] if A else []) + [
     ("plastic stretched", lambda: P.test_block_loaded_beyond_yield_keeps_the_strain_the_return_mapping_predicts(10.0)),
     ("plastic squashed", lambda: P.test_block_loaded_beyond_yield_keeps_the_strain_the_return_mapping_predicts(-10.0)),
     ("below yield", P.test_block_below_yield_moves_exactly_like_the_elastic_hencky_block),
+    ("pose servo", S.test_a_push_decays_like_a_critically_damped_oscillator),
+    ("no servo drift", S.test_without_the_servo_the_push_carries_the_body_away),
     ("interp spinning", lambda: I.test_substep_targets_follow_the_arc_within_a_frame_and_both_modes_track_at_frame_ends(I.spinning_block)),
     ("interp leg", lambda: I.test_substep_targets_follow_the_arc_within_a_frame_and_both_modes_track_at_frame_ends(I.kicking_leg)),
     ("interp ref g2p", I.test_substep_targets_are_not_worse_with_the_reference_g2p),
