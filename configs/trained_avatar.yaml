@@ -32,7 +32,7 @@ sim:
   frames: 75
   substeps: auto
   pose_recovery_alpha: 0.1
-  settle_time_s: 0.3          # critically damped pose servo (tau, s); null = the paper's free response
+  settle_time_s: 0.15         # critically damped pose servo (tau, s); null = the paper's free response
   max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
   domain_upper_m: [null, null, 6.0]

@@ -286,7 +286,7 @@ class SimConfig:
     impact or stress added) removed per frame, in [0, 1). 0 = a response persists until stress undoes it
     (the paper); e.g. 0.1 lets a body that was hit, or that carries a lagging soft region, settle back
     instead of drifting."""
-    settle_time_s: Optional[float] = _option(0.3, solver="settle_time_s", gt=0)
+    settle_time_s: Optional[float] = _option(0.15, solver="settle_time_s", gt=0)
     """Time constant [s] of a critically damped pose servo on the recovered skeleton (replaces
     ``pose_tracking_gain`` and ``response_damping``, which must then be 0): per frame the deviation from
     the pose and the physical response both shrink by ``exp(-frame_dt / settle_time_s)``, so after a

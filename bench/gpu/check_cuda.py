@@ -19,6 +19,7 @@ import test_conservation as C
 import test_health_errors as E
 import test_kinematic_interpolation as I
 import test_plasticity as P
+import test_settle as S
 import test_solver as T
 
 try:
@@ -26,7 +27,6 @@ try:
 except Exception as e:  # keep the other checks running
     A = None
     print("cannot import test_active_region:", e)
-import test_settle as S
 runs = ([("active region on CUDA", A.test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box)] if A else []) + [
     ("plastic stretched", lambda: P.test_block_loaded_beyond_yield_keeps_the_strain_the_return_mapping_predicts(10.0)),
     ("plastic squashed", lambda: P.test_block_loaded_beyond_yield_keeps_the_strain_the_return_mapping_predicts(-10.0)),
