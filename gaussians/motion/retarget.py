@@ -97,6 +97,12 @@ logger = logging.getLogger(__name__)
 END_MODES = ("hold", "loop", "stop")
 GROUND_MODES = ("contact", "clamp", "none")
 HEADING_MODES = ("auto", "travel", "facing", "keep")
+#: Default ``finger_max_deg`` of ``retarget_bvh`` [deg].
+FINGER_MAX_DEG = 90.0
+#: Default ``finger_max_dps`` of ``retarget_bvh`` [deg/s].
+FINGER_MAX_DPS = 1000.0
+#: A finger joint slowed by ``finger_max_dps`` in more than this fraction of the frames is taken as noise.
+FINGER_NOISE_FRACTION = 0.2
 
 _CMU_JOINTS = [
     "Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",
@@ -418,6 +424,64 @@ def _rest_alignment(
     return a
 
 
+def finger_joints(rig: Rig) -> list[int]:
+    """Rig joints below a hand (fingers, thumbs, a CMU ``FingerBase``), parents first.
+
+    The hands are the topmost rig joints whose name reads as a hand or wrist
+    (``joint_matching.parse_joint_name``: ``LeftHand``, ``left_wrist``, ``hand.L``, ...); every joint
+    below them counts, whatever it is named.
+    """
+    from gaussians.motion.joint_matching import parse_joint_name
+
+    is_hand = [(parse_joint_name(n)[1][:1] == ("hand",)) for n in rig.joint_names]
+    out = []
+    for j in range(len(rig)):
+        chain, a = [], int(rig.parents[j])
+        while a >= 0:
+            chain.append(a)
+            a = int(rig.parents[a])
+        if any(is_hand[a] for a in chain):
+            out.append(j)
+    return out
+
+
+def _limit_fingers(local: np.ndarray, ref: np.ndarray, joints: Sequence[int], max_deg: float | None,
+                   max_step_deg: float | None) -> dict[int, tuple[int, float]]:
+    """Limit, in place, how far ``joints`` turn from their reference pose and how fast, relative to their parents.
+
+    ``local`` (T, J, 3, 3) are the rig's local rotations, ``ref`` (J, 3, 3) those of the reference pose.
+    Frame by frame, the change ``ref^T local`` of each joint is first shortened along its own arc to at most
+    ``max_deg``, then turns at most ``max_step_deg`` from the previous frame's (limited) change; None
+    leaves that limit out.
+
+    Returns:
+        ``{joint: (frames slowed, frames clamped, largest turn from the reference before [deg])}`` for the
+        joints changed.
+    """
+    report = {}
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    for j in joints:
+        q = quat_from_matrix(np.swapaxes(ref[j], -1, -2)[None] @ local[:, j])  # (T, 4), w >= 0
+        out = q.copy()
+        slowed, clamped = np.zeros(len(q), bool), np.zeros(len(q), bool)
+        for t in range(len(q)):  # clamp, then slow (a steady over-range bend is clamped, not slowed)
+            angle = math.degrees(2.0 * math.acos(min(1.0, abs(float(out[t, 0])))))
+            if max_deg is not None and angle > max_deg + 1e-9:
+                out[t] = quat_slerp(identity, out[t], max_deg / angle)
+                clamped[t] = True
+            if max_step_deg is not None and t > 0:
+                step = math.degrees(2.0 * math.acos(min(1.0, abs(float(np.dot(out[t - 1], out[t]))))))
+                if step > max_step_deg + 1e-9:  # stays in range: both ends are
+                    out[t] = quat_slerp(out[t - 1], out[t], max_step_deg / step)
+                    slowed[t] = True
+        changed = slowed | clamped
+        if changed.any():
+            local[changed, j] = ref[j] @ matrix_from_quat(out[changed])
+            report[j] = (int(slowed.sum()), int(clamped.sum()),
+                         float(np.degrees(2.0 * np.arccos(np.clip(q[:, 0], -1.0, 1.0))).max()))
+    return report
+
+
 def _contact_lift(posed: np.ndarray, rest_heads: np.ndarray, dt: float, speed_mps: float = 0.25, band_m: float = 0.05) -> float:
     """Vertical shift [m] putting planted foot joints at their rest heights (median over samples).
 
@@ -477,6 +541,8 @@ def retarget_bvh(
     ground: str = "contact",
     required: Sequence[str] | None = None,
     end: str = "hold",
+    finger_max_deg: float | None = FINGER_MAX_DEG,
+    finger_max_dps: float | None = FINGER_MAX_DPS,
 ) -> SampledMotion:
     """Retarget a BVH clip onto ``rig`` (method and conventions in the module docstring).
 
@@ -508,14 +574,30 @@ def retarget_bvh(
         required: Rig joints that must be mapped; None = every rig joint with the shipped map,
             the rig root with a given or matched map.
         end: ``"hold"``, ``"loop"`` or ``"stop"`` (see ``SampledMotion``).
+        finger_max_deg: How far [deg] a finger or thumb joint (rig joints below a hand, ``finger_joints``)
+            may turn from its reference pose relative to its parent; a larger turn is shortened along its
+            own arc to this and logged. Default 90 (a finger's flexion range): the CMU clips stay within
+            66 deg, while noisy or broken finger channels cannot fold the hand through itself.
+            ``0``: the fingers keep their reference pose (their channels are ignored); None: no limit.
+        finger_max_dps: How fast [deg/s] such a joint may turn (relative to its parent); faster turns are
+            slowed to this, frame by frame. Default 1000: the CMU clips at 30 fps stay within 540 deg/s (at
+            their own 120 fps single-frame glitches reach 2000 deg/s and are slowed); None: no limit. A
+            joint slowed in over 20 % of the frames (``FINGER_NOISE_FRACTION``) carries noise, not motion:
+            its channels are ignored (reference pose) with a warning.
 
     Returns:
         A ``SampledMotion`` starting at t = 0 with one sample per used (resampled) frame; its
         ``meta`` holds the source, the scale, ``k`` (``translation_k``), ``rest_yaw_deg``,
         ``heading_deg`` / ``facing_deg`` / ``travel_deg``, the ground lift [m], ``joint_map`` (the map
         used), ``joint_naming`` (``"given"``, ``"cmu"`` for the shipped map, or the matched naming) and
-        ``unmatched_rig`` (rig joints no BVH joint drives).
+        ``unmatched_rig`` (rig joints no BVH joint drives), ``ignored_bvh`` (BVH joints that drive no rig
+        joint), ``fingers_limited`` (``{rig joint: {"slowed": frames, "clamped": frames}}``) and
+        ``fingers_ignored`` (rig finger joints whose channels were taken as noise).
     """
+    if finger_max_deg is not None and not (math.isfinite(finger_max_deg) and 0 <= finger_max_deg <= 180):
+        raise ValueError(f"finger_max_deg must be None or a number of degrees in [0, 180], got {finger_max_deg!r}")
+    if finger_max_dps is not None and not (math.isfinite(finger_max_dps) and finger_max_dps > 0):
+        raise ValueError(f"finger_max_dps must be None or a number of degrees per second > 0, got {finger_max_dps!r}")
     naming = "given"
     if joint_map is None:
         joint_map, naming, _ = resolve_joint_map(clip, rig)
@@ -524,6 +606,9 @@ def retarget_bvh(
     check_joint_map(clip, rig, joint_map, required)
     joint_map = dict(joint_map)
     logger.info("%s: joint map (%s): %s", clip.source, naming, ", ".join(f"{k}->{v}" for k, v in joint_map.items()))
+    ignored = [n for n in clip.joint_names if n not in joint_map]
+    if ignored:  # e.g. the finger chains of a Mixamo clip on a rig with one joint per finger group
+        logger.info("%s: BVH joints ignored (no rig joint): %s", clip.source, ", ".join(ignored))
     _check_playback(end, heading, HEADING_MODES, ground, GROUND_MODES, yaw_deg)
     rest = _rest_clip(clip, rest_frame)
     used = slice_frames(clip, start_frame, end_frame)
@@ -588,6 +673,24 @@ def retarget_bvh(
         par = int(rig.parents[j])
         if par >= 0:
             local[:, j] = np.swapaxes(q[:, par], -1, -2) @ q[:, j]
+    clamped, noisy = {}, []
+    if finger_max_deg is not None or finger_max_dps is not None:
+        # Reference-pose locals (D = I): A_parent^T A_j; the joints below a finger keep their own turn.
+        ref = np.stack([a[j] if rig.parents[j] < 0 else a[rig.parents[j]].T @ a[j] for j in range(len(rig))])
+        step = None if finger_max_dps is None else finger_max_dps * used.frame_time_s
+        clamped = _limit_fingers(local, ref, [j for j in finger_joints(rig) if names[j] in inv], finger_max_deg, step)
+        noisy = [j for j, (n, _, _) in clamped.items() if n > FINGER_NOISE_FRACTION * t_count]
+        for j in noisy:  # mostly too fast: noise, not motion; the finger keeps its reference pose
+            local[:, j] = ref[j]
+        if noisy:
+            logger.warning("%s: finger/thumb channels of %s turn faster than %g deg/s in over %d%% of the frames: "
+                           "taken as noise and ignored (they keep the reference pose)", clip.source,
+                           [names[j] for j in noisy], finger_max_dps, round(100 * FINGER_NOISE_FRACTION))
+        if len(noisy) < len(clamped):
+            logger.info("%s: finger/thumb rotations limited to %s deg from the reference pose and %s deg/s: %s",
+                        clip.source, finger_max_deg, finger_max_dps, ", ".join(
+                            f"{names[j]} (slowed in {n} and clamped in {c} of {t_count} frames, up to {m:.0f} deg)"
+                            for j, (n, c, m) in clamped.items() if j not in noisy))
 
     # 4. Root translation.
     rig_ref = heads[root_rig, 1] - heads[mapped_rig, 1].min()
@@ -637,6 +740,9 @@ def retarget_bvh(
         "joint_map": joint_map,
         "joint_naming": naming,
         "unmatched_rig": [n for n in names if n not in joint_map.values()],
+        "ignored_bvh": ignored,
+        "fingers_limited": {names[j]: {"slowed": n, "clamped": c} for j, (n, c, _) in clamped.items() if j not in noisy},
+        "fingers_ignored": [names[j] for j in noisy],
     }
     logger.info(
         "retargeted %s: %d frames at %.4g fps onto %d rig joints (%d mapped), k=%.4g, heading %.1f deg",

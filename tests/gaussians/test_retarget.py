@@ -236,6 +236,139 @@ def test_joint_map_errors(anny_rig, walk_path):
 
 
 # ------------------------------------------------------------------------------------------------
+# Finger and thumb channels (real mocap: noisy; the rig's hand must not fold through itself)
+# ------------------------------------------------------------------------------------------------
+
+CMU_FINGERS = ("LeftFingerBase", "LeftHandIndex1", "LThumb", "RightFingerBase", "RightHandIndex1", "RThumb")
+
+
+def _with_finger_channels(clip, values):
+    """A copy of ``clip`` whose finger and thumb rotation channels are ``values(frames, channels)`` [deg]
+    after the reference frame 0."""
+    import copy
+
+    out = copy.deepcopy(clip)
+    for name in CMU_FINGERS:
+        j = clip.index(name)
+        c0, n = clip.channel_start[j], len(clip.channels[j])
+        out.frames[1:, c0 : c0 + n] = values(clip.num_frames - 1, n)
+    return out
+
+
+def _hand_motion(avatar, s: np.ndarray, side: str = "Left") -> dict:
+    """The LBS targets of the Gaussians skinned mostly (> 50 %) to one hand and its fingers under ``s``:
+    the largest distance to the wrist [m], speed relative to the wrist [m/s] at 30 fps, and change of
+    their distances to each other against the rest pose [m] (a hand folding through itself)."""
+    from gaussians.core.skinning import lbs_numpy
+
+    rig = avatar.rig
+    joints = [rig.index(n) for n in (f"{side}Hand", f"{side}FingerBase", f"{side}HandFinger1", f"{side[0]}Thumb")]
+    on_hand = (np.isin(avatar.skin_indices, joints) * avatar.skin_weights).sum(axis=1) > 0.5
+    x = avatar.cloud.means[on_hand]
+    wrist = posed_heads(rig.heads, s)[:, joints[0]]
+    rel = np.stack([lbs_numpy(x, avatar.skin_indices[on_hand], avatar.skin_weights[on_hand], s[t]) for t in range(len(s))])
+    rel = rel - wrist[:, None]
+    pair = lambda p: np.linalg.norm(p[:, None] - p[None, ::5], axis=-1)  # noqa: E731
+    rest = pair(x - rig.heads[joints[0]])
+    return {"rest_reach_m": float(np.linalg.norm(x - rig.heads[joints[0]], axis=1).max()),
+            "reach_m": float(np.linalg.norm(rel, axis=-1).max()),
+            "speed_mps": float(np.linalg.norm(np.diff(rel, axis=0), axis=-1).max() * 30.0),
+            "fold_m": float(max(np.abs(pair(p) - rest).max() for p in rel))}
+
+
+def test_finger_joints_of_the_rigs(anny_rig):
+    from gaussians.motion.retarget import finger_joints
+
+    assert [anny_rig.joint_names[j] for j in finger_joints(anny_rig)] == [
+        "LThumb", "LeftFingerBase", "LeftHandFinger1", "RThumb", "RightFingerBase", "RightHandFinger1"]
+    assert finger_joints(chain_rig()) == []
+
+
+def test_real_clips_keep_their_finger_motion(anny_rig, walk_path, walk30, shared_data):
+    """The CMU clips stay within the finger limits (<= 66 deg from the T-pose, <= 540 deg/s at 30 fps): unchanged."""
+    clip = read_bvh(walk_path)
+    free = retarget_bvh(clip, anny_rig, fps=30, finger_max_deg=None, finger_max_dps=None)
+    np.testing.assert_array_equal(walk30.transforms, free.transforms)
+    assert walk30.meta["fingers_limited"] == {} and walk30.meta["fingers_ignored"] == [] and walk30.meta["ignored_bvh"] == []
+    jumps = bvh_motion(shared_data / "bvh" / "01_01_forward_jumps.bvh", anny_rig, fps=30, start_frame=161, end_frame=721)
+    assert jumps.meta["fingers_limited"] == {} and jumps.meta["fingers_ignored"] == []
+    # At the file's 120 fps, single-frame glitches of the thumbs and finger bases are slowed, not dropped.
+    fast = retarget_bvh(clip, anny_rig)
+    assert fast.meta["fingers_ignored"] == []
+    assert all(v["slowed"] <= 5 and v["clamped"] == 0 for v in fast.meta["fingers_limited"].values())
+
+
+def test_noisy_finger_channels_are_ignored_and_the_hand_keeps_its_shape(avatar, walk_path, walk30, caplog):
+    """Random finger / thumb angles every frame (+-180 deg) would fold the hand and shake it at 9 m/s; by default
+    they are taken as noise (a warning names them) and the hand moves as with the fingers at rest."""
+    rig = avatar.rig
+    rng = np.random.default_rng(0)
+    noisy = _with_finger_channels(read_bvh(walk_path), lambda t, n: rng.uniform(-180.0, 180.0, (t, n)))
+    clean = _hand_motion(avatar, walk30.transforms)
+    wild = _hand_motion(avatar, retarget_bvh(noisy, rig, fps=30, finger_max_deg=None, finger_max_dps=None).transforms)
+    assert wild["speed_mps"] > 5.0 and wild["fold_m"] > 0.12, wild  # what the limits are for
+    with caplog.at_level("WARNING", logger="gaussians.motion.retarget"):
+        m = retarget_bvh(noisy, rig, fps=30)
+    assert sorted(m.meta["fingers_ignored"]) == sorted(["LThumb", "LeftFingerBase", "LeftHandFinger1", "RThumb",
+                                                         "RightFingerBase", "RightHandFinger1"])
+    assert "taken as noise and ignored" in caplog.text and "LeftFingerBase" in caplog.text
+    hand = _hand_motion(avatar, m.transforms)
+    assert hand["reach_m"] < hand["rest_reach_m"] + 0.01, hand  # within the hand's own reach of the wrist
+    assert hand["speed_mps"] < 1.2 * clean["speed_mps"], (hand, clean)  # clean walk: 1.1 m/s
+    assert hand["fold_m"] < 0.03, hand  # clean walk: 0.033 m, fingers at rest 0.022 m
+    # The fingers keep their reference pose: as with finger_max_deg=0.
+    rest = retarget_bvh(noisy, rig, fps=30, finger_max_deg=0.0, finger_max_dps=None)
+    np.testing.assert_allclose(m.transforms, rest.transforms, atol=1e-6)
+
+
+def test_finger_bends_beyond_the_range_are_clamped(avatar, walk_path, caplog):
+    """A steady 150 deg finger bend (past any hand) is shortened to finger_max_deg along its own arc."""
+    from gaussians.core.geometry import quat_from_matrix
+
+    rig = avatar.rig
+    bent = _with_finger_channels(read_bvh(walk_path), lambda t, n: np.tile([0.0, 0.0, 150.0], (t, 1))[:, :n])
+    with caplog.at_level("INFO", logger="gaussians.motion.retarget"):
+        m = retarget_bvh(bent, rig, fps=30, end_frame=120)
+    assert m.meta["fingers_ignored"] == [] and "limited to 90.0 deg from the reference pose" in caplog.text
+    assert all(v["clamped"] == len(m.times) for v in m.meta["fingers_limited"].values()), m.meta["fingers_limited"]
+    ref = retarget_bvh(bent, rig, fps=30, end_frame=120, finger_max_deg=0.0, finger_max_dps=None).transforms
+    for name in ("LeftFingerBase", "LThumb", "RightHandFinger1"):
+        j, par = rig.index(name), rig.parents[rig.index(name)]
+        local = lambda s: np.swapaxes(s[:, par, :3, :3], -1, -2) @ s[:, j, :3, :3]  # noqa: E731
+        turn = np.degrees(2 * np.arccos(np.clip(quat_from_matrix(np.swapaxes(local(ref), -1, -2) @ local(m.transforms))[:, 0], -1, 1)))
+        assert turn.max() < 90.0 + 1e-3 and turn.min() > 89.0, (name, turn.min(), turn.max())
+    hand = _hand_motion(avatar, m.transforms)
+    assert hand["reach_m"] < hand["rest_reach_m"] + 0.01, hand
+    with pytest.raises(ValueError, match=r"finger_max_deg must be None or a number of degrees in \[0, 180\], got 200"):
+        retarget_bvh(bent, rig, finger_max_deg=200)
+    with pytest.raises(ValueError, match="finger_max_dps must be None or a number of degrees per second > 0, got 0"):
+        retarget_bvh(bent, rig, finger_max_dps=0)
+
+
+def test_bvh_joints_without_a_rig_joint_are_named_once(anny_rig, walk_path, caplog):
+    clip = read_bvh(walk_path)
+    partial = {k: v for k, v in CMU_TO_ANNY_CMU_MB.items() if "Thumb" not in k}
+    with caplog.at_level("INFO", logger="gaussians.motion.retarget"):
+        m = retarget_bvh(clip, anny_rig, partial, end_frame=20)
+    assert m.meta["ignored_bvh"] == ["LThumb", "RThumb"]
+    assert caplog.text.count("BVH joints ignored (no rig joint): LThumb, RThumb") == 1
+
+
+def test_jump_range_leaves_and_meets_the_ground(anny_rig, shared_data):
+    """configs/jump_cmu.yaml's range: three jumps, both feet off the ground (lowest foot joint above 6 cm) and back."""
+    m = bvh_motion(shared_data / "bvh" / "01_01_forward_jumps.bvh", anny_rig, fps=30, start_frame=161, end_frame=721)
+    assert len(m.times) == 140  # file frames 161..720 at 120 fps -> 4.67 s at 30 fps
+    h = posed_heads(anny_rig.heads, m.transforms)
+    lowest = h[:, [anny_rig.index(n) for n in FEET], 1].min(axis=1)
+    air = lowest > 0.06
+    takeoffs = np.flatnonzero(air[1:] & ~air[:-1]) + 1
+    landings = np.flatnonzero(~air[1:] & air[:-1]) + 1
+    assert len(takeoffs) == 3 and len(landings) == 3 and np.all(landings > takeoffs), (takeoffs, landings)
+    assert 0.15 < lowest.max() < 0.25 and lowest.min() > -0.03
+    assert h[-1, 0, 2] - h[0, 0, 2] > 1.5, "jumps forward along +z"
+
+
+# ------------------------------------------------------------------------------------------------
 # Anny's walk cycle
 # ------------------------------------------------------------------------------------------------
 
