@@ -9,7 +9,8 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template", "main_render_ply"]
+__all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template", "main_render_ply",
+           "main_gallery"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -395,4 +396,53 @@ def main_render_ply(argv: list[str] | None = None) -> int:
                    device=args.device)
     except ValueError as e:
         parser.error(str(e))
+    return 0
+
+
+def main_gallery(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="make_gallery.py",
+        description="One contact sheet (a row per run: its key frames, labelled with the scene name and its peak "
+                    "avatar deviation) and a tiled MP4 montage of run folders (each with video.mp4 and metrics.json).")
+    parser.add_argument("runs", nargs="*", metavar="RUN_DIR", help="run folders (outputs of simulate_and_render.py)")
+    parser.add_argument("--out", required=True, help="output folder: gallery.png, montage.mp4")
+    parser.add_argument("--frames", default="auto",
+                        help="auto (5 evenly spaced, one moved to the peak-deviation frame) or video frames i,j,k")
+    parser.add_argument("--height", type=int, default=160, help="tile height [px] in the sheet and the montage")
+    parser.add_argument("--no-montage", action="store_true", help="write the contact sheet only")
+    parser.add_argument("--configs", nargs="+", default=[], metavar="CONFIG",
+                        help="also these configs: run first (rendering on) unless RUN_DIR/<name> has a video already")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help="override a value of every --configs config; repeatable")
+    parser.add_argument("--run-dir", default=None, help="where --configs runs go (default: outputs/)")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="--configs: overrides sim.device")
+    parser.add_argument("--no-cache", action="store_true", help="--configs: prepare every scene (no outputs/cache)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+
+    from .gallery import make_gallery, parse_frames, run_missing_configs
+
+    try:
+        frames = parse_frames(args.frames)
+        folders = list(args.runs)
+        if args.configs:
+            _setup_warp()
+            from sim import SimulationError
+
+            overrides = list(args.overrides) + ([f"sim.device={args.device}"] if args.device else [])
+            try:
+                folders += run_missing_configs(args.configs, overrides, Path(args.run_dir) if args.run_dir else REPO / "outputs",
+                                               cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+            except SimulationError as e:  # the run kept its video so far; the gallery would show a broken scene
+                raise ValueError(f"a --configs run stopped: {e}") from None
+        result = make_gallery(folders, args.out, frames, args.height, montage=not args.no_montage)
+    except ValueError as e:  # a missing folder or video, bad --frames, a config error (ConfigError is a ValueError)
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {result.sheet_path} ({len(result.runs)} rows, {result.sheet.image.shape[1]}x{result.sheet.image.shape[0]})")
+    if result.montage_path is not None:
+        h, w = result.montage_size
+        print(f"wrote {result.montage_path} ({result.montage_frames} frames, {w}x{h})")
+    for label in result.sheet.labels:
+        print("  " + label)
     return 0

@@ -9,12 +9,12 @@ from ._kernels import LOW_PASS, NEAR_PLANE
 from .camera import Camera, frame_points
 from .camera_paths import AUTO_DIRECTION, FollowCamera, OrbitPath, auto_camera, framing_distance, orbit_camera, with_intrinsics
 from .ground import concatenate_gaussians, ground_checkerboard
-from .image import gallery, video_key_frames, write_png
+from .image import gallery, tile_grid, video_frames, video_key_frames, write_png
 from .ply_view import PlyRender, default_view, render_ply
 from .rasterize import RenderOutput, rasterize, render_cloud
 from .reference import rasterize_reference
 from .sh import colors_from_sh, colors_from_sh_device, eval_sh
-from .video import VideoWriter, read_video_frame_count, to_uint8, write_video
+from .video import VideoReader, VideoWriter, read_video_frame_count, to_uint8, write_video
 
 __all__ = [
     "NEAR_PLANE",
@@ -43,7 +43,10 @@ __all__ = [
     "write_png",
     "gallery",
     "video_key_frames",
+    "video_frames",
+    "tile_grid",
     "VideoWriter",
+    "VideoReader",
     "write_video",
     "read_video_frame_count",
     "to_uint8",

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .video import read_video_frame_count, to_uint8
+from .video import VideoReader, read_video_frame_count, to_uint8
 
-__all__ = ["write_png", "gallery", "video_key_frames"]
+__all__ = ["write_png", "gallery", "tile_grid", "video_frames", "video_key_frames"]
 
 logger = logging.getLogger(__name__)
 
@@ -62,32 +62,43 @@ def _key_indices(count: int) -> list[int]:
     return [0, (count - 1) // 2, count - 1]
 
 
+def video_frames(path, indices: Sequence[int]) -> list[np.ndarray]:
+    """Frames ``indices`` (0-based, any order, repeats allowed) of the video at ``path``: uint8 arrays (H, W, 3).
+
+    Decodes up to the largest index, holding only the frames asked for.
+
+    Raises:
+        ValueError: when ``path`` is missing or an index is outside ``[0, frame count)``.
+    """
+    wanted = sorted({int(i) for i in indices})
+    picked: dict[int, np.ndarray] = {}
+    count = 0  # frames decoded (the whole video when an index is out of range)
+    with VideoReader(path) as video:
+        for frame in video:
+            if not wanted:
+                break
+            if count in wanted:
+                picked[count] = frame
+            count += 1
+            if count > wanted[-1]:
+                break
+    missing = [i for i in wanted if i not in picked]
+    if missing:
+        raise ValueError(f"video {path} has {count} frames; frames {missing} must be in [0, {count})")
+    return [picked[int(i)] for i in indices]
+
+
 def video_key_frames(path) -> list[np.ndarray]:
     """First, middle and last frame of the video at ``path``: three uint8 arrays (H, W, 3).
 
     Decodes the video twice (count, then pick), holding only the three frames.
     """
-    import imageio_ffmpeg  # noqa: PLC0415
-
     if not Path(path).is_file():
         raise ValueError(f"video {path} must be an existing file")
     count = read_video_frame_count(path)
     if count == 0:
         raise ValueError(f"video {path} must have at least one frame, got 0")
-    wanted = _key_indices(count)
-    gen = imageio_ffmpeg.read_frames(str(path))
-    picked: dict[int, np.ndarray] = {}
-    try:
-        meta = next(gen)
-        w, h = meta["size"]
-        for i, raw in enumerate(gen):
-            if i in wanted:
-                picked[i] = np.frombuffer(raw, np.uint8).reshape(h, w, 3).copy()
-            if i >= wanted[-1]:
-                break
-    finally:
-        gen.close()
-    return [picked[i] for i in wanted]
+    return video_frames(path, _key_indices(count))
 
 
 def _key_frames_of(name: str, item) -> list[np.ndarray]:
@@ -135,14 +146,36 @@ def gallery(videos_or_frames, out_png, gap_px: int = 4, pad_color=(255, 255, 255
             return np.asarray(Image.fromarray(f).resize((int(cell_width), h), Image.Resampling.LANCZOS))
 
         rows = [[resize(f) for f in row] for row in rows]
-    cell_h = max(f.shape[0] for row in rows for f in row)
-    cell_w = max(f.shape[1] for row in rows for f in row)
+    return write_png(out_png, tile_grid(rows, gap_px, pad_color))
+
+
+def tile_grid(rows: Sequence[Sequence[np.ndarray]], gap_px: int = 4, pad_color=(255, 255, 255),
+              cell_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Tile images into one: ``rows[r][c]`` in cell (r, c), centred, with ``gap_px`` around every cell.
+
+    Args:
+        rows: Rows of uint8 RGB images, each (h, w, 3); rows may be of different lengths.
+        gap_px: Gap between cells and around the border [px], >= 0.
+        pad_color: uint8 RGB of the gaps and of the padding of images smaller than their cell.
+        cell_size: ``(cell_h, cell_w)`` [px]; None = the largest image's height and width.
+
+    Returns:
+        uint8 (R (cell_h + gap) + gap, C (cell_w + gap) + gap, 3), C = the longest row's length.
+    """
     gap = int(gap_px)
-    sheet = np.empty((len(rows) * (cell_h + gap) + gap, 3 * (cell_w + gap) + gap, 3), np.uint8)
+    if cell_size is None:
+        cell_h = max(f.shape[0] for row in rows for f in row)
+        cell_w = max(f.shape[1] for row in rows for f in row)
+    else:
+        cell_h, cell_w = (int(v) for v in cell_size)
+    cols = max(len(row) for row in rows)
+    sheet = np.empty((len(rows) * (cell_h + gap) + gap, cols * (cell_w + gap) + gap, 3), np.uint8)
     sheet[:] = np.asarray(pad_color, np.uint8)
     for r, row in enumerate(rows):
         for c, f in enumerate(row):
+            if f.shape[0] > cell_h or f.shape[1] > cell_w:
+                raise ValueError(f"image ({r}, {c}) of shape {f.shape} must fit the cell {cell_h}x{cell_w}")
             y = gap + r * (cell_h + gap) + (cell_h - f.shape[0]) // 2
             x = gap + c * (cell_w + gap) + (cell_w - f.shape[1]) // 2
             sheet[y : y + f.shape[0], x : x + f.shape[1]] = f
-    return write_png(out_png, sheet)
+    return sheet

@@ -11,11 +11,11 @@ import re
 import subprocess
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 import numpy as np
 
-__all__ = ["VideoWriter", "write_video", "read_video_frame_count", "probe_video", "to_uint8"]
+__all__ = ["VideoWriter", "VideoReader", "write_video", "read_video_frame_count", "probe_video", "to_uint8"]
 
 logger = logging.getLogger(__name__)
 
@@ -150,6 +150,50 @@ def write_video(path, frames: Iterable, fps: float, crf: int = 18) -> int:
         for frame in frames:
             writer.append(frame)
     return writer.num_frames
+
+
+class VideoReader:
+    """Decode a video frame by frame (one frame held at a time), through imageio-ffmpeg.
+
+    Example::
+
+        with VideoReader("video.mp4") as video:
+            for frame in video:  # uint8 (H, W, 3)
+                ...
+
+    Attributes:
+        path: The video file.
+        fps: Frames per second, as the container states it.
+        width, height: Frame size [px].
+
+    Raises:
+        ValueError: when ``path`` is not an existing file.
+    """
+
+    def __init__(self, path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ValueError(f"video {path} must be an existing file")
+        import imageio_ffmpeg  # noqa: PLC0415
+
+        self._gen = imageio_ffmpeg.read_frames(str(self.path))
+        meta = next(self._gen)
+        self.fps = float(meta["fps"])
+        self.width, self.height = (int(v) for v in meta["size"])
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for raw in self._gen:
+            yield np.frombuffer(raw, np.uint8).reshape(self.height, self.width, 3).copy()
+
+    def close(self) -> None:
+        """Stop the decoder (also when frames are left)."""
+        self._gen.close()
+
+    def __enter__(self) -> "VideoReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def read_video_frame_count(path) -> int:
