@@ -4,7 +4,7 @@ The key hashes the config values that ``prepare_scene`` reads (avatar, motion, o
 the scene-shaping ``sim`` keys), the bytes of any input file they name (avatar folder, motion clip,
 bone-mesh folder or ``.glb``, ``objects[i].path``), and the source of the code that builds scenes
 (``gaussians/`` and ``pipeline/scene.py``), so an edit to either invalidates it. Solver-only settings (method,
-substeps, recovery gains, device, ...) do not change the key.
+substeps, recovery gains, an avatar's pose servo, device, ...) do not change the key.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import json
 import logging
 from pathlib import Path
 
-from .config import SCENE_KEYS, Config
+from .config import AVATAR_SERVO_KEYS, SCENE_KEYS, Config
 
 __all__ = ["SCENE_KEYS", "scene_cache_key", "prepare_scene_cached"]
 
@@ -47,10 +47,14 @@ def _code_digest() -> str:
     return h.hexdigest()
 
 
+def _without(d: dict, keys) -> dict:
+    return {k: v for k, v in d.items() if k not in keys}
+
+
 def scene_cache_key(cfg: Config) -> str:
     """A 16-hex-digit key of everything that shapes ``prepare_scene(cfg)``."""
     payload = {
-        "avatars": [[dataclasses.asdict(a), dataclasses.asdict(m)] for a, m in cfg.avatar_entries()],
+        "avatars": [[_without(dataclasses.asdict(a), AVATAR_SERVO_KEYS), dataclasses.asdict(m)] for a, m in cfg.avatar_entries()],
         "objects": [dataclasses.asdict(o) for o in cfg.objects], "material": dataclasses.asdict(cfg.material),
         "sim": {k: getattr(cfg.sim, k) for k in SCENE_KEYS},
         "files": [[_file_digest(p) for p in (a.path, m.path, a.bone_meshes, a.template, a.model_path)]

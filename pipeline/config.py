@@ -37,15 +37,16 @@ OptionalVec3 = tuple[Optional[float], Optional[float], Optional[float]]
 
 
 def _option(default, *, solver: str | None = None, convert=None, scene: bool = False, gt=None, ge=None, lt=None,
-            le=None, note: str = "", noun: str = "", relative_path: bool = False):
+            le=None, note: str = "", noun: str = "", relative_path: bool = False, servo: bool = False):
     """A config field whose metadata says what it is beyond its type: its range (``gt``, ``ge``, ``lt``,
     ``le``; None values are not checked; ``noun`` goes before the bound and ``note`` after it in the
     message: "must be an integer >= 1"), ``solver`` = the
     ``sim.SolverOptions`` field it sets (through ``convert``, e.g. ``"auto"`` -> None), ``scene`` = it
     shapes the prepared scene (part of the scene cache key), ``relative_path`` = a relative path is taken
-    from the config file's folder. Validation, the config reference, ``solver_options`` and
-    ``cache.SCENE_KEYS`` are derived from these."""
-    meta = {"scene": scene, "relative_path": relative_path}
+    from the config file's folder, ``servo`` = an avatar's override of the ``sim`` key of its name
+    (``SolverOptions.rig_servo``; not part of the scene cache key). Validation, the config reference,
+    ``solver_options`` and ``cache.SCENE_KEYS`` are derived from these."""
+    meta = {"scene": scene, "relative_path": relative_path, "servo": servo}
     bounds = {k: v for k, v in (("gt", gt), ("ge", ge), ("lt", lt), ("le", le)) if v is not None}
     if bounds:
         meta["range"] = bounds
@@ -158,6 +159,17 @@ class AvatarConfig:
     others capsules. None = capsules for every bone."""
     bone_downsample: int = _option(1, ge=1, noun='an integer')
     """Voxel-grid downsampling factor of the bone particles (>= 1; the paper uses 10 on its OSSO cloud)."""
+    settle_time_s: Union[float, Literal["inherit"], None] = _option("inherit", servo=True, gt=0)
+    """This avatar's pose servo (see ``sim.settle_time_s``): its time constant [s], e.g. a stiff pusher
+    (0.05) and a compliant body it pushes (0.4) in one scene; ``inherit`` = ``sim.settle_time_s``; null =
+    no servo for this avatar: ``pose_tracking_gain`` and ``response_damping`` (this avatar's, else the
+    ``sim`` ones: 0 and 0 whenever ``sim.settle_time_s`` is set), the paper's free response by default."""
+    pose_tracking_gain: Union[float, Literal["inherit"]] = _option("inherit", servo=True, ge=0, le=1)
+    """This avatar's ``sim.pose_tracking_gain`` (``inherit`` = the ``sim`` one), in [0, 1]; only without a
+    servo for this avatar (its ``settle_time_s`` null, or inherited null)."""
+    response_damping: Union[float, Literal["inherit"]] = _option("inherit", servo=True, ge=0, lt=1)
+    """This avatar's ``sim.response_damping`` (``inherit`` = the ``sim`` one), in [0, 1); only without a
+    servo for this avatar."""
 
 
 @dataclass
@@ -291,7 +303,8 @@ class SimConfig:
     ``pose_tracking_gain`` and ``response_damping``, which must then be 0): per frame the deviation from
     the pose and the physical response both shrink by ``exp(-frame_dt / settle_time_s)``, so after a
     contact the avatar returns to its motion within a few time constants instead of drifting, and a
-    planted foot stays put. null = the two fractions as given (0 and 0: the paper's free response)."""
+    planted foot stays put. null = the two fractions as given (0 and 0: the paper's free response). An
+    avatar's own ``avatar.settle_time_s`` overrides it for that avatar (a stiff pusher, a compliant target)."""
     max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -480,14 +493,27 @@ class Config:
         return frames
 
 
+#: The avatar keys that override the ``sim`` key of the same name for that avatar (``_option(servo=True)``).
+AVATAR_SERVO_KEYS = tuple(f.name for f in dataclasses.fields(AvatarConfig) if f.metadata.get("servo"))
+
+
+def avatar_servo(avatar: AvatarConfig) -> dict:
+    """The avatar's servo overrides (its ``AVATAR_SERVO_KEYS`` not left at ``inherit``), a
+    ``SolverOptions.rig_servo`` entry."""
+    return {k: getattr(avatar, k) for k in AVATAR_SERVO_KEYS if getattr(avatar, k) != "inherit"}
+
+
 def solver_options(cfg: "Config") -> dict:
     """``sim.SolverOptions`` keyword arguments from the config's ``sim`` section (all but ``method``),
-    derived from the fields' metadata (``_option(solver=..., convert=...)``)."""
+    derived from the fields' metadata (``_option(solver=..., convert=...)``), and ``rig_servo`` from the
+    avatars' servo overrides (avatar ``i`` drives rig ``i``; ``()`` when no avatar has one)."""
     out = {}
     for f in dataclasses.fields(SimConfig):
         if "solver" in f.metadata:
             convert = f.metadata["convert"] or (lambda v: v)
             out[f.metadata["solver"]] = convert(getattr(cfg.sim, f.name))
+    servo = tuple(avatar_servo(a) for a, _ in cfg.avatar_entries())
+    out["rig_servo"] = servo if any(servo) else ()
     return out
 
 
@@ -623,6 +649,18 @@ def _validate_avatar(a: AvatarConfig, key: str, errors: list[str]) -> None:
         errors.append(f"{key}.bone_meshes: {a.bone_meshes} does not exist (a folder of per-bone meshes or a .glb)")
 
 
+def _validate_servo(a: AvatarConfig, s: SimConfig, key: str, errors: list[str]) -> None:
+    """An avatar's own fractions only where it has no servo (its ``settle_time_s``, else the ``sim`` one)."""
+    own = a.settle_time_s != "inherit"
+    tau = a.settle_time_s if own else s.settle_time_s
+    given = {k: getattr(a, k) for k in ("pose_tracking_gain", "response_damping") if getattr(a, k) not in ("inherit", 0)}
+    if tau is not None and given:
+        source = f"{key}.settle_time_s" if own else "sim.settle_time_s"
+        for name, value in given.items():
+            errors.append(f"{key}.{name}: set by the pose servo ({source} = {tau}); must be 0 or inherit, or turn "
+                          f"the servo off with {key}.settle_time_s: null, got {value}")
+
+
 def _validate_regions(regions: dict, errors: list[str]) -> None:
     """``material.regions``: known region names, each entry a ``RegionMaterialConfig`` (normalised in place:
     numbers as floats, unset keys left out)."""
@@ -671,6 +709,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     _validate_regions(cfg.material.regions, errors)
     for prefix, avatar, _ in _entries_with_keys(cfg):
         _validate_avatar(avatar, prefix + "avatar", errors)
+        _validate_servo(avatar, s, prefix + "avatar", errors)
     for i, o in enumerate(cfg.objects):
         if any(v <= 0 for v in o.size_m):
             errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")

@@ -111,6 +111,7 @@ def config_reference() -> str:
         for f in dataclasses.fields(cls):
             doc = docs.get(f.name, "").replace("|", "\\|")
             where = [f"`SolverOptions.{f.metadata['solver']}`"] if "solver" in f.metadata else []
+            where += ["`SolverOptions.rig_servo`"] if f.metadata.get("servo") else []
             where += ["shapes the prepared scene (cache key)"] if f.metadata.get("scene") else []
             if where:
                 doc += f" *({'; '.join(where)})*"

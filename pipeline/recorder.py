@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import write_atomic
+from .deformation_metrics import DeformationTracks
 from .metrics import tracking_metrics
 
 __all__ = ["RunMetrics", "RunRecorder"]
@@ -30,9 +31,26 @@ class RunMetrics:
         device: Where the run simulated (``cpu``, ``cuda``, ...).
         per_frame: At each evaluated frame, ``{"frame", "mean_m", "rmse_m", "pck_1cm", ...}`` of the first avatar,
             and, for a rendered frame, ``"image": {camera: {"iou", "psnr_db"}}`` (``pipeline.image_fidelity``).
-        objects: Per object ``{"name", "com_m": [[x, y, z] per frame], "speed_mps": [per frame]}``.
+        objects: Per object ``{"name", "com_m": [[x, y, z] per frame], "speed_mps": [per frame]}``, and its
+            volumetric strain ``|det F - 1|`` (``volumetric_strain_per_frame``, ``max_volumetric_strain``, ...;
+            ``pipeline.deformation_metrics``).
         avatars: Per avatar ``{"name", "mean_m", "root_offset_m", "motion_joint_map"[, "template_fit"], "feet",
             "max_foot_slip_m"}`` (``feet``: per ankle its stance phases and the slip in each, ``foot_slip``).
+            Per body region ``regions: {name: {"max_strain", "mean_strain_per_frame", "mean_distance_m_per_frame",
+            "skeleton_distance_m_per_frame"[, "jiggle"], ...}}`` and ``landing_frame`` (``pipeline.deformation_metrics``).
+            Avatar-to-avatar interaction (``pipeline.hand_contact``, ``MPMSolver.take_contact_impulses``),
+            one entry per recorded frame: ``contact_impulse_Ns``, ``[x, y, z]`` [N s], the momentum the
+            avatar's physics field received from the other fields through multi-field contact during the
+            frame that ended at that record (0 at frame 0; all 0 with ``contact: shared``, where the bodies
+            share one velocity per node and no exchange between them is resolved), and
+            ``contact_impulse_total_Ns``, their sum over the run; with two bodies the projection is
+            momentum-conserving, so the two avatars' impulses are equal and opposite. With two or more
+            avatars that have hands: ``hand_gap_m``, the gap [m] between its hands' particles and the
+            nearest other avatar's, ``min |x_p - x_q| - (r_p + r_q)`` with ``r`` the radius of a particle's
+            rest volume (< 0: the two hands' material overlaps), ``hand_gap_target_m``, the same for the
+            commanded (LBS target) pose, ``hand_distance_m``, the minimum centre distance [m], and
+            ``hand_separation_m`` / ``hand_separation_target_m``, how far [m] each hand's centroid stays on
+            its own avatar's side of the other avatar's hands (< 0: a hand crossed over, through or past).
         timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
         scene: Particle, Gaussian and bone counts, grid shape and spacing, escaped particle updates.
         error: Why the run stopped early (None when it finished).
@@ -76,6 +94,7 @@ class RunRecorder:
     def __init__(self, scene, solver, eval_frames) -> None:
         self.scene, self.solver = scene, solver
         self.eval_frames = set(eval_frames)
+        self._deformation = DeformationTracks(scene, solver)  # strain per object and body region (own module)
         self.per_frame: list[dict] = []
         self.objects = [{"name": o.name, "com_m": [], "speed_mps": []} for o in scene.objects]
         self._ankles = [{side: [] for side in a.foot_joints} for a in scene.avatars]  # recovered ankles per frame
@@ -83,6 +102,43 @@ class RunRecorder:
                          "motion_joint_map": a.provenance.get("motion_joint_map"),
                          **({"template_fit": a.provenance["template_fit"]} if "template_fit" in a.provenance else {})}
                         for a in scene.avatars]
+        self._init_interactions()
+
+    # ---- avatar-to-avatar interaction: contact impulses and hand gaps (pipeline.hand_contact)
+    def _init_interactions(self) -> None:
+        from .hand_contact import HandGaps
+
+        for track in self.avatars:
+            track["contact_impulse_Ns"], track["contact_impulse_total_Ns"] = [], [0.0, 0.0, 0.0]
+        self._hand_gaps = HandGaps(self.scene) if len(self.scene.avatars) > 1 else None
+        if self._hand_gaps is not None and self._hand_gaps.active:
+            for track, h in zip(self.avatars, self._hand_gaps.hands):
+                if h is not None:
+                    track.update(hand_gap_m=[], hand_gap_target_m=[], hand_distance_m=[], hand_separation_m=[],
+                                 hand_separation_target_m=[])
+
+    def _record_interactions(self, frame: int, x: np.ndarray) -> None:
+        """Append the contact impulse of the frame just ended (read once per frame) and the hand gaps."""
+        scene = self.scene
+        take = getattr(self.solver, "take_contact_impulses", None)
+        impulses = take() if take is not None else np.zeros((1, 3))
+        for a, track in zip(scene.avatars, self.avatars):
+            rig = scene.rigs[a.rig]
+            body = int(scene.particles.contact_field[rig.driven_particles[0]]) if len(rig.driven_particles) else 0
+            dp = impulses[body] if body < len(impulses) else np.zeros(3)
+            track["contact_impulse_Ns"].append([float(c) for c in dp])
+            track["contact_impulse_total_Ns"] = [float(t + c) for t, c in zip(track["contact_impulse_total_Ns"], dp)]
+        gaps = self._hand_gaps
+        if gaps is None or not gaps.active:
+            return
+        sim, target = gaps.measure(x), gaps.measure(None, frame)
+        for track, s_, t_ in zip(self.avatars, sim, target):
+            if "hand_gap_m" in track and s_ is not None:
+                track["hand_gap_m"].append(s_[0])
+                track["hand_distance_m"].append(s_[1])
+                track["hand_gap_target_m"].append(t_[0])
+                track["hand_separation_m"].append(s_[2])
+                track["hand_separation_target_m"].append(t_[2])
 
     def record(self, frame: int, x: np.ndarray, v: np.ndarray, recovered: bool = True) -> None:
         """Record the state at the start of ``frame``: positions ``x`` [m] and velocities ``v`` [m/s],
@@ -110,6 +166,8 @@ class RunRecorder:
                 track["root_offset_m"].append(float(np.linalg.norm((S[:3, :3] - T[:3, :3]) @ h + S[:3, 3] - T[:3, 3])))
             if frame in self.eval_frames and a_index == 0:
                 self.per_frame.append({"frame": frame, **m})
+        self._record_interactions(frame, x)
+        self._deformation.record(frame, x, recovered)
 
     def record_image(self, frame: int, per_camera: dict) -> None:
         """Attach the first avatar's image-space fidelity at ``frame`` (``pipeline.image_fidelity``:
@@ -131,13 +189,12 @@ class RunRecorder:
                 if not sim:
                     continue
                 j = a.foot_joints[side]
-                T = np.asarray(rig.targets[: len(sim), j], np.float64)
-                target = T[:, :3, :3] @ rig.heads[j] + T[:, :3, 3]
-                phases = stance_phases(np.asarray(rig.targets[:, j, :3, :3] @ rig.heads[j] + rig.targets[:, j, :3, 3]),
-                                       self.scene.frame_dt)
+                T = np.asarray(rig.targets[:, j], np.float64)
+                target = T[:, :3, :3] @ rig.heads[j] + T[:, :3, 3]  # the commanded ankle, every frame of the motion
+                phases = stance_phases(target, self.scene.frame_dt)
                 phases = [(s_, min(e, len(sim) - 1)) for s_, e in phases if s_ < len(sim) - 1]
                 sides[side] = {"stance_phases": [list(p) for p in phases],
-                               "slip_m": phase_slips(np.asarray(sim), target, phases)}
+                               "slip_m": phase_slips(np.asarray(sim), target[: len(sim)], phases)}
             out.append(sides)
         return out
 
@@ -146,6 +203,7 @@ class RunRecorder:
         """The ``RunMetrics`` of what was recorded, with the solver's timing and the run's wall times [s]."""
         scene, solver = self.scene, self.solver
         timing = solver.timing
+        self._deformation.summarise(self.objects, self.avatars)
         for track, feet in zip(self.avatars, self.foot_slip()):
             slips = [v for f in feet.values() for v in f["slip_m"]]
             track["feet"] = feet

@@ -23,7 +23,8 @@ __all__ = ["AvatarMaterials", "avatar_materials"]
 class AvatarMaterials:
     """Per-particle arrays (P,): ``youngs_modulus`` [Pa], ``poisson_ratio``, ``densities`` [kg/m^3],
     ``model`` (``sim.materials`` codes, int32), ``yield_stress`` [Pa], ``kinematic_scale`` (1 - the
-    region's kinematic attenuation) and ``region`` (index into ``gaussians.regions.REGION_NAMES``)."""
+    region's kinematic attenuation) and ``region`` (index into ``gaussians.regions.REGION_NAMES``: the body
+    region, or the garment where ``material.regions`` has an entry for that garment)."""
 
     youngs_modulus: np.ndarray
     poisson_ratio: np.ndarray
@@ -68,6 +69,7 @@ def avatar_materials(m, particles, avatar, spacing: float) -> AvatarMaterials:
         for name, values in sorted(m.regions.items(), key=lambda item: order[item[0]]):
             if name in GARMENT_REGIONS:
                 sel = (garment == REGION_NAMES.index(name)) & ~is_bone
+                region[sel] = REGION_NAMES.index(name)  # a garment with its own material is its own region in metrics
                 if avatar.garments is None:
                     log.warning("material.regions.%s: avatar %r has no garment labels; the entry selects nothing",
                                 name, avatar.name)

@@ -61,6 +61,9 @@ class AvatarTrack:
     foot_joints: dict = field(default_factory=dict)
     """``{"left": j, "right": j}``: the rig's ankle joints (``pipeline.foot_contact.foot_joints``), for the
     foot-slip metric; empty when the rig's names have none."""
+    hand_joints: dict = field(default_factory=dict)
+    """``{"left": [j, ...], "right": [j, ...]}``: the rig's hand joints (``pipeline.hand_contact.hand_joints``),
+    for the hand-gap metric of avatar-to-avatar scenes; empty when the rig's names have none."""
 
 
 @dataclass

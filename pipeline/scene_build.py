@@ -194,7 +194,9 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
     meta = getattr(motion, "meta", None) or {}
     if "joint_map" in meta:
         provenance["motion_joint_map"] = {k: meta.get(src) for k, src in
-                                          (("naming", "joint_naming"), ("joint_map", "joint_map"), ("unmatched_rig", "unmatched_rig"))}
+                                          (("naming", "joint_naming"), ("joint_map", "joint_map"), ("unmatched_rig", "unmatched_rig"),
+                                           ("ignored_bvh", "ignored_bvh"), ("fingers_limited", "fingers_limited"),
+                                           ("fingers_ignored", "fingers_ignored"))}
 
     # Motion targets per frame, placed in the world: S'(t) = W S(t).
     W = _yaw_transform(a.position_m, a.yaw_deg)
@@ -247,8 +249,10 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
 
     log.info("avatar %d %r: %d particles (%d surface, %d bone)", index, avatar.name, n_av, n_surface, len(bone_rows))
     from .foot_contact import foot_joints
+    from .hand_contact import hand_joints
 
-    track = AvatarTrack(avatar.name, index, n_surface, provenance=provenance, foot_joints=foot_joints(avatar.rig.joint_names))
+    track = AvatarTrack(avatar.name, index, n_surface, provenance=provenance, foot_joints=foot_joints(avatar.rig.joint_names),
+                        hand_joints=hand_joints(avatar.rig.joint_names))
     return _PreparedAvatar(avatar_set, rig, groups, track, swept, avatar.rig, motion, W)
 
 

@@ -3,7 +3,7 @@
 ``run_sweep(config, grid)`` runs the cartesian product of ``grid`` (config keys -> values) through
 ``pipeline.run.run`` and records per setting the tracking error at the last evaluated frame (mean
 distance [m], RMSE [m], PCK@2cm), how the avatar and the first object responded (peak mean distance [m],
-the object's largest speed [m/s], the largest foot slip [m]), the run time (simulation seconds, ms per substep), the substeps and
+the object's largest speed [m/s], the largest foot slip [m], a belly's jiggle after a landing), the run time (simulation seconds, ms per substep), the substeps and
 the particle count; ``write_sweep`` writes ``sweep.csv``, ``sweep.json`` and, when matplotlib is
 importable (the ``plots`` extra), ``sweep.png``: run time against mean distance, Pareto front
 highlighted. ``pareto_front`` and ``cheapest_within`` work on plain numbers.
@@ -48,8 +48,8 @@ ALIASES = {
 
 #: The columns of ``sweep.csv`` after the grid keys (units in the names).
 RESULT_COLUMNS = ["status", "eval_frame", "mean_m", "rmse_m", "pck_2cm", "peak_mean_m", "object_max_speed_mps",
-                  "max_foot_slip_m", "sim_s", "ms_per_substep", "substeps",
-                  "particles", "run_dir"]
+                  "max_foot_slip_m", "belly_jiggle_amplitude_m", "belly_jiggle_decay_s", "sim_s", "ms_per_substep",
+                  "substeps", "particles", "run_dir"]
 
 
 def _split_top_level(text: str) -> list[str]:
@@ -224,7 +224,8 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
         run_dir = out / "runs" / f"{i:03d}"
         row = {**setting, "status": "ok", "eval_frame": None, "mean_m": math.nan, "rmse_m": math.nan,
                "pck_2cm": math.nan, "peak_mean_m": math.nan, "object_max_speed_mps": math.nan,
-               "max_foot_slip_m": math.nan, "sim_s": math.nan, "ms_per_substep": math.nan, "substeps": None,
+               "max_foot_slip_m": math.nan, "belly_jiggle_amplitude_m": math.nan, "belly_jiggle_decay_s": math.nan,
+               "sim_s": math.nan, "ms_per_substep": math.nan, "substeps": None,
                "particles": None, "run_dir": str(run_dir)}
         try:
             metrics = run(cfg, run_dir, render=False, progress=False, cache_dir=cache_dir).metrics
@@ -252,13 +253,16 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
 def _response(metrics: dict) -> dict:
     """How the first avatar and the first object responded: the avatar's largest mean distance to its
     pose over the run [m], the object's largest speed [m/s] (its exit speed after a kick), the largest
-    stance-phase foot slip [m] (NaN where there is none)."""
+    stance-phase foot slip [m], the belly's jiggle after a landing (amplitude [m], decay time [s];
+    ``pipeline.deformation_metrics.jiggle``) (NaN where there is none)."""
     avatar = metrics["avatars"][0] if metrics.get("avatars") else {}
     obj = metrics["objects"][0] if metrics.get("objects") else {}
     slip = avatar.get("max_foot_slip_m")
+    jig = avatar.get("regions", {}).get("belly", {}).get("jiggle") or {}
     return {"peak_mean_m": max(avatar.get("mean_m") or [math.nan]),
             "object_max_speed_mps": max(obj.get("speed_mps") or [math.nan]),
-            "max_foot_slip_m": math.nan if slip is None else slip}
+            "max_foot_slip_m": math.nan if slip is None else slip,
+            "belly_jiggle_amplitude_m": jig.get("amplitude_m", math.nan), "belly_jiggle_decay_s": jig.get("decay_s", math.nan)}
 
 
 def _preload_kernels(device: str) -> None:

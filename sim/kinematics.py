@@ -20,6 +20,7 @@ slerped about each joint's pivot), so it varies within the frame and limbs follo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,22 +95,42 @@ class KinematicRig:
         return len(self.targets) - 1
 
 
+def _per_rig(value: float | Sequence[float], count: int, name: str) -> list[float]:
+    """``value`` as one float per rig: a number for all ``count`` rigs, or a sequence of ``count``."""
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        return [float(value)] * count
+    values = [float(v) for v in value]
+    if len(values) != count:
+        raise ValueError(f"{name} must be a number or one per rig ({count}), got {len(values)} values")
+    return values
+
+
+def _one_or_all(values: list[float]):
+    """The single value when all are equal, else the list (for messages)."""
+    return values[0] if len(set(values)) == 1 else values
+
+
 class KinematicDriver:
     """Device-side Kabsch + LBS for any number of avatars at once (joints concatenated)."""
 
     def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device,
                  max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None,
-                 pose_tracking_gain: float = 0.0, response_damping: float = 0.0) -> None:
+                 pose_tracking_gain: float | Sequence[float] = 0.0,
+                 response_damping: float | Sequence[float] = 0.0) -> None:
         """``pose_recovery_alpha`` applies to every driven particle, ``bone_pose_recovery_alpha``
         (None = the same) to bone particles; ``pose_tracking_gain`` in [0, 1] is the fraction of the
         recovered skeleton's deviation from the target pose removed per frame; ``response_damping``
-        in [0, 1) the fraction of a driven particle's physical response ``v - v_k`` removed per frame."""
-        if not 0.0 <= pose_tracking_gain <= 1.0:
-            raise ValueError(f"pose_tracking_gain must lie in [0, 1], got {pose_tracking_gain}")
-        if not 0.0 <= response_damping < 1.0:
-            raise ValueError(f"response_damping must lie in [0, 1), got {response_damping}")
-        self.response_damping = float(response_damping)
-        self.tracking_gain = float(pose_tracking_gain)
+        in [0, 1) the fraction of a driven particle's physical response ``v - v_k`` removed per frame.
+        Each of the two is one number for every rig or a sequence of one per rig (``len(rigs)``): a
+        stiff and a compliant avatar in one scene."""
+        tracking = _per_rig(pose_tracking_gain, len(rigs), "pose_tracking_gain")
+        damping = _per_rig(response_damping, len(rigs), "response_damping")
+        if not all(0.0 <= g <= 1.0 for g in tracking):
+            raise ValueError(f"pose_tracking_gain must lie in [0, 1], got {_one_or_all(tracking)}")
+        if not all(0.0 <= b < 1.0 for b in damping):
+            raise ValueError(f"response_damping must lie in [0, 1), got {_one_or_all(damping)}")
+        #: Per-rig ``(pose_tracking_gain, response_damping)`` (host floats; the kernels read the arrays below).
+        self.servo_gains = list(zip(tracking, damping))
         self.device = device
         self.frame_dt = float(frame_dt)
         self.max_deviation_rad = float(np.radians(max_bone_deviation_deg)) if max_bone_deviation_deg else 0.0
@@ -146,6 +167,12 @@ class KinematicDriver:
                                 for r in rigs]).astype(np.float32)
 
         dev = device
+        #: Fraction of the recovered pose's deviation removed per frame, per joint (its rig's), shape (J_total,).
+        self.tracking_gain = wp.array(np.repeat(np.array(tracking, np.float32), [r.num_joints for r in rigs]),
+                                      dtype=float, device=dev)
+        #: Fraction of the physical response removed per frame, per driven particle (its rig's), shape (D,).
+        self.response_damping = wp.array(np.repeat(np.array(damping, np.float32), np.diff(p_off)), dtype=float,
+                                         device=dev)
         self.alpha = wp.array(alpha, dtype=float, device=dev)
         self.kinematic_scale = wp.array(scale, dtype=float, device=dev)
         self.parents = wp.array(parents.astype(np.int32), dtype=int, device=dev)

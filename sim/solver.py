@@ -42,6 +42,8 @@ log = logging.getLogger(__name__)
 
 METHODS = ("decoupled", "basic", "no_stress")
 KINEMATIC_INTERPOLATIONS = ("frame", "substep")
+#: The keys of a ``SolverOptions.rig_servo`` entry.
+SERVO_KEYS = ("settle_time_s", "pose_tracking_gain", "response_damping")
 _INT_MAX = 2**31 - 1
 _HEALTH_WHAT = {K.transfer.HEALTH_POSITION: "a non-finite position", K.transfer.HEALTH_VELOCITY: "a non-finite velocity",
                 K.transfer.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
@@ -244,6 +246,12 @@ class SolverOptions:
             per frame the deviation from the pose and the response velocity shrink by the same factor
             (a repeated root: critical damping, no overshoot); a deviation an impact left decays as
             ``exp(-t / tau)`` once the response has been damped. None: the two fractions as given.
+        rig_servo: Per-rig overrides of the three options above, a stiff drive for one avatar and a
+            compliant one for another: entry ``i`` (a mapping of any of ``settle_time_s``,
+            ``pose_tracking_gain``, ``response_damping``) applies to rig ``i``; a missing key, or a rig
+            past the end, keeps the value above. Its own ``settle_time_s`` replaces the two fractions for
+            that rig; ``{"settle_time_s": None}`` turns the rig's servo off (the fractions above, 0 and 0
+            with a servo on: the paper's free response). ``servo_gains(i)`` resolves rig ``i``'s gains.
         max_bone_deviation_deg: Largest rotation [deg] by which a recovered bone may differ from the
             rotation commanded for the frame just simulated (0 = unlimited).
         contact_friction: Coulomb friction coefficient between bodies of different contact fields.
@@ -287,6 +295,7 @@ class SolverOptions:
     pose_tracking_gain: float = 0.0
     response_damping: float = 0.0
     settle_time_s: float | None = None
+    rig_servo: tuple[dict, ...] = ()
     ground_on_response: bool = True
     max_bone_deviation_deg: float = 10.0
     contact_friction: float = 0.0
@@ -318,12 +327,34 @@ class SolverOptions:
                 raise ValueError("give either settle_time_s or pose_tracking_gain / response_damping, not both "
                                  f"(got settle_time_s={self.settle_time_s}, pose_tracking_gain={self.pose_tracking_gain}, "
                                  f"response_damping={self.response_damping})")
+        self.rig_servo = tuple(dict(o) for o in self.rig_servo)
+        for i, o in enumerate(self.rig_servo):
+            self._check_rig_servo(f"rig_servo[{i}]", o)
 
-    def servo_gains(self) -> tuple[float, float]:
-        """``(pose_tracking_gain, response_damping)`` per frame, from ``settle_time_s`` when it is set."""
-        if self.settle_time_s is None:
-            return self.pose_tracking_gain, self.response_damping
-        rate = 1.0 - math.exp(-self.frame_dt / self.settle_time_s)
+    def _check_rig_servo(self, key: str, o: dict) -> None:
+        unknown = sorted(set(o) - set(SERVO_KEYS))
+        if unknown:
+            raise ValueError(f"{key}: unknown keys {unknown}; allowed: {', '.join(SERVO_KEYS)}")
+        tau = o.get("settle_time_s", self.settle_time_s)
+        if "settle_time_s" in o and tau is not None and not tau > 0:
+            raise ValueError(f"{key}.settle_time_s must be > 0 (or None), got {tau}")
+        if not 0.0 <= o.get("pose_tracking_gain", 0.0) <= 1.0:
+            raise ValueError(f"{key}.pose_tracking_gain must lie in [0, 1], got {o['pose_tracking_gain']}")
+        if not 0.0 <= o.get("response_damping", 0.0) < 1.0:
+            raise ValueError(f"{key}.response_damping must lie in [0, 1), got {o['response_damping']}")
+        if tau is not None and (o.get("pose_tracking_gain") or o.get("response_damping")):
+            raise ValueError(f"{key}: give either settle_time_s or pose_tracking_gain / response_damping, not both "
+                             f"(settle_time_s={tau}, pose_tracking_gain={o.get('pose_tracking_gain')}, "
+                             f"response_damping={o.get('response_damping')}); settle_time_s None turns the servo off")
+
+    def servo_gains(self, rig: int | None = None) -> tuple[float, float]:
+        """``(pose_tracking_gain, response_damping)`` per frame, from ``settle_time_s`` when it is set; of
+        rig ``rig`` with its ``rig_servo`` override (None: the options' own, as for a rig without one)."""
+        o = self.rig_servo[rig] if rig is not None and rig < len(self.rig_servo) else {}
+        tau = o.get("settle_time_s", self.settle_time_s)
+        if tau is None:
+            return o.get("pose_tracking_gain", self.pose_tracking_gain), o.get("response_damping", self.response_damping)
+        rate = 1.0 - math.exp(-self.frame_dt / tau)
         return rate, rate
 
 
@@ -492,6 +523,8 @@ class MPMSolver:
         self.options = options
         self.num_particles = len(particles)
         rigs = list(rigs or [])
+        if len(options.rig_servo) > len(rigs):
+            raise ValueError(f"rig_servo must have at most one entry per rig ({len(rigs)}), got {len(options.rig_servo)}")
         self._rigs = rigs
         lo, hi = grid.lower, grid.upper
         outside = np.any((particles.positions < lo) | (particles.positions > hi), axis=1)
@@ -534,6 +567,9 @@ class MPMSolver:
         self.num_bodies = int(particles.contact_field.max()) + 1 if n else 1
         self.grid_mass = wp.zeros((self.num_bodies, *shape), dtype=float, device=dev)
         self.grid_momentum = wp.zeros((self.num_bodies, *shape), dtype=wp.vec3, device=dev)
+        #: Momentum [N s] each physics field has received through multi-field contact since the last
+        #: ``take_contact_impulses``, shape (B,), vec3 (``K.grid.grid_update``).
+        self.contact_impulse = wp.zeros(self.num_bodies, dtype=wp.vec3, device=dev)
         # The physics-grid body that each kinematic field's particles belong to (for the ground).
         kinematic_body = np.full(max(self.num_fields, 1), -1, np.int32)
         for g in range(self.num_fields):
@@ -582,9 +618,10 @@ class MPMSolver:
         # The first bad particle of the frame (see K.transfer.report_bad): [substep, particle * codes + code].
         self._health = wp.full(2, _INT_MAX, dtype=int, device=dev)
         self._health_speed = wp.zeros(1, dtype=float, device=dev)
+        gains = [options.servo_gains(i) for i in range(len(rigs))]  # (tracking gain, response damping) per rig
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
-                                      *options.servo_gains()) if rigs else None
+                                      [g for g, _ in gains], [b for _, b in gains]) if rigs else None
         #: Kinematic targets (``Control``); the driver's buffers, shared with ``state.bone_transforms``.
         self.control = Control()
         if self.driver is not None:
@@ -605,7 +642,8 @@ class MPMSolver:
         for name, value in (("origin", self._origin), ("dx", float(grid.dx)), ("inv_dx", 1.0 / grid.dx),
                             ("lower", self._lower), ("upper", self._upper), ("mass", self.grid_mass),
                             ("momentum", self.grid_momentum), ("kinematic_mass", self.kinematic_mass),
-                            ("kinematic_momentum", self.kinematic_momentum), ("kinematic_body", self.model.kinematic_body)):
+                            ("kinematic_momentum", self.kinematic_momentum), ("kinematic_body", self.model.kinematic_body),
+                            ("contact_impulse", self.contact_impulse)):
             setattr(self._grids, name, value)
         o = options
         self._params = K.structs.StepParams()
@@ -840,6 +878,16 @@ class MPMSolver:
     def escaped_count(self) -> int:
         """How many particle updates were stopped at the domain walls so far."""
         return int(self.escaped.numpy()[0])
+
+    def take_contact_impulses(self) -> np.ndarray:
+        """The momentum [N s] each physics field (body) has received from the others through multi-field
+        contact since the previous call (or the start), shape (B, 3), float64; zeroes the device sums.
+        All zero with one field (``contact: shared``: there the bodies share one velocity per node and
+        no exchange between them is resolved). Reads the device (one host synchronisation; call it once
+        per frame, not per substep)."""
+        out = self.contact_impulse.numpy().astype(np.float64)
+        self.contact_impulse.zero_()
+        return out
 
     def positions(self) -> np.ndarray:
         return self.state.x.numpy()

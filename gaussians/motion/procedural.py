@@ -1,9 +1,9 @@
-"""Procedural motions for CMU-named rigs: idle, kick, punch, push, jump, walk in place.
+"""Procedural motions for CMU-named rigs: idle, kick, punch, push, high five, jump, walk in place.
 
 All rotations follow ``gaussians.motion.base``'s convention (about the rest joint heads, world axes; y
 up, facing +z, left = +x). Leg rotations about x keep x fixed, so the kicking leg (and both legs
 of the jump) are solved exactly in the sagittal (y, z) plane by two-link inverse kinematics; the
-arms of the punch and the push by a 3D two-link IK with the elbow as a hinge (``_Arm``).
+arms of the punch, the push and the high five by a 3D two-link IK with the elbow as a hinge (``_Arm``).
 """
 
 from __future__ import annotations
@@ -516,6 +516,73 @@ def push_motion(rig: Rig, duration_s: float = 2.4, speed: float = 1.0, lean_deg:
 
 
 # ----------------------------------------------------------------------------------------------
+# High five
+# ----------------------------------------------------------------------------------------------
+def high_five_motion(rig: Rig, side: str = "right", duration_s: float = 2.0, speed: float = 1.0,
+                     reach: float = 0.92) -> KeyframedMotion:
+    """A high five: raise one open hand beside the head (palm forward, fingers up), swing it forward
+    and up to meet a partner's hand above the shoulder, hold, pull back, return to rest. The other
+    arm and the legs stay at rest. Two avatars facing each other, one with ``side="right"`` and the
+    other with ``side="left"``, make mirrored motions whose palms meet (``configs/high_five.yaml``).
+
+    The wrist (``*Hand`` head) follows a straight line from the raised pose to the meeting point,
+    ``reach`` x the arm's length from the posed shoulder, 0.22 m above it and a little inside it,
+    timed by a quintic smoothstep and solved by the hinge-elbow arm IK into dense keyframes (~120
+    per second); the hand is turned so the fingers point up (60 deg above forward at the meeting
+    point) with the thumb to the midline, so the palm faces +z. Timeline: hand raised at 0.25 of
+    the duration, swing starts at 0.35; swing 0.30 s, hold 0.10 s, pull-back 0.30 s (each divided
+    by ``speed``); rest at the end.
+
+    Args:
+        rig: A CMU-named rig (with ``*FingerBase``, ``*HandFinger1`` and ``LThumb`` / ``RThumb``).
+        side: The arm, ``"right"`` or ``"left"``.
+        duration_s: Total duration [s], >= 1.556 / ``speed``.
+        speed: Speed factor in [0.25, 4] (scales the swing / hold / pull-back times).
+        reach: Shoulder-to-wrist distance at the meeting point, as a fraction of the arm's length
+            (upper arm + forearm), in [0.6, 0.97].
+
+    Returns:
+        A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "high_five", "side", "hand_joint",
+        "contact_time_s", "meet_point"}`` (meet point: the wrist target [m], shape (3,)).
+    """
+    side_l = str(side).lower()
+    if side_l not in ("right", "left"):
+        raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+    _check_speed_duration(duration_s, speed, 0.70)
+    if not (np.isfinite(reach) and 0.6 <= reach <= 0.97):
+        raise ValueError(f"reach must be in [0.6, 0.97], got {reach}")
+    s = "Left" if side_l == "left" else "Right"
+    _require_joints(rig, [f"{s}Arm", f"{s}ForeArm", f"{s}Hand", f"{s}FingerBase", f"{s}HandFinger1", f"{s[0]}Thumb"],
+                    "high_five")
+    arm = _Arm(rig, s)
+    sk = _posed(rig, {})
+    sh = arm.shoulder_at(sk)
+    up, inward = 0.22, -arm.sgn * 0.04
+    fwd = np.sqrt(max((reach * (arm.l1 + arm.l2)) ** 2 - up**2 - inward**2, 1e-6))
+    meet = sh + np.array([inward, up, fwd])
+    raised = sh + np.array([arm.sgn * 0.16, 0.20, 0.02])
+    pole_r, pole_m = np.array([arm.sgn * 1.0, -1.0, -0.3]), np.array([arm.sgn * 0.6, -1.0, 0.0])
+    D, v = float(duration_s), float(speed)
+
+    def pose(w: float) -> dict:  # w in [0, 1]: hand raised -> at the meeting point
+        elev = np.radians(80.0 - 20.0 * w)  # fingers' elevation above forward
+        fingers = np.array([0.0, np.sin(elev), np.cos(elev)])
+        return arm.solve(sk, (1 - w) * raised + w * meet, (1 - w) * pole_r + w * pole_m, fingers)
+
+    t_r, t_s = 0.25 * D, 0.35 * D
+    t_meet = t_s + 0.30 / v
+    t_hold = t_meet + 0.10 / v
+    t_back = t_hold + 0.30 / v
+    keys = _extend_hold_retract_keys(pose, t_r, t_s, t_meet, t_hold, t_back, D)
+    logger.info("high five (%s): hands meet at t = %.3f s, wrist at %s m", side_l, t_meet, np.round(meet, 3))
+    return KeyframedMotion(
+        rig, keys, interpolation="catmull_rom",
+        meta={"kind": "high_five", "side": side_l, "hand_joint": f"{s}Hand", "contact_time_s": t_meet,
+              "meet_point": meet.astype(np.float32)},
+    )
+
+
+# ----------------------------------------------------------------------------------------------
 # Jump
 # ----------------------------------------------------------------------------------------------
 GRAVITY_M_S2 = 9.81
@@ -666,6 +733,7 @@ PROCEDURAL_MOTIONS: dict[str, Callable[..., KeyframedMotion]] = {
     "kick": kick_motion,
     "punch": punch_motion,
     "push": push_motion,
+    "high_five": high_five_motion,
     "jump": jump_motion,
     "walk_in_place": walk_in_place_motion,
 }
@@ -680,6 +748,8 @@ def procedural_motion(name: str, rig: Rig, **params) -> KeyframedMotion:
       extended ``reach`` [m] forward (+z) at shoulder height with a torso twist, then retracted.
     * ``"push"`` (``duration_s``, ``speed``, ``lean_deg``): a two-handed push, palms out, torso
       leaning forward.
+    * ``"high_five"`` (``side``, ``duration_s``, ``speed``, ``reach``): one open hand raised and swung
+      forward to meet a partner's above the shoulder, palm forward; mirror it with the other side.
     * ``"jump"`` (``duration_s``, ``height``, ``crouch_depth``): crouch, take-off, ballistic flight
       (root rising ``height`` [m] under g = 9.81 m/s^2, feet off the ground), landing crouch.
     * ``"walk_in_place"`` (``duration_s``, ``period_s``, ``lift_deg``, ``arm_swing_deg``): marching.

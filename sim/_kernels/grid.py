@@ -89,7 +89,10 @@ def grid_update(
     resolves each body's velocity against the centre-of-mass velocity along the body's outward
     normal (from the mass gradients of the body and of the others): approaching bodies lose their relative normal velocity
     (with Coulomb friction ``contact_friction`` on the tangential part), separating bodies move
-    freely, so there is no tension between bodies. The kinematic grids get no boundary conditions:
+    freely, so there is no tension between bodies. The momentum this projection gives body ``f`` at
+    the node, ``m_f (v_f,after - v_f,before)`` (before the ground and the walls), is added to
+    ``grids.contact_impulse[f]``; with two bodies the normals are opposite and the two bodies' shares
+    cancel, so what one body receives the other loses. The kinematic grids get no boundary conditions:
     they carry the commanded motion only.
     """
     a, b, c = wp.tid()
@@ -145,6 +148,7 @@ def grid_update(
                         else:
                             tangential = tangential * ((t_len - contact_friction * approach) / t_len)
                         vel = v_cm + tangential
+                        wp.atomic_add(grids.contact_impulse, f, m * vel - grid_momentum[f, i, j, k])
             if on_ground:
                 v_ref = wp.vec3()
                 for kf in range(num_kinematic):

@@ -146,7 +146,7 @@ def next_pose(
     parents: wp.array(dtype=int),
     heads: wp.array(dtype=wp.vec3),
     attach_to_parent: int,
-    tracking_gain: float,
+    tracking_gain: wp.array(dtype=float),
     target: wp.array2d(dtype=wp.mat44),
     frame: int,
     num_joints: int,
@@ -160,9 +160,10 @@ def next_pose(
     bone particles its target pose relative to its parent's (``connected_pose``, which with
     ``attach_to_parent`` also keeps the skeleton connected). ``following[j] = tracked[j] @
     target_t[j]^-1 @ target_t+1[j]``: the target's incremental transform applied in the joint's
-    canonical frame to ``tracked``, which is ``current`` except with ``tracking_gain`` g > 0: each
-    estimated rotation is first turned the fraction g of the way back to the target's (slerp), and the
-    root's translation likewise, then connected the same way. The frame's kinematic velocity carries
+    canonical frame to ``tracked``, which is ``current`` except where the joint's ``tracking_gain[j]``
+    (g, one per joint, so each avatar has its own) is > 0: each estimated rotation is first turned the
+    fraction g of the way back to the target's (slerp), and the root's translation likewise, then
+    connected the same way. The frame's kinematic velocity carries
     the particles from ``current`` to ``following``, so it holds the pull back too: the skeleton's
     deviation from the target pose decays by (1 - g) per frame, like a muscle that pulls the body
     back to its pose (g = 0: ``tracked == current``, every deviation kept, as in the paper).
@@ -172,16 +173,17 @@ def next_pose(
         parent = parents[j]
         current[j] = connected_pose(est, j, parent, counts[j], current, heads, attach_to_parent, target, frame)
         trk = est
-        if counts[j] >= 3 and tracking_gain > 0.0:
+        g = tracking_gain[j]
+        if counts[j] >= 3 and g > 0.0:
             T = target[frame, j]
             Rt = rotation_part(T)
             Re = rotation_part(est)
             q = wp.quat_from_matrix(wp.transpose(Re) * Rt)
-            R = Re * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, tracking_gain))
+            R = Re * wp.quat_to_matrix(wp.quat_slerp(wp.quat_identity(), q, g))
             # keep the bone particles' centroid's image consistent: rotate about the joint's pivot
             pivot = wp.transform_point(est, heads[j])
             if parent < 0:
-                pivot = pivot + tracking_gain * (wp.transform_point(T, heads[j]) - pivot)
+                pivot = pivot + g * (wp.transform_point(T, heads[j]) - pivot)
             trk = rigid(R, pivot - R * heads[j])
         trk = connected_pose(trk, j, parent, counts[j], tracked, heads, attach_to_parent, target, frame)
         tracked[j] = trk
@@ -232,7 +234,7 @@ def kinematic_velocity_update(
     skin_weights: wp.array2d(dtype=float),
     pose_recovery_alpha: wp.array(dtype=float),
     kinematic_scale: wp.array(dtype=float),
-    response_damping: float,
+    response_damping: wp.array(dtype=float),
     inv_frame_dt: float,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
@@ -248,8 +250,9 @@ def kinematic_velocity_update(
     ``grad v != grad v_k`` in the decoupled F update, i.e. as elastic stress that pulls the region
     along with its neighbours. ``recovery_velocity[d]`` receives the pose-recovery part
     ``a (x_kin,now - x_sim,now) / frame_dt`` (held over the frame by the per-substep interpolation).
-    ``response_damping`` (b in [0, 1)) removes that fraction of the physical response ``v - v_k,old``
-    first: with b = 0 (the paper) a response persists until stress undoes it.
+    ``response_damping[d]`` (b in [0, 1), per driven particle: each avatar its own) removes that fraction
+    of the physical response ``v - v_k,old`` first: with b = 0 (the paper) a response persists until
+    stress undoes it.
     """
     d = wp.tid()
     p = driven_particle[d]
@@ -257,7 +260,7 @@ def kinematic_velocity_update(
     x_next = blend(following, skin_indices, skin_weights, d, canonical[d])
     a = pose_recovery_alpha[d]
     vk = (x_next - (1.0 - a) * x_now - a * x[p]) * inv_frame_dt
-    v[p] = driven_velocity(v[p], kinematic_velocity[p], vk, kinematic_scale[d], response_damping)
+    v[p] = driven_velocity(v[p], kinematic_velocity[p], vk, kinematic_scale[d], response_damping[d])
     kinematic_velocity[p] = vk
     recovery_velocity[d] = (a * inv_frame_dt) * (x_now - x[p])
 

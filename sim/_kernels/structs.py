@@ -44,7 +44,9 @@ class Grids:
     """The physics grid (a field per body) and the kinematic grids (one per avatar): node ``(i, j, k)``
     at ``origin + dx (i, j, k)`` [m]; mass [kg] and momentum [kg m/s] (velocity [m/s] after the grid
     update); particles stay inside ``[lower, upper]`` [m]; ``kinematic_body[g]``: the physics field of
-    kinematic grid ``g``'s particles."""
+    kinematic grid ``g``'s particles; ``contact_impulse[f]``: the momentum [kg m/s] (= N s) field ``f`` has
+    received from the other fields through multi-field contact, summed over nodes and substeps until
+    the host reads and zeroes it (``MPMSolver.take_contact_impulses``)."""
 
     origin: wp.vec3
     dx: float
@@ -56,6 +58,7 @@ class Grids:
     kinematic_mass: wp.array4d(dtype=float)
     kinematic_momentum: wp.array4d(dtype=wp.vec3)
     kinematic_body: wp.array(dtype=int)
+    contact_impulse: wp.array(dtype=wp.vec3)
 
 
 @wp.struct

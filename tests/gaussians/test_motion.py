@@ -113,7 +113,7 @@ def kick(avatar):
 
 
 def test_procedural_registry_errors(avatar):
-    with pytest.raises(ValueError, match=r"motion name must be one of \['idle', 'jump', 'kick', 'punch', 'push', 'walk_in_place'\], got 'dance'"):
+    with pytest.raises(ValueError, match=r"motion name must be one of \['high_five', 'idle', 'jump', 'kick', 'punch', 'push', 'walk_in_place'\], got 'dance'"):
         procedural_motion("dance", avatar.rig)
     with pytest.raises(ValueError, match=r"parameters must be among \['side', 'duration_s', 'height', 'reach'\], got unknown \['speed'\]"):
         procedural_motion("kick", avatar.rig, speed=3)

@@ -1,4 +1,4 @@
-"""Procedural punch, push and jump on the Anny rig: reach, symmetry, ballistics, rigidity, ground."""
+"""Procedural punch, push, high five and jump on the Anny rig: reach, symmetry, ballistics, rigidity, ground."""
 
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ def motions(rig) -> dict:
         "punch_right": procedural_motion("punch", rig),
         "punch_left": procedural_motion("punch", rig, side="left"),
         "push": procedural_motion("push", rig),
+        "high_five_right": procedural_motion("high_five", rig),
+        "high_five_left": procedural_motion("high_five", rig, side="left"),
         "jump": procedural_motion("jump", rig),
     }
 
@@ -42,7 +44,7 @@ def _tiny_rig() -> Rig:
 # Registry and parameter errors
 # ----------------------------------------------------------------------------------------------
 def test_registry_and_parameter_errors(rig):
-    with pytest.raises(ValueError, match=r"motion name must be one of \['idle', 'jump', 'kick', 'punch', 'push', 'walk_in_place'\], got 'dance'"):
+    with pytest.raises(ValueError, match=r"motion name must be one of \['high_five', 'idle', 'jump', 'kick', 'punch', 'push', 'walk_in_place'\], got 'dance'"):
         procedural_motion("dance", rig)
     with pytest.raises(ValueError, match=r"motion 'punch' parameters must be among \['side', 'duration_s', 'speed', 'reach'\], got unknown \['height'\]"):
         procedural_motion("punch", rig, height=0.1)
@@ -68,7 +70,13 @@ def test_registry_and_parameter_errors(rig):
         procedural_motion("jump", rig, crouch_depth=0.5)
     with pytest.raises(ValueError, match=r"duration_s must be >= 1\.\d{3} s for height 0.3 m and crouch_depth 0.15 m, got 1.0"):
         procedural_motion("jump", rig, duration_s=1.0)
-    for name in ("punch", "push", "jump"):
+    with pytest.raises(ValueError, match=r"reach must be in \[0.6, 0.97\], got 1.2"):
+        procedural_motion("high_five", rig, reach=1.2)
+    with pytest.raises(ValueError, match="side must be 'right' or 'left', got 'both'"):
+        procedural_motion("high_five", rig, side="both")
+    with pytest.raises(ValueError, match=r"duration_s must be >= 1.556 s at speed 1.0, got 1.0"):
+        procedural_motion("high_five", rig, duration_s=1.0)
+    for name in ("punch", "push", "high_five", "jump"):
         with pytest.raises(ValueError, match=f"motion '{name}' needs CMU-named joints"):
             procedural_motion(name, _tiny_rig())
 
@@ -76,7 +84,7 @@ def test_registry_and_parameter_errors(rig):
 # ----------------------------------------------------------------------------------------------
 # Every new motion: rigid transforms, bone lengths, rest at both ends, nothing below the ground
 # ----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("key", ["punch_right", "punch_left", "push", "jump"])
+@pytest.mark.parametrize("key", ["punch_right", "punch_left", "push", "high_five_right", "jump"])
 def test_rigid_bone_lengths_rest_ends(rig, motions, key):
     m = motions[key]
     times = np.linspace(0.0, m.duration_s, 50)
@@ -96,7 +104,7 @@ def test_rigid_bone_lengths_rest_ends(rig, motions, key):
     assert np.abs(d - rest).max() < 1e-4
 
 
-@pytest.mark.parametrize("key", ["punch_right", "push", "jump"])
+@pytest.mark.parametrize("key", ["punch_right", "push", "high_five_right", "jump"])
 def test_mesh_stays_above_ground(avatar, motions, key):
     m = motions[key]
     for t in np.linspace(0.0, m.duration_s, 31):
@@ -163,6 +171,37 @@ def test_punch_speed_and_reach(rig, motions):
     assert fast.meta["strike_time_s"] < slow.meta["strike_time_s"]
     p = _heads(rig, fast, [fast.meta["strike_time_s"]])[0, hand]
     assert abs(p[2] - rig.heads[hand, 2] - 0.20) < 1e-4
+
+
+# ----------------------------------------------------------------------------------------------
+# High five
+# ----------------------------------------------------------------------------------------------
+def test_high_five_raises_one_open_hand_forward_palm_out_and_mirrors(avatar, rig, motions):
+    m, left = motions["high_five_right"], motions["high_five_left"]
+    t = m.meta["contact_time_s"]
+    assert m.meta["kind"] == "high_five" and m.meta["hand_joint"] == "RightHand" and left.meta["contact_time_s"] == t
+    p = _heads(rig, m, [t])[0]
+    hand, shoulder, other = rig.index("RightHand"), rig.index("RightArm"), rig.index("LeftHand")
+    np.testing.assert_allclose(p[hand], m.meta["meet_point"], atol=1e-4)  # the IK reaches the meeting point
+    assert p[hand, 1] - rig.heads[shoulder, 1] > 0.2, "hand above the shoulder"
+    assert p[hand, 2] - rig.heads[hand, 2] > 0.2, "hand swung forward"
+    # Fingers up, the hand's mesh plane (the palm) facing forward.
+    fing = p[rig.index("RightFingerBase")] - p[hand]
+    assert fing[1] / np.linalg.norm(fing) > 0.75, fing
+    v = lbs_numpy(avatar.mesh_vertices, avatar.mesh_skin_indices, avatar.mesh_skin_weights, m.skinning_transforms(t))
+    ids = [rig.index(n) for n in rig.joint_names if n.startswith("R") and ("Hand" in n or "Finger" in n or "Thumb" in n)]
+    mask = np.isin(avatar.mesh_skin_indices[:, 0], ids) & (avatar.mesh_skin_weights[:, 0] > 0.5)
+    normal = np.linalg.svd(v[mask] - v[mask].mean(0), full_matrices=False)[2][2]
+    assert abs(normal[2]) > 0.75, normal
+    # The meeting instant is the hand's furthest forward; the other arm and the legs stay at rest.
+    h = _heads(rig, m, np.linspace(0, m.duration_s, 121))
+    assert h[:, hand, 2].max() - p[hand, 2] < 2e-3
+    assert np.allclose(h[:, other], rig.heads[other], atol=1e-6)
+    assert np.allclose(h[:, rig.index("LeftToeBase")], rig.heads[rig.index("LeftToeBase")], atol=1e-6)
+    # Mirrored: the left-handed motion is the right-handed one reflected in x = 0.
+    hl = _heads(rig, left, [t])[0]
+    for a, b in (("RightHand", "LeftHand"), ("RightForeArm", "LeftForeArm"), ("RightFingerBase", "LeftFingerBase")):
+        assert np.allclose(p[rig.index(a)] * [-1, 1, 1], hl[rig.index(b)], atol=2e-3), (a, b)
 
 
 # ----------------------------------------------------------------------------------------------

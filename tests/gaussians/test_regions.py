@@ -151,6 +151,33 @@ def test_response_damping_removes_a_fraction_of_the_physical_response_per_frame(
         KinematicDriver([rig], 0.02, 0.0, wp.get_device("cpu"), response_damping=1.0)
 
 
+def test_response_damping_per_rig_damps_each_avatar_by_its_own_fraction():
+    import warp as wp
+
+    from sim import KinematicDriver, KinematicRig
+
+    canonical = np.zeros((3, 3), np.float32)
+    targets = np.tile(np.eye(4, dtype=np.float32), (2, 1, 1, 1))
+
+    def rig(first: int) -> KinematicRig:
+        return KinematicRig(np.arange(first, first + 3, dtype=np.int32), canonical, np.zeros((3, 1), np.int32),
+                            np.ones((3, 1), np.float32), np.array([-1], np.int32), np.arange(3, dtype=np.int32),
+                            np.zeros(3, np.int32), targets)
+
+    driver = KinematicDriver([rig(0), rig(3)], 0.02, 0.0, wp.get_device("cpu"), response_damping=[0.0, 0.25])
+    assert driver.servo_gains == [(0.0, 0.0), (0.0, 0.25)]
+    state = type("S", (), {})()
+    state.x = wp.zeros(6, dtype=wp.vec3, device="cpu")
+    state.v = wp.array(np.ones((6, 3), np.float32), dtype=wp.vec3, device="cpu")
+    state.kinematic_velocity = wp.zeros(6, dtype=wp.vec3, device="cpu")
+    driver.update(0, state)
+    np.testing.assert_allclose(state.v.numpy()[:, 0], [1, 1, 1, 0.75, 0.75, 0.75], atol=1e-6)
+    with pytest.raises(ValueError, match=r"pose_tracking_gain must be a number or one per rig \(2\), got 3 values"):
+        KinematicDriver([rig(0), rig(3)], 0.02, 0.0, wp.get_device("cpu"), pose_tracking_gain=[0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match=r"response_damping must lie in \[0, 1\), got \[0.0, 1.0\]"):
+        KinematicDriver([rig(0), rig(3)], 0.02, 0.0, wp.get_device("cpu"), response_damping=[0.0, 1.0])
+
+
 def test_garments_come_from_the_outfit_and_reach_the_particles_under_them():
     from gaussians.avatars.anny import cached_anny_avatar
     from gaussians.avatars.regions import GARMENT_REGIONS, garment_labels

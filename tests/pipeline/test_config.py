@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -101,12 +102,46 @@ def test_every_solver_option_is_a_config_key_or_solver_only():
     from sim import SolverOptions
 
     solver_only = {"method", "max_substeps", "ground_sticky"}  # method: sim.method, passed apart
+    from_avatars = {"rig_servo"}  # the avatars' servo overrides (avatar.settle_time_s, ...)
     options = {f.name for f in dataclasses.fields(SolverOptions)}
     from_config = [f.metadata["solver"] for f in dataclasses.fields(SimConfig) if "solver" in f.metadata]
     assert len(from_config) == len(set(from_config)), "two config keys set one solver option"
-    assert set(from_config) | solver_only == options, sorted(options ^ (set(from_config) | solver_only))
+    assert set(from_config) | solver_only | from_avatars == options, \
+        sorted(options ^ (set(from_config) | solver_only | from_avatars))
     cfg = config_from_dict({"sim": {"substeps": 7, "ground": False, "gravity_mps2": [0.0, -1.0, 0.0]}})
     opts = solver_options(cfg)
     assert opts["substeps"] == 7 and opts["ground_y"] == float("-inf") and opts["gravity"] == (0.0, -1.0, 0.0)
     assert solver_options(config_from_dict({}))["substeps"] is None
     assert "dx_m" in SCENE_KEYS and "cfl" not in SCENE_KEYS
+
+
+def test_an_avatar_can_override_the_pose_servo():
+    """``avatar.settle_time_s`` (and the two fractions): ``inherit`` = the ``sim`` key, a number = this avatar's
+    own servo, null = none for this avatar; they reach ``SolverOptions.rig_servo`` and not the scene cache key."""
+    from pipeline.cache import scene_cache_key
+    from pipeline.config import solver_options
+    from sim import SolverOptions
+
+    two = {"avatars": [{"avatar": {"settle_time_s": 0.05}}, {"avatar": {}}, {"avatar": {"settle_time_s": None}}]}
+    opts = solver_options(config_from_dict(two))
+    assert opts["rig_servo"] == ({"settle_time_s": 0.05}, {}, {"settle_time_s": None})
+    o = SolverOptions(**opts)
+    assert o.servo_gains(0)[0] > o.servo_gains(1)[0] > 0 and o.servo_gains(2) == (0.0, 0.0)
+    assert solver_options(config_from_dict({}))["rig_servo"] == ()
+    free = config_from_dict({"avatar": {"settle_time_s": None, "response_damping": 0.2}})
+    assert SolverOptions(**solver_options(free)).servo_gains(0) == (0.0, 0.2)
+    # a servo of its own replaces the sim section's fractions for that avatar
+    own = config_from_dict({"sim": {"settle_time_s": None, "pose_tracking_gain": 0.1}, "avatar": {"settle_time_s": 0.3}})
+    assert SolverOptions(**solver_options(own)).servo_gains(0)[0] == pytest.approx(1 - math.exp(-1 / 9))
+    assert scene_cache_key(config_from_dict({"avatar": {"settle_time_s": 0.4}})) == scene_cache_key(config_from_dict({}))
+    for data, message in (
+            ({"avatar": {"settle_time_s": "soon"}}, r"avatar.settle_time_s: must be float or one of 'inherit', got 'soon'"),
+            ({"avatars": [{"avatar": {}}, {"avatar": {"settle_time_s": 0}}]}, r"avatars\[1\].avatar.settle_time_s: must be > 0"),
+            ({"avatar": {"pose_tracking_gain": 0.2}}, r"avatar.pose_tracking_gain: set by the pose servo \(sim.settle_time_s "
+                                                      r"= 0.15\); must be 0 or inherit, or turn the servo off with "
+                                                      r"avatar.settle_time_s: null, got 0.2"),
+            ({"avatar": {"settle_time_s": 0.2, "response_damping": 0.1}}, r"avatar.response_damping: set by the pose servo "
+                                                                          r"\(avatar.settle_time_s = 0.2\)"),
+            ({"avatar": {"settle_time_s": None, "response_damping": 1.0}}, r"avatar.response_damping: must lie in \[0, 1\)")):
+        with pytest.raises(ConfigError, match=message):
+            config_from_dict(data)

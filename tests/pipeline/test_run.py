@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from pipeline.config import load_config
 from pipeline.run import run
@@ -78,6 +79,10 @@ def test_every_config_simulates_two_frames(name, tmp_path):
     if "shared/data" in path.read_text() and not (REPO.parent / "shared" / "data").is_dir():
         pytest.skip("needs the real data in ../shared/data")
     overrides = SMALL + ["sim.frames=2", "sim.device=cpu", "eval.frames=[2]"]
+    several = (yaml.safe_load(path.read_text()) or {}).get("avatars")
+    if several:  # an `avatars:` scene: the reduced Gaussian count per avatar
+        overrides = [f"avatars.{i}.avatar.num_gaussians=1500" for i in range(len(several))] + [
+            o for o in overrides if not o.startswith("avatar.")]
     if "my_trained_avatar.ply" in path.read_text():  # bring-your-own example: a synthetic trained splat stands in
         from gaussians import write_ply
         from gaussians.avatars.synthetic_human import synthetic_splat

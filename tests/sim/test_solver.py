@@ -192,6 +192,29 @@ def test_multi_field_contact_conserves_momentum_and_lets_bodies_separate():
     assert x[:n, 0].max() < x[n:, 0].min()  # and never interpenetrated
 
 
+def test_contact_impulse_is_each_bodys_momentum_change_equal_and_opposite():
+    """``take_contact_impulses``: what each block received through multi-field contact, summed in the grid
+    update, is its own momentum change read from the particles (no gravity, ground or walls reach them),
+    and the two are equal and opposite; the shared grid resolves no exchange, so it reads zero."""
+    for multi_field in (True, False):
+        solver, n, _ = colliding_blocks(multi_field, frames=0)
+        m = solver.model.mass.numpy().astype(np.float64)
+        p0 = [(m[s, None] * solver.velocities()[s]).sum(0) for s in (slice(0, n), slice(n, None))]
+        taken = np.zeros((2, 3))
+        for _ in range(30):
+            solver.advance_frame()
+            j = solver.take_contact_impulses()
+            taken[: len(j)] += j
+        p1 = [(m[s, None] * solver.velocities()[s]).sum(0) for s in (slice(0, n), slice(n, None))]
+        if not multi_field:
+            assert np.all(taken == 0.0)
+            continue
+        dp = np.array(p1) - np.array(p0)
+        assert abs(taken[0, 0]) > 0.1 * abs(p0[0][0]), taken  # a real exchange
+        np.testing.assert_allclose(taken, dp, atol=0.01 * abs(taken[0, 0]))
+        assert np.linalg.norm(taken[0] + taken[1]) < 1e-4 * np.linalg.norm(taken[0])
+
+
 def pulled_apart(multi_field: bool) -> float:
     """Block B leaves block A, which it touches, at 1 m/s; returns A's mean speed afterwards."""
     a = block([-0.1, 0.4, -0.05], [0.1, 0.1, 0.1], 0.0125, E=2e4, gravity=0.0)
