@@ -20,3 +20,25 @@ def test_kick_masses_heavier_balls_leave_slower_and_deflect_the_leg_more(tmp_pat
     assert speeds[0] > speeds[1] > speeds[2] and speeds[0] > 1.0, speeds
     assert peaks[0] < peaks[1] < peaks[2], peaks
     assert (tmp_path / "sweep.csv").read_text().splitlines()[0].count("object_max_speed_mps") == 1
+
+
+def test_walk_with_the_ground_stays_on_its_pose_with_the_servo(tmp_path):
+    """The walk clip's feet dip below the ground, which refuses them; with the pose servo the body returns
+    to its pose after every refused step instead of drifting (configs/walk_ground.yaml; full size:
+    bench/NOTES.md)."""
+    import json
+
+    from pipeline.config import load_config
+    from pipeline.run import run
+
+    small = ["avatar.num_gaussians=2000", "sim.dx_m=0.045", "sim.frames=101", "eval.frames=[100]"]
+    results = {}
+    for name, tau in (("servo", "0.15"), ("free", "null")):
+        cfg = load_config(REPO / "configs" / "walk_ground.yaml", small + [f"sim.settle_time_s={tau}"])
+        run(cfg, tmp_path / name, render=False, progress=False)
+        results[name] = json.loads((tmp_path / name / "metrics.json").read_text())
+    servo, free = results["servo"], results["free"]
+    at_100 = servo["per_frame"][-1]
+    assert at_100["frame"] == 100 and at_100["mean_m"] <= 0.005 and at_100["pck_2cm"] >= 0.95, at_100
+    assert servo["avatars"][0]["max_foot_slip_m"] <= 0.01, servo["avatars"][0]["feet"]
+    assert free["per_frame"][-1]["mean_m"] > 1.5 * at_100["mean_m"], (free["per_frame"][-1], at_100)
