@@ -31,7 +31,8 @@ sim:
   ground_friction: 0.5
   contact: shared             # one physics grid (sticky), as the paper; multi_field lets bodies separate
   pose_recovery_alpha: 0.1    # pull particles 10% of the way back onto the recovered skeleton per frame
-  settle_time_s: 0.15         # critically damped pose servo (tau, s); null = the paper's free response
+  settle_time_s: 0.08         # critically damped pose servo (tau, s), stiffer than the sim default 0.15 so the kicking
+                              # foot is back on its pose before it lands, even after an 8 kg ball; null = the paper's free response
   max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
   domain_upper_m: [null, null, 6.0]   # room along +z for the kicked ball (else the wall 0.8 m on turns it back)

@@ -22,6 +22,21 @@ def test_kick_masses_heavier_balls_leave_slower_and_deflect_the_leg_more(tmp_pat
     assert (tmp_path / "sweep.csv").read_text().splitlines()[0].count("object_max_speed_mps") == 1
 
 
+
+def test_after_an_8kg_ball_the_kicking_foot_lands_on_its_pose_and_stays(tmp_path):
+    """The kick configs' servo (0.08 s) brings the deflected leg back before the foot lands (frame 62):
+    both feet slip <= 1 cm in their stance phases (with 0.15 s the kicking foot landed 1.6 cm off at this size,
+    2.8 cm at full size) and the deviation settles."""
+    from pipeline.config import load_config
+    from pipeline.run import run
+
+    small = ["avatar.num_gaussians=2000", "sim.dx_m=0.045", "sim.frames=70", "eval.frames=[70]", "objects.0.mass_kg=8.0"]
+    avatar = run(load_config(REPO / "configs" / "kick_masses.yaml", small), tmp_path, render=False,
+                 progress=False).metrics["avatars"][0]
+    assert avatar["feet"]["right"]["stance_phases"] == [[62, 69]], avatar["feet"]  # the kicking foot lands
+    assert avatar["max_foot_slip_m"] <= 0.01, avatar["feet"]
+    assert avatar["mean_m"][-1] < 0.3 * max(avatar["mean_m"]), avatar["mean_m"]
+
 def test_walk_with_the_ground_stays_on_its_pose_with_the_servo(tmp_path):
     """The walk clip's feet dip below the ground, which refuses them; with the pose servo the body returns
     to its pose after every refused step instead of drifting (configs/walk_ground.yaml; full size:
