@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from gaussians.core.atomic import atomic_path
 
 from .video import VideoReader, read_video_frame_count, to_uint8
 
@@ -45,15 +46,8 @@ def write_png(path, image) -> Path:
 
     image = _as_rgb_uint8("image", image)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png") as tmp:
         iio.imwrite(tmp, image, extension=".png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     logger.info("wrote %s (%dx%d)", path, image.shape[1], image.shape[0])
     return path
 

@@ -9,11 +9,12 @@ import logging
 import os
 import re
 import subprocess
-import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
 import numpy as np
+
+from gaussians.core.atomic import temporary_sibling
 
 __all__ = ["VideoWriter", "VideoReader", "write_video", "read_video_frame_count", "probe_video", "to_uint8"]
 
@@ -68,10 +69,7 @@ class VideoWriter:
         self._shape: tuple[int, ...] | None = None
         self._gen = None
         self._closed = False
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temporary_sibling(self.path)
 
     def __enter__(self) -> "VideoWriter":
         return self

@@ -30,11 +30,11 @@ Avatar folder (``save_avatar`` / ``load_avatar``): ``gaussians.ply`` (see ``gaus
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from gaussians.core.atomic import atomic_open
 from gaussians.core.ply import read_ply, write_ply
 from gaussians.core.types import Avatar, Rig
 
@@ -44,15 +44,8 @@ RIG_FORMAT_VERSION = 1
 
 
 def _save_npz_atomic(path: Path, **arrays: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def _require(path: Path, data, keys: list[str]) -> None:

@@ -17,11 +17,11 @@ The stored (pre-activation) values are kept as they are, so write -> read is bit
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from gaussians.core.atomic import atomic_open
 from gaussians.core.types import GaussianCloud
 
 __all__ = ["write_ply", "read_ply"]
@@ -94,15 +94,8 @@ def write_ply(path: str | os.PathLike, cloud: GaussianCloud) -> Path:
     for name in names:
         data[name] = cols[name]
     element = PlyElement.describe(data, "vertex")
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            PlyData([element], text=False, byte_order="<").write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path, "wb") as f:
+        PlyData([element], text=False, byte_order="<").write(f)
     return path
 
 
