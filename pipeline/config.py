@@ -189,7 +189,9 @@ class MotionConfig:
     ``gaussians.motion.joint_matching``; the map used is in ``metrics.json``)."""
     params: dict = field(default_factory=dict)
     """Parameters of the motion: procedural (e.g. ``{side: right, duration_s: 2.5}``), ``bvh``
-    (``start_frame``, ``end_frame``, ``yaw_deg``, ``end``: hold|loop), ``anny_walk`` (``speed``, ``cycles``)."""
+    (``start_frame``, ``end_frame``, ``yaw_deg``, ``end``: hold|loop; ``finger_max_deg`` [90] and ``finger_max_dps``
+    [1000]: how far from the clip's reference pose and how fast a finger or thumb joint may turn, 0 = fingers
+    ignored, null = unlimited), ``anny_walk`` (``speed``, ``cycles``)."""
 
 
 @dataclass
