@@ -38,6 +38,16 @@ def stencil_base(xg: wp.vec3) -> wp.vec3i:
     return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
 
 
+@wp.func
+def stencil(x: wp.vec3, origin: wp.vec3, inv_dx: float):
+    """The 3x3x3 stencil of a particle at ``x`` [m]: its base node, its offset from it in cells (``fx``,
+    in [0.5, 1.5) per axis) and the quadratic weights (``quadratic_weights``). Shared by P2G and G2P."""
+    xg = (x - origin) * inv_dx
+    base = stencil_base(xg)
+    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    return base, fx, quadratic_weights(fx)
+
+
 @wp.kernel
 def p2g(
     model: ParticleModel,
@@ -72,10 +82,7 @@ def p2g(
     grid_mass, grid_momentum = grids.mass, grids.momentum
     kinematic_mass, kinematic_momentum = grids.kinematic_mass, grids.kinematic_momentum
     dx = 1.0 / inv_dx
-    xg = (x[p] - origin) * inv_dx
-    base = stencil_base(xg)
-    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    w = quadratic_weights(fx)
+    base, fx, w = stencil(x[p], origin, inv_dx)
     if track_region != 0:
         slot = p % region_slots.shape[0]
         for d in range(3):
@@ -162,10 +169,7 @@ def g2p(
     origin, inv_dx, lower, upper, ground_y = grids.origin, grids.inv_dx, grids.lower, grids.upper, params.ground_y
     grid_velocity, kinematic_grid_velocity = grids.momentum, grids.kinematic_momentum  # velocities after the grid update
     dx = 1.0 / inv_dx
-    xg = (x[p] - origin) * inv_dx
-    base = stencil_base(xg)
-    fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    w = quadratic_weights(fx)
+    base, fx, w = stencil(x[p], origin, inv_dx)
     body = model.contact_field[p]
     field = model.kinematic_field[p]
     use_kinematic = field >= 0 and params.decoupled != 0
