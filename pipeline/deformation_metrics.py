@@ -1,6 +1,6 @@
 """How much objects and body regions deform, and how a region jiggles: the strain parts of ``metrics.json``.
 
-``DeformationTracks.record(frame, x)`` reads the solver's deformation gradients ``F`` once per frame and
+``DeformationTracks.record(frame, x, targets)`` reads the solver's deformation gradients ``F`` once per frame and
 keeps, per object, the volumetric strain ``|det F - 1|`` of its particles (largest and 90th percentile per
 frame); per avatar and body region (``gaussians.avatars.regions``, bone particles left out), the
 largest principal strain ``max_i |sigma_i - 1|`` (``sigma``: singular values of ``F``, rotation-free; the
@@ -105,9 +105,10 @@ class DeformationTracks:
                                         "mean": [], "p99": [], "distance": [], "skeleton": []}
             self.avatars.append({"regions": regions, "lowest": []})
 
-    def record(self, frame: int, x: np.ndarray, recovered: bool = True) -> None:
-        """Record the strains at the start of ``frame`` (positions ``x`` [m], (P, 3), for the distances;
-        ``recovered``: the bones were just recovered for this state, so the skeleton distance is kept)."""
+    def record(self, frame: int, x: np.ndarray, targets: list[np.ndarray], recovered: bool = True) -> None:
+        """Record the strains at the start of ``frame`` (positions ``x`` [m], (P, 3), and per avatar its
+        surface Gaussians' LBS target, ``scene.target_positions``, for the distances; ``recovered``: the bones
+        were just recovered for this state, so the skeleton distance is kept)."""
         from gaussians.core.skinning import lbs_numpy
 
         scene = self.scene
@@ -122,7 +123,7 @@ class DeformationTracks:
             # Principal stretches from the eigenvalues of F^T F (symmetric): cheaper than an SVD.
             sigma = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("pki,pkj->pij", Fa, Fa)), 0.0, None))
             strain = np.abs(sigma - 1.0).max(axis=1)
-            target = scene.target_positions(a_index, min(frame, len(rig.targets) - 1))
+            target = targets[a_index]
             d = np.linalg.norm(x[rig.driven_particles[: a.num_surface]] - target, axis=1)
             track["lowest"].append(float(target[:, 1].min()))
             skeleton = None

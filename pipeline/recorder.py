@@ -151,9 +151,10 @@ class RunRecorder:
             track["com_m"].append(((x[sl] * m).sum(0) / m.sum()).tolist())
             track["speed_mps"].append(float(np.linalg.norm((v[sl] * m).sum(0) / m.sum())))
         bones = recovered and solver.num_rigs > 0
+        targets = [scene.target_positions(i, frame) for i in range(len(scene.avatars))]  # LBS once per frame
         for a_index, (a, track) in enumerate(zip(scene.avatars, self.avatars)):
             rig = scene.rigs[a.rig]
-            m = tracking_metrics(x[rig.driven_particles[: a.num_surface]], scene.target_positions(a_index, frame))
+            m = tracking_metrics(x[rig.driven_particles[: a.num_surface]], targets[a_index])
             track["mean_m"].append(m["mean_m"])
             if bones and rig.heads is not None:
                 transforms = solver.bone_transforms(a.rig)
@@ -167,7 +168,7 @@ class RunRecorder:
             if frame in self.eval_frames and a_index == 0:
                 self.per_frame.append({"frame": frame, **m})
         self._record_interactions(frame, x)
-        self._deformation.record(frame, x, recovered)
+        self._deformation.record(frame, x, targets, recovered)
 
     def record_image(self, frame: int, per_camera: dict) -> None:
         """Attach the first avatar's image-space fidelity at ``frame`` (``pipeline.image_fidelity``:
