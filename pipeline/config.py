@@ -19,6 +19,7 @@ from typing import Any, Literal, Optional, Union
 import yaml
 
 from sim.materials import MATERIALS
+from sim.solver import servo_conflict
 
 __all__ = [
     "AvatarConfig", "AvatarEntryConfig", "MotionConfig", "ObjectConfig", "SimConfig", "MaterialConfig", "CameraConfig",
@@ -656,7 +657,7 @@ def _validate_servo(a: AvatarConfig, s: SimConfig, key: str, errors: list[str]) 
     own = a.settle_time_s != "inherit"
     tau = a.settle_time_s if own else s.settle_time_s
     given = {k: getattr(a, k) for k in ("pose_tracking_gain", "response_damping") if getattr(a, k) not in ("inherit", 0)}
-    if tau is not None and given:
+    if servo_conflict(tau, *given.values()):
         source = f"{key}.settle_time_s" if own else "sim.settle_time_s"
         for name, value in given.items():
             errors.append(f"{key}.{name}: set by the pose servo ({source} = {tau}); must be 0 or inherit, or turn "
@@ -701,7 +702,7 @@ def _validate(cfg: Config, errors: list[str]) -> None:
                 errors.append(f"sim.domain_lower_m[{axis}]: must be below sim.domain_upper_m[{axis}], got {lo} >= {hi}")
     if isinstance(s.substeps, int) and s.substeps < 1:
         errors.append(f"sim.substeps: must be >= 1 or 'auto', got {s.substeps}")
-    if s.settle_time_s is not None and (s.pose_tracking_gain or s.response_damping):
+    if servo_conflict(s.settle_time_s, s.pose_tracking_gain, s.response_damping):
         errors.append(f"sim.settle_time_s: sets pose_tracking_gain and response_damping itself; leave those 0, got "
                       f"sim.pose_tracking_gain={s.pose_tracking_gain}, sim.response_damping={s.response_damping}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):

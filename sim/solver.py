@@ -36,7 +36,7 @@ from .kinematics import KinematicDriver, KinematicRig, rig_root_position
 from .materials import MATERIALS
 
 __all__ = ["GridSpec", "ParticleSet", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
-           "lame_parameters"]
+           "lame_parameters", "servo_conflict"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,13 @@ SERVO_KEYS = ("settle_time_s", "pose_tracking_gain", "response_damping")
 _INT_MAX = 2**31 - 1
 _HEALTH_WHAT = {K.transfer.HEALTH_POSITION: "a non-finite position", K.transfer.HEALTH_VELOCITY: "a non-finite velocity",
                 K.transfer.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
+
+
+def servo_conflict(settle_time_s: float | None, pose_tracking_gain: float = 0.0, response_damping: float = 0.0) -> bool:
+    """Whether a servo's time constant [s] and explicit per-frame fractions are both given: the servo sets
+    both fractions from ``settle_time_s``, so they must be 0 while it is on (the one rule; ``SolverOptions``
+    and the config's validation both ask it)."""
+    return settle_time_s is not None and bool(pose_tracking_gain or response_damping)
 
 
 class SimulationError(RuntimeError):
@@ -320,13 +327,12 @@ class SolverOptions:
             raise ValueError(f"substeps must be >= 1 or None (auto), got {self.substeps}")
         if not 0.0 <= self.pose_recovery_alpha <= 1.0:
             raise ValueError(f"pose_recovery_alpha must lie in [0, 1], got {self.pose_recovery_alpha}")
-        if self.settle_time_s is not None:
-            if not self.settle_time_s > 0:
-                raise ValueError(f"settle_time_s must be > 0 (or None), got {self.settle_time_s}")
-            if self.pose_tracking_gain or self.response_damping:
-                raise ValueError("give either settle_time_s or pose_tracking_gain / response_damping, not both "
-                                 f"(got settle_time_s={self.settle_time_s}, pose_tracking_gain={self.pose_tracking_gain}, "
-                                 f"response_damping={self.response_damping})")
+        if self.settle_time_s is not None and not self.settle_time_s > 0:
+            raise ValueError(f"settle_time_s must be > 0 (or None), got {self.settle_time_s}")
+        if servo_conflict(self.settle_time_s, self.pose_tracking_gain, self.response_damping):
+            raise ValueError("give either settle_time_s or pose_tracking_gain / response_damping, not both "
+                             f"(got settle_time_s={self.settle_time_s}, pose_tracking_gain={self.pose_tracking_gain}, "
+                             f"response_damping={self.response_damping})")
         self.rig_servo = tuple(dict(o) for o in self.rig_servo)
         for i, o in enumerate(self.rig_servo):
             self._check_rig_servo(f"rig_servo[{i}]", o)
@@ -342,7 +348,7 @@ class SolverOptions:
             raise ValueError(f"{key}.pose_tracking_gain must lie in [0, 1], got {o['pose_tracking_gain']}")
         if not 0.0 <= o.get("response_damping", 0.0) < 1.0:
             raise ValueError(f"{key}.response_damping must lie in [0, 1), got {o['response_damping']}")
-        if tau is not None and (o.get("pose_tracking_gain") or o.get("response_damping")):
+        if servo_conflict(tau, o.get("pose_tracking_gain", 0.0), o.get("response_damping", 0.0)):
             raise ValueError(f"{key}: give either settle_time_s or pose_tracking_gain / response_damping, not both "
                              f"(settle_time_s={tau}, pose_tracking_gain={o.get('pose_tracking_gain')}, "
                              f"response_damping={o.get('response_damping')}); settle_time_s None turns the servo off")
