@@ -69,6 +69,7 @@ def _make_solver(scene, method: str, device, options: dict | None = None, subste
         kwargs["gravity"] = tuple(kwargs["gravity"])
     if substeps is not None:
         kwargs["substeps"] = substeps
+    kwargs["skip_idle"] = False  # timings are of the substep with every body in it
     return MPMSolver(scene.particles, scene.grid, SolverOptions(method=method, **kwargs), scene.rigs, device=device)
 
 

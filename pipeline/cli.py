@@ -34,6 +34,9 @@ def main_simulate(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
     parser.add_argument("--no-render", action="store_true", help="simulate and evaluate only")
     parser.add_argument("--no-cache", action="store_true", help="prepare the scene even if outputs/cache holds it")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue a killed or interrupted run into the same --out from its last checkpoint "
+                             "(sim.checkpoint_every_frames)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -54,10 +57,19 @@ def main_simulate(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
     try:
         result = run(cfg, out, render=False if args.no_render else None,
-                     cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+                     cache_dir=None if args.no_cache else REPO / "outputs" / "cache", resume=args.resume)
     except ConfigError as e:  # an input met while preparing the scene (a bad file, a refused avatar fit)
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        from .checkpoint import load_checkpoint
+
+        saved = load_checkpoint(out)
+        where = f"frame {saved.frames_done}" if saved is not None else "frame 0 (no checkpoint yet)"
+        command = " ".join(["python scripts/simulate_and_render.py", *(sys.argv[1:] if argv is None else argv)])
+        print(f"interrupted; {out} keeps what was done. To continue from {where}: "
+              f"{command}{'' if args.resume else ' --resume'}", file=sys.stderr)
+        return 130
     t = result.metrics["timing"]
     print(f"wrote {out}/ ({', '.join(p.name for p in result.videos) or 'no video'}, metrics.json, config.resolved.yaml)")
     print(f"time: scene {t['scene_s']:.1f} s{' (from the cache)' if t['scene_cache_hit'] else ''}, simulation {t['sim_s']:.1f} s ({t['substeps']} substeps, "
@@ -180,6 +192,9 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-ground", action="store_true", help="for a scene .npz: no ground plane")
     parser.add_argument("--image-size", type=int, default=256,
                         help="side [px] of the image-space columns' renders (silhouette IoU, PSNR); 0: none")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an evaluation into the same --out that was killed or interrupted "
+                             "(its checkpoint: OUT/.checkpoint/evaluate.pkl, written about every 60 s)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
     _setup_warp()
@@ -211,9 +226,23 @@ def main_evaluate(argv: list[str] | None = None) -> int:
         options.pop("frame_dt")  # the scene's own frame_dt is used
     if args.save_scene:
         save_scene(args.save_scene, scene)
-    result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
-                              solver_options=options, image_size=args.image_size)
     out = Path(args.out) if args.out else REPO / "outputs" / name / "eval"
+    from .checkpoint import CHECKPOINT_DIR, RunLock
+    from .config import ConfigError
+
+    checkpoint = out / CHECKPOINT_DIR / "evaluate.pkl"
+    if not args.resume:
+        checkpoint.unlink(missing_ok=True)
+    try:
+        with RunLock(out):
+            result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
+                                      solver_options=options, image_size=args.image_size, checkpoint=checkpoint)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"interrupted; to continue: the same command with --resume (from {checkpoint})", file=sys.stderr)
+        return 130
     for p in write_tables(result, out):
         print(p)
     print((out / "table1.md").read_text())

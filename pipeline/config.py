@@ -328,6 +328,19 @@ class SimConfig:
     """Limit the grid work (clearing, grid update) to the bounding box of the nodes particles occupy,
     found on the device every substep; the results equal the whole-grid version (false). null
     (default): on for the CPU (1.56x faster per substep), off for CUDA (4-8% faster without)."""
+    skip_idle: bool = _option(True, solver="skip_idle")
+    """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
+    its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped
+    by the ground moves by LBS alone; an object at rest with nothing near sleeps; a frame with nothing
+    to simulate runs no substep. ``metrics.json`` ``skip_idle`` says which bodies each frame simulated.
+    Decoupled method only; false: every body, every frame."""
+    skip_idle_tolerance_m: float = _option(1.0e-3, solver="skip_idle_tolerance_m", gt=0)
+    """Largest deviation [m] from its pose of an avatar that is skipped (what it jumps when skipping
+    starts), and the most an object may move over 10 frames and still sleep."""
+    checkpoint_every_frames: Optional[int] = _option(None, ge=0)
+    """Write a checkpoint (``OUT/.checkpoint/``: solver state, tracks, video so far) every this many frames,
+    so that ``--resume`` continues a killed or interrupted run; null (default): about every 60 s of wall
+    time; 0: never."""
     domain_margin_m: float = _option(0.5, scene=True, gt=0)
     """Free space around the scene's initial bounding box (sides and top) [m]."""
     domain_lower_m: Optional[OptionalVec3] = _option(None, scene=True)

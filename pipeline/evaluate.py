@@ -71,8 +71,13 @@ def skeleton_errors(recovered: np.ndarray, target: np.ndarray, parents: np.ndarr
     return out
 
 
+#: Wall time [s] between the evaluation's checkpoints (``evaluate_methods(checkpoint=...)``).
+EVAL_CHECKPOINT_INTERVAL_S = 60.0
+
+
 def evaluate_methods(scene, methods: list[str], frames: list[int], device: str = "cpu", progress: bool = True,
-                     solver_options: dict | None = None, image_size: int = 256) -> dict:
+                     solver_options: dict | None = None, image_size: int = 256, checkpoint: Path | None = None,
+                     checkpoint_every_frames: int | None = None) -> dict:
     """Run ``scene`` once per method; Table 1 and 2 rows at each of ``frames`` (state at that frame's start).
 
     Args:
@@ -84,6 +89,11 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
         image_size: Side [px] of the square images of the image-space columns (``iou``, ``psnr_db``:
             the avatar from its simulated vs its target Gaussians, ``pipeline.image_fidelity``, seen by the
             automatic camera that frames the whole motion); 0 leaves them out.
+        checkpoint: A file the evaluation keeps its progress in (the methods done, the current one's
+            solver state and rows; written atomically every ``checkpoint_every_frames`` frames, None:
+            about every 60 s) and continues from when it exists and was made with the same methods,
+            frames and options (else ``pipeline.config.ConfigError``); removed at the end. None: no checkpoints. On the
+            CPU a resumed evaluation's rows are bit-identical to an uninterrupted one's.
 
     Returns:
         ``{"methods": {method: {"table1": [...], "table2": [...], "sim_s": float, "substeps": int}}}``.
@@ -106,14 +116,28 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
     n = avatar.num_surface
     bone_canonical = rig.canonical[rig.bone_particles]
     results = {}
+    progress_key = {"methods": list(methods), "frames": frames, "options": repr(sorted((solver_options or {}).items())),
+                    "particles": len(scene.particles), "image_size": image_size}
+    saved = _load_eval_checkpoint(checkpoint, progress_key) if checkpoint is not None else None
+    if saved is not None:
+        results = saved["results"]
+    last_save = time.perf_counter()
     for method in methods:
-        options = SolverOptions(method=method, frame_dt=scene.frame_dt, **(solver_options or {}))
+        if method in results:  # done before the checkpoint
+            continue
+        # Tables 1 and 2 measure how the simulation tracks the pose: every frame simulated (skip_idle off).
+        options = SolverOptions(method=method, frame_dt=scene.frame_dt, **{**(solver_options or {}), "skip_idle": False})
         solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
         deformer = GaussianDeformer(scene, solver) if camera is not None else None
         fidelity = ImageFidelity(scene, 0, device=device) if camera is not None else None
         table1, table2 = [], []
         t0 = time.perf_counter()
-        iterator = range(frames[-1] + 1)
+        first = 0
+        if saved is not None and saved.get("method") == method:
+            solver.load_state_dict(saved["solver"])
+            table1, table2, first = saved["table1"], saved["table2"], saved["next_frame"]
+            t0 -= saved["sim_s"]
+        iterator = range(first, frames[-1] + 1)
         if progress:
             try:
                 from tqdm import tqdm
@@ -135,9 +159,49 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
                                                               rig.bone_joints)})
             if f < frames[-1]:
                 solver.finish_frame()
+                due = ((f + 1) % checkpoint_every_frames == 0 if checkpoint_every_frames
+                       else time.perf_counter() - last_save >= EVAL_CHECKPOINT_INTERVAL_S)
+                if checkpoint is not None and due and checkpoint_every_frames != 0:
+                    _save_eval_checkpoint(checkpoint, {
+                        "key": progress_key, "results": results, "method": method, "next_frame": f + 1,
+                        "solver": solver.state_dict(), "table1": table1, "table2": table2,
+                        "sim_s": time.perf_counter() - t0})
+                    last_save = time.perf_counter()
         results[method] = {"table1": table1, "table2": table2, "sim_s": time.perf_counter() - t0,
                            "substeps": solver.timing.substeps, "device": str(solver.device)}
+        if checkpoint is not None:
+            _save_eval_checkpoint(checkpoint, {"key": progress_key, "results": results})
+    if checkpoint is not None:
+        Path(checkpoint).unlink(missing_ok=True)
     return {"frames": frames, "methods": results}
+
+
+def _save_eval_checkpoint(path: Path, data: dict) -> None:
+    import pickle
+
+    from gaussians.core.atomic import atomic_open
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "wb") as f:
+        pickle.dump(data, f, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _load_eval_checkpoint(path: Path, key: dict) -> dict | None:
+    import pickle
+
+    from .config import ConfigError
+
+    if not Path(path).is_file():
+        return None
+    try:
+        with open(path, "rb") as f:
+            data = pickle.load(f)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ConfigError(f"{path}: unreadable evaluation checkpoint ({e}); remove it to evaluate from the start") from None
+    if not isinstance(data, dict) or data.get("key") != key:
+        raise ConfigError(f"{path}: an evaluation checkpoint of other methods, frames or options; remove it, or "
+                         "evaluate into another --out")
+    return data
 
 
 def _markdown(result: dict, table: str, keys: list[str], title: str) -> str:

@@ -101,10 +101,12 @@ class FrameRenderer:
         seconds: Wall time spent deforming and rendering so far [s].
     """
 
-    def __init__(self, cfg: Config, scene, solver, out_dir: str | Path, device: str) -> None:
+    def __init__(self, cfg: Config, scene, solver, out_dir: str | Path, device: str, segment_dir: Path | None = None) -> None:
+        """``segment_dir``: write each camera's video in segments there (``cut_segment`` finishes one,
+        ``close`` joins them into the run's videos); None: straight into the videos."""
         import warp as wp
 
-        from render import VideoWriter, ground_checkerboard
+        from render import ground_checkerboard
 
         self.cfg, self.device, self.out = cfg, device, Path(out_dir)
         self.cameras = FrameCameras(cfg, scene, solver)
@@ -115,15 +117,52 @@ class FrameRenderer:
             ground = ground_checkerboard(tile_m=cfg.render.ground_tile_m, box=(lo[0], hi[0], lo[2], hi[2]))
             self.ground = tuple(wp.array(a, dtype=t, device=device)  # uploaded once, concatenated on the device
                                 for a, t in zip(ground, (wp.vec3, wp.mat33, wp.vec3, float)))
-        fps = 1.0 / cfg.sim.frame_dt_s
-        self.writers = [VideoWriter(self.out / ("video.mp4" if i == 0 else f"{name}.mp4"), fps)
-                        for i, name in enumerate(self.names)]
+        self.fps = 1.0 / cfg.sim.frame_dt_s
+        self.paths = [self.out / ("video.mp4" if i == 0 else f"{name}.mp4") for i, name in enumerate(self.names)]
+        self.segment_dir = segment_dir
+        #: Per camera, the finished segments (file names in ``segment_dir``).
+        self.segments: list[list[str]] = [[] for _ in self.names]
+        self.writers = self._new_writers()
         self.seconds = 0.0
         self.last_cameras: list = []
 
+    def _new_writers(self) -> list:
+        from render import VideoWriter
+
+        if self.segment_dir is None:
+            return [VideoWriter(path, self.fps) for path in self.paths]
+        k = len(self.segments[0]) if self.segments else 0
+        return [VideoWriter(self.segment_dir / f"{i}.{k:04d}.mp4", self.fps) for i in range(len(self.names))]
+
     @property
     def videos(self) -> list[Path]:
-        return [w.path for w in self.writers]
+        return list(self.paths)
+
+    def cut_segment(self) -> list[list[str]]:
+        """Finish the current segment of every camera (a checkpoint); returns all finished segments."""
+        if self.segment_dir is not None and self.writers and self.writers[0].num_frames:
+            for w, done in zip(self.writers, self.segments):
+                w.close()
+                done.append(w.path.name)
+            self.writers = self._new_writers()
+        return [list(s) for s in self.segments]
+
+    def resume(self, segments: list[list[str]], cameras: list) -> None:
+        """Continue after the checkpointed ``segments`` with the checkpointed camera paths."""
+        for w in self.writers:
+            w.abort()
+        self.segments = [list(s) for s in segments]
+        self.cameras.paths = cameras
+        self.writers = self._new_writers()
+
+    def _join_segments(self) -> None:
+        from render import concat_videos
+
+        if self.segment_dir is None:
+            return
+        for done, path in zip(self.segments, self.paths):
+            if done:
+                concat_videos([self.segment_dir / name for name in done], path)
 
     def render(self, frame: int, x: np.ndarray, deformer):
         """Deform the Gaussians to ``x`` (the frame's particle positions [m], (N, 3); the follow cameras
@@ -154,22 +193,36 @@ class FrameRenderer:
 
     def close(self) -> None:
         """Finish the videos and write ``gallery.png`` (when configured)."""
-        for w in self.writers:
-            w.close()
+        if self.segment_dir is None:
+            for w in self.writers:
+                w.close()
+        else:
+            self.cut_segment()
+            self._join_segments()
         if self.writers and self.cfg.render.gallery:
             from render import gallery
 
-            gallery({name: w.path for name, w in zip(self.names, self.writers)}, self.out / "gallery.png")
+            gallery(dict(zip(self.names, self.paths)), self.out / "gallery.png")
 
     def keep_partial(self) -> None:
         """After a simulation error: finish the videos that have frames, remove the empty ones."""
+        if self.segment_dir is None:
+            for w in self.writers:
+                w.close() if w.num_frames else w.abort()
+            return
+        self.cut_segment()
         for w in self.writers:
-            w.close() if w.num_frames else w.abort()
+            w.abort()
+        self._join_segments()
 
     def abort(self) -> None:
-        """Remove the unfinished videos (nothing half-written is left)."""
+        """Remove the unfinished videos (nothing half-written is left; finished segments stay)."""
         for w in self.writers:
             w.abort()
 
     def summary(self) -> str:
-        return ", ".join(f"{w.path.name} ({w.num_frames} frames)" for w in self.writers if w.num_frames) or "no video"
+        from render import read_video_frame_count
+
+        if self.segment_dir is None:
+            return ", ".join(f"{w.path.name} ({w.num_frames} frames)" for w in self.writers if w.num_frames) or "no video"
+        return ", ".join(f"{p.name} ({read_video_frame_count(p)} frames)" for p in self.paths if p.is_file()) or "no video"

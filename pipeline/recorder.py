@@ -52,6 +52,14 @@ class RunMetrics:
             ``hand_separation_m`` / ``hand_separation_target_m``, how far [m] each hand's centroid stays on
             its own avatar's side of the other avatar's hands (< 0: a hand crossed over, through or past).
         timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
+        skip_idle: With ``sim.skip_idle`` (``sim.idle``): ``bodies`` (the avatars' and objects' names),
+            per frame ``simulated`` (a bool per body) and ``reasons`` (per body: ``contact``, ``unsettled``,
+            ``ground``, ``awake``, ``always`` when simulated; ``settled``, ``asleep`` when not),
+            ``frames_simulated`` (per body name), ``frames_without_substeps``, ``avatar_deviation_m`` (per
+            frame, per avatar: mean and largest particle distance from its pose [m] and largest response
+            speed times the frame time [m]; skipped when below 1, 10 and 10 ``sim.skip_idle_tolerance_m``), and
+            ``particle_frames_simulated``, the fraction of particle-frames that were simulated (1 for
+            the always-simulate run); None without it.
         scene: Particle, Gaussian and bone counts, grid shape and spacing, escaped particle updates.
         error: Why the run stopped early (None when it finished).
         frames_completed: Frames simulated before the error (with ``error`` only).
@@ -66,10 +74,11 @@ class RunMetrics:
     scene: dict = field(default_factory=dict)
     error: str | None = None
     frames_completed: int | None = None
+    skip_idle: dict | None = None
 
     def to_dict(self) -> dict:
         out = {"method": self.method, "device": self.device, "per_frame": self.per_frame, "objects": self.objects,
-               "avatars": self.avatars, "timing": self.timing, "scene": self.scene}
+               "avatars": self.avatars, "timing": self.timing, "scene": self.scene, "skip_idle": self.skip_idle}
         if self.error is not None:
             out["error"] = self.error
             out["frames_completed"] = self.frames_completed
@@ -232,4 +241,26 @@ class RunRecorder:
                 "escaped_particle_updates": solver.escaped_count,
             },
             error=error, frames_completed=timing.frames if error is not None else None,
+            skip_idle=self.skip_idle_summary(),
         )
+
+    def skip_idle_summary(self) -> dict | None:
+        """``RunMetrics.skip_idle`` from the solver's per-frame plans (None without ``skip_idle``)."""
+        idle = self.solver.idle
+        if idle is None:
+            return None
+        names = [a.name for a in self.scene.avatars] + [o.name for o in self.scene.objects]
+        if len(names) != idle.num_bodies:  # a scene prepared before objects had their own bodies
+            names = names[: idle.num_rigs] + ["objects"] * (idle.num_bodies - idle.num_rigs)
+        counts = np.bincount(self.solver.model.body.numpy(), minlength=idle.num_bodies)
+        live = np.array([p.live for p in idle.history], bool).reshape(-1, idle.num_bodies)
+        steps = self.solver.timing
+        return {
+            "bodies": names,
+            "simulated": live.tolist(),
+            "reasons": [p.reasons for p in idle.history],
+            "frames_simulated": {name: int(n) for name, n in zip(names, live.sum(0))},
+            "frames_without_substeps": int((~live.any(1)).sum()) if steps.frames else 0,
+            "avatar_deviation_m": [np.round(p.deviation, 6).tolist() for p in idle.history],
+            "particle_frames_simulated": float((live * counts).sum() / max(counts.sum() * len(live), 1)),
+        }

@@ -12,6 +12,10 @@
 * ``template_fit/``: for a ``ply`` avatar fitted automatically, the fit's ``template.npz``,
   ``fit_report.json`` and ``fit_preview.png`` (from the cache);
 * ``config.resolved.yaml``: the full config actually used.
+
+While it runs, ``OUT/.lock`` keeps other runs out of the folder and ``OUT/.checkpoint/`` holds the
+latest checkpoint (``pipeline.checkpoint``; ``sim.checkpoint_every_frames``), from which
+``run(..., resume=True)`` continues a killed run; it is removed when the run is complete.
 """
 
 from __future__ import annotations
@@ -35,11 +39,19 @@ __all__ = ["RunResult", "resolve_device", "run"]
 log = logging.getLogger(__name__)
 
 
+#: Wall time [s] between checkpoints when ``sim.checkpoint_every_frames`` is null.
+CHECKPOINT_INTERVAL_S = 60.0
+
+
 @dataclass
 class RunResult:
+    """What ``run`` wrote; ``solver_state``: the solver's final ``state_dict()`` (for comparisons)."""
+
     out_dir: Path
     metrics: dict
     videos: list[Path] = field(default_factory=list)
+    solver_state: dict | None = None
+    resumed_from_frame: int | None = None
 
 
 def resolve_device(name: str) -> str:
@@ -54,11 +66,24 @@ def resolve_device(name: str) -> str:
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True,
-        cache_dir: str | os.PathLike | None = None) -> RunResult:
+        cache_dir: str | os.PathLike | None = None, resume: bool = False) -> RunResult:
     """Run the configured scene end to end and write the outputs (see the module docstring).
 
     ``cache_dir``: where prepared scenes are cached (``pipeline.cache``); None prepares every time.
+    ``resume``: continue from the checkpoint in ``out_dir`` (made by a run of the same config that was
+    killed or interrupted); without one the run starts at frame 0. A run without ``resume`` discards
+    any checkpoint there. Raises ``ConfigError`` when another run is writing into ``out_dir``, or when
+    its checkpoint belongs to another config.
     """
+    from .checkpoint import RunLock
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out):
+        return _run(cfg, out, render, progress, cache_dir, resume)
+
+
+def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir, resume: bool) -> RunResult:
     import copy
 
     import warp as wp
@@ -66,17 +91,27 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
     from sim import MPMSolver, SimulationError, SolverOptions
 
+    from . import checkpoint as ckpt
     from .cache import prepare_scene_cached
     from .deform import GaussianDeformer
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = copy.deepcopy(cfg)  # the resolved device and render switch go into our copy, not the caller's config
     device = resolve_device(cfg.sim.device)
     cfg.sim.device = device
     do_render = cfg.render.enabled if render is None else render
     cfg.render.enabled = do_render
-    write_atomic(out / "config.resolved.yaml", yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+    resolved = config_to_dict(cfg)
+    saved = ckpt.load_checkpoint(out) if resume else None
+    if saved is not None:
+        changed = ckpt.config_differences(saved.config, resolved)
+        if changed:
+            raise ConfigError(f"{out}: its checkpoint (frame {saved.frames_done}) was made with another config; "
+                              f"differs in {', '.join(changed[:8])}; run without --resume, or into another --out")
+    elif resume:
+        log.info("no checkpoint in %s: the run starts at frame 0", out)
+    else:
+        ckpt.remove_checkpoint(out)  # a new run: an old run's checkpoint and segments go
+    write_atomic(out / "config.resolved.yaml", yaml.safe_dump(resolved, sort_keys=False))
 
     t_start = time.perf_counter()
     try:
@@ -91,20 +126,45 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
                        device=device)
     deformer = GaussianDeformer(scene, solver)
     recorder = RunRecorder(scene, solver, cfg.eval_frames())
-    renderer = FrameRenderer(cfg, scene, solver, out, device) if do_render else None
+    every = s.checkpoint_every_frames
+    segments = out / ckpt.CHECKPOINT_DIR if do_render and every != 0 else None
+    renderer = FrameRenderer(cfg, scene, solver, out, device, segments) if do_render else None
     eval_frames = set(cfg.eval_frames())
     fidelity = (ImageFidelity(scene, 0, cfg.render.background, device)
                 if renderer is not None and cfg.eval.image_metrics and scene.avatars else None)
     t_first_frame = None
+    earlier = {"total_s": 0.0, "render_s": 0.0}  # wall time of the run before its checkpoint
+    first = 0
+    shared = {"scene": scene, "solver": solver}
+    if saved is not None:
+        solver.load_state_dict(saved.solver)
+        recorder = ckpt.loads_shared(saved.recorder, shared)
+        if renderer is not None:
+            renderer.resume(saved.segments, ckpt.loads_shared(saved.cameras, shared))
+        first, earlier, t_first_frame = saved.frames_done, saved.elapsed_s, saved.elapsed_s["first_frame_s"]
+        log.info("resuming %s at frame %d of %d", out, first, s.frames)
+
+    def render_s() -> float:
+        return earlier["render_s"] + (renderer.seconds if renderer else 0.0)
 
     def metrics(error: str | None = None) -> RunMetrics:
-        return recorder.metrics(method=s.method, device=device, render_s=renderer.seconds if renderer else 0.0,
+        return recorder.metrics(method=s.method, device=device, render_s=render_s(),
                                 scene_s=t_scene, cache_hit=cache_hit, first_frame_s=t_first_frame,
-                                total_s=time.perf_counter() - t_start, error=error)
+                                total_s=earlier["total_s"] + time.perf_counter() - t_start, error=error)
 
+    def checkpoint(frames_done: int) -> None:
+        elapsed = {"total_s": earlier["total_s"] + time.perf_counter() - t_start, "render_s": render_s(),
+                   "first_frame_s": t_first_frame}
+        ckpt.save_checkpoint(out, ckpt.RunCheckpoint(
+            frames_done, resolved, solver.state_dict(), ckpt.dumps_shared(recorder, shared),
+            ckpt.dumps_shared(renderer.cameras.paths, shared) if renderer else None,
+            renderer.cut_segment() if renderer else [], elapsed))
+        log.debug("checkpoint at frame %d", frames_done)
+
+    last_checkpoint = time.perf_counter()
     try:
-        bar = tqdm(total=s.frames, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
-        for frame in range(s.frames):
+        bar = tqdm(total=s.frames, initial=first, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
+        for frame in range(first, s.frames):
             t0 = time.perf_counter()
             solver.begin_frame()
             x = solver.positions()
@@ -118,6 +178,11 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
                 t_first_frame = time.perf_counter() - t0
             bar.set_postfix(substeps=n)
             bar.update(1)
+            done = frame + 1
+            if every != 0 and done < s.frames and (
+                    done % every == 0 if every else time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
+                checkpoint(done)
+                last_checkpoint = time.perf_counter()
         bar.close()
         recorder.record(s.frames, solver.positions(), solver.velocities(), recovered=False)
         if renderer is not None:
@@ -135,7 +200,9 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
     wp.synchronize_device(device)
     result = metrics()
     result.write(out)
-    return RunResult(out, result.to_dict(), renderer.videos if renderer else [])
+    ckpt.remove_checkpoint(out)
+    return RunResult(out, result.to_dict(), renderer.videos if renderer else [], solver.state_dict(),
+                     first if saved is not None else None)
 
 
 def _copy_template_fits(scene, out: Path) -> None:

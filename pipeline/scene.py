@@ -112,7 +112,8 @@ def save_scene(path: str | os.PathLike, scene: Scene) -> Path:
     path = Path(path)
     arrays: dict[str, np.ndarray] = {}
     for f in ParticleSet.__dataclass_fields__:
-        arrays[f"particles.{f}"] = getattr(scene.particles, f)
+        if getattr(scene.particles, f) is not None:
+            arrays[f"particles.{f}"] = getattr(scene.particles, f)
     for i, r in enumerate(scene.rigs):
         for f in KinematicRig.__dataclass_fields__:
             if getattr(r, f) is not None:

@@ -223,7 +223,7 @@ def _prepare_avatar(cfg: "Config", a: "AvatarConfig", mc: "MotionConfig", index:
         kinematic_field=np.full(n_av, index, np.int32),
         contact_field=np.full(n_av, index if s.contact == "multi_field" else 0, np.int32), material=model,
         yield_stress=yield_stress,
-        labels=region, label_names=REGION_NAMES)
+        labels=region, label_names=REGION_NAMES, body=np.full(n_av, index, np.int32))
     bone_rows = np.flatnonzero(is_bone).astype(np.int32)
     rig = KinematicRig(
         driven_particles=start + np.arange(n_av, dtype=np.int32), canonical=particles.positions,
@@ -307,7 +307,8 @@ def prepare_scene(cfg: "Config", cache_dir=None) -> Scene:
             kinematic_field=np.full(k, -1, np.int32),
             contact_field=np.full(k, n_fields + i if s.contact == "multi_field" else 0, np.int32),
             material=material_codes(o.model, k), yield_stress=np.full(k, o.yield_stress_pa, np.float32),
-            labels=np.zeros(k, np.int32), label_names=(o.name or f"{o.type}{i}",)))
+            labels=np.zeros(k, np.int32), label_names=(o.name or f"{o.type}{i}",),
+            body=np.full(k, len(prepared) + i, np.int32)))
         surf = np.flatnonzero(is_surface).astype(np.int32)
         groups.append(RenderGroup(start + surf, ocloud.covariances(), ocloud.sh, ocloud.opacities))
         objects.append(ObjectTrack(o.name or f"{o.type}{i}", start, k))

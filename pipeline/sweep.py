@@ -181,7 +181,8 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
         grid: Full config key -> values (``parse_grid``).
         out_dir: Where ``sweep.csv``, ``sweep.json``, ``sweep.png`` and one ``runs/NNN/`` folder per
             setting (its ``metrics.json``, ``config.resolved.yaml``) go.
-        overrides: ``--set`` overrides applied to every setting, before the grid's.
+        overrides: ``--set`` overrides applied to every setting, before the grid's (``sim.skip_idle`` is
+            off unless one of them turns it on: a sweep measures the simulation's error and time).
         frames: Evaluated frames (``eval.frames``); the simulation runs to the last of them.
         max_error: Bound on the mean distance [m] at the last evaluated frame for ``cheapest``.
         device: Overrides ``sim.device``.
@@ -199,7 +200,7 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
     from .run import run
 
     out = Path(out_dir)
-    base = list(overrides)
+    base = ["sim.skip_idle=false"] + list(overrides)  # error against time of the simulation itself, every frame
     if frames:
         frames = sorted({int(f) for f in frames})
         base += [f"eval.frames={json.dumps(frames)}", f"sim.frames={frames[-1]}"]

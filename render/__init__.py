@@ -14,7 +14,7 @@ from .ply_view import PlyRender, default_view, render_ply
 from .rasterize import RenderOutput, rasterize, render_cloud
 from .reference import rasterize_reference
 from .sh import colors_from_sh, colors_from_sh_device, eval_sh
-from .video import VideoReader, VideoWriter, read_video_frame_count, to_uint8, write_video
+from .video import VideoReader, VideoWriter, concat_videos, read_video_frame_count, to_uint8, write_video
 
 __all__ = [
     "NEAR_PLANE",
@@ -48,6 +48,7 @@ __all__ = [
     "VideoWriter",
     "VideoReader",
     "write_video",
+    "concat_videos",
     "read_video_frame_count",
     "to_uint8",
 ]

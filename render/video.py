@@ -138,6 +138,32 @@ class VideoWriter:
         self._tmp.unlink(missing_ok=True)
 
 
+def concat_videos(parts, path) -> int:
+    """Join MP4 files made by ``VideoWriter`` with the same size and fps into ``path``, stream-copied
+    (no re-encoding: every frame of every part, in order), atomically. Returns the frame count."""
+    import imageio_ffmpeg  # noqa: PLC0415
+
+    parts = [Path(p) for p in parts]
+    if not parts:
+        raise ValueError(f"no videos to join into {path}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_sibling(path)
+    listing = temporary_sibling(path.with_suffix(".txt"))
+    try:
+        listing.write_text("".join(f"file '{p.resolve().as_posix()}'\n" for p in parts))
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-y", "-f", "concat", "-safe", "0", "-i", str(listing),
+               "-c", "copy", "-movflags", "+faststart", "-f", "mp4", str(tmp)]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"joining {len(parts)} videos into {path} failed: {done.stderr.strip()[-500:]}")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        listing.unlink(missing_ok=True)
+    return read_video_frame_count(path)
+
+
 def write_video(path, frames: Iterable, fps: float, crf: int = 18) -> int:
     """Write uint8 RGB frames, each (H, W, 3), as an H.264 yuv420p MP4 at ``path``, atomically.
 

@@ -32,6 +32,7 @@ import numpy as np
 import warp as wp
 
 from . import _kernels as K
+from .idle import FramePlan, IdlePlanner
 from .kinematics import KinematicDriver, KinematicRig, rig_root_position
 from .materials import MATERIALS
 
@@ -138,6 +139,11 @@ class ParticleSet:
         labels: Index into ``label_names`` per particle (a body region, an object), shape (P,), int32,
             -1 = unlabelled; None = -1 for all. Error messages name a particle's label.
         label_names: Names of the labels, a tuple of str.
+        body: The body (an avatar or an object) each particle belongs to, shape (P,), int32, >= 0:
+            the units ``SolverOptions.skip_idle`` simulates or skips as a whole, and their order in
+            ``MPMSolver.body_live``; an avatar's should equal its ``kinematic_field``, objects come
+            after the avatars. None: a driven particle's ``kinematic_field``, and one body for all
+            undriven particles.
     """
 
     positions: np.ndarray
@@ -153,6 +159,7 @@ class ParticleSet:
     yield_stress: np.ndarray | None = None
     labels: np.ndarray | None = None
     label_names: tuple[str, ...] = ()
+    body: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.positions is None:
@@ -171,7 +178,7 @@ class ParticleSet:
         for name, shape in [("positions", (n, 3)), ("velocities", (n, 3)), ("volumes", (n,)), ("densities", (n,)),
                             ("youngs_modulus", (n,)), ("poisson_ratio", (n,)), ("gravity_scale", (n,)),
                             ("kinematic_field", (n,)), ("contact_field", (n,)), ("material", (n,)),
-                            ("yield_stress", (n,)), ("labels", (n,))]:
+                            ("yield_stress", (n,)), ("labels", (n,))] + ([("body", (n,))] if self.body is not None else []):
             a = getattr(self, name)
             if a is None or a.shape != shape:
                 raise ValueError(f"ParticleSet.{name} must have shape {shape}, got {None if a is None else a.shape}")
@@ -183,6 +190,8 @@ class ParticleSet:
             raise ValueError("ParticleSet youngs_modulus must be >= 0")
         if np.any(self.contact_field < 0):
             raise ValueError("ParticleSet contact_field must be >= 0")
+        if self.body is not None and np.any(self.body < 0):
+            raise ValueError("ParticleSet body must be >= 0")
         top = max(MATERIALS.values())
         if np.any((self.material < 0) | (self.material > top)):
             raise ValueError(f"ParticleSet material codes must lie in [0, {top}], got {np.unique(self.material)}")
@@ -202,7 +211,8 @@ class ParticleSet:
 
     @staticmethod
     def concatenate(parts: list["ParticleSet"]) -> "ParticleSet":
-        """One set holding ``parts`` in order; equal label names are merged."""
+        """One set holding ``parts`` in order; equal label names are merged; ``body`` is kept only when
+        every part has one."""
         names: list[str] = []
         labels = []
         for part in parts:
@@ -213,7 +223,9 @@ class ParticleSet:
                 remap.append(names.index(name))
             labels.append(np.array(remap + [-1], np.int32)[part.labels])  # label -1 picks the trailing -1
         arrays = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ParticleSet.__dataclass_fields__
-                  if f not in ("labels", "label_names")}
+                  if f not in ("labels", "label_names", "body")}
+        if all(p.body is not None for p in parts):
+            arrays["body"] = np.concatenate([p.body for p in parts]).astype(np.int32)
         return ParticleSet(**arrays, labels=np.concatenate(labels).astype(np.int32), label_names=tuple(names))
 
 
@@ -284,6 +296,14 @@ class SolverOptions:
             (False: every node is cleared and updated every substep). None (default): on for the
             CPU, off for CUDA, as measured (``bench/NOTES.md``): 1.56x faster per substep on the CPU,
             4-8% slower on an H100, where the box reduction costs P2G more than the box saves.
+        skip_idle: Simulate per frame only the bodies that need it (``sim.idle``): an avatar that is
+            alone, settled and not stopped by the ground moves by LBS alone, an object at rest with
+            nothing near sleeps, a frame with nothing to simulate runs no substep. Needs the decoupled
+            method with exact kinematics (otherwise every body is simulated every frame). False: every
+            body, every frame (the reference).
+        skip_idle_tolerance_m: Largest deviation [m] from its LBS target of an avatar that is skipped
+            (its seam when skipping starts), and the motion over ``sim.idle.SLEEP_FRAMES`` frames of an
+            object allowed to sleep.
     """
 
     method: str = "decoupled"
@@ -310,6 +330,8 @@ class SolverOptions:
     kinematic_interpolation: str = "frame"
     max_speed_mps: float = 100.0
     active_region: bool | None = None
+    skip_idle: bool = False
+    skip_idle_tolerance_m: float = 1.0e-3
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -325,6 +347,8 @@ class SolverOptions:
             raise ValueError(f"frame_dt must be > 0, got {self.frame_dt}")
         if self.substeps is not None and int(self.substeps) < 1:
             raise ValueError(f"substeps must be >= 1 or None (auto), got {self.substeps}")
+        if not self.skip_idle_tolerance_m > 0:
+            raise ValueError(f"skip_idle_tolerance_m must be > 0, got {self.skip_idle_tolerance_m}")
         if not 0.0 <= self.pose_recovery_alpha <= 1.0:
             raise ValueError(f"pose_recovery_alpha must lie in [0, 1], got {self.pose_recovery_alpha}")
         if self.settle_time_s is not None and not self.settle_time_s > 0:
@@ -404,6 +428,7 @@ class Model(_DeviceView):
         kinematic_field: Kinematic grid each particle feeds, shape (P,), int32, -1 for none (all -1
             unless the method is ``decoupled``).
         kinematic_body: Physics-grid body of each kinematic grid's particles, shape (max(K, 1),), int32.
+        body: The avatar or object each particle belongs to (``ParticleSet.body``), shape (P,), int32.
         labels: Label index per particle (host copy, for error messages), shape (P,), int32, -1 = none.
         label_names: Names of the labels.
     """
@@ -418,12 +443,13 @@ class Model(_DeviceView):
     contact_field: wp.array
     kinematic_field: wp.array
     kinematic_body: wp.array
+    body: wp.array
     labels: np.ndarray
     label_names: tuple[str, ...]
 
     _view_struct = K.structs.ParticleModel
     _view_fields = ("mass", "volume", "mu", "lam", "gravity_scale", "material", "yield_stress", "contact_field",
-                    "kinematic_field")
+                    "kinematic_field", "body")
 
 
 
@@ -438,6 +464,8 @@ class State(_DeviceView):
         F: Deformation gradients, shape (P,), wp.mat33 (with ``decoupled``: the elastic part only).
         kinematic_velocity: Commanded velocities [m/s], shape (P,), wp.vec3 (0 for undriven particles).
         kinematic_C: Commanded affine velocities [1/s], shape (P,), wp.mat33.
+        body_live: Per body, 1 if it is simulated in the current frame (``SolverOptions.skip_idle``),
+            shape (B,), int32 (all 1 without it).
         bone_transforms: Bone transforms recovered at the start of the latest frame, world from
             canonical, shape (J_total,), wp.mat44 (all rigs' joints concatenated); None without rigs.
     """
@@ -448,10 +476,11 @@ class State(_DeviceView):
     F: wp.array
     kinematic_velocity: wp.array
     kinematic_C: wp.array
+    body_live: wp.array
     bone_transforms: wp.array | None = None
 
     _view_struct = K.structs.ParticleState
-    _view_fields = ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C")
+    _view_fields = ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C", "body_live")
 
 
 
@@ -552,6 +581,17 @@ class MPMSolver:
         stiff = (mu > 0) | (lam > 0)
         rho = particles.densities
         self.wave_speed = float(np.sqrt(((lam + 2 * mu)[stiff] / rho[stiff]).max())) if stiff.any() else 0.0
+        body = particles.body
+        if body is None:
+            body = np.where(fields >= 0, fields, len(rigs)).astype(np.int32)
+        elif np.any(body[fields >= 0] != fields[fields >= 0]):
+            raise ValueError("ParticleSet.body of a driven particle must equal its kinematic_field (its rig's index)")
+        #: Bodies (avatars, then objects; ``ParticleSet.body``): the units ``skip_idle`` simulates or skips.
+        self.body_count = max(int(body.max()) + 1 if len(body) else 1, len(rigs), 1)
+        wave2 = np.zeros(self.body_count)
+        np.maximum.at(wave2, body[stiff], ((lam + 2 * mu) / rho)[stiff])
+        #: Elastic wave speed [m/s] of each body's stiffest particle, shape (body_count,).
+        self.body_wave_speed = np.sqrt(wave2)
 
         dev = self.device
         n = self.num_particles
@@ -564,6 +604,7 @@ class MPMSolver:
             F=wp.array(identity, dtype=wp.mat33, device=dev),
             kinematic_velocity=wp.zeros(n, dtype=wp.vec3, device=dev),
             kinematic_C=wp.zeros(n, dtype=wp.mat33, device=dev),
+            body_live=wp.ones(self.body_count, dtype=int, device=dev),
         )
         decoupled = options.method == "decoupled"
         self.num_fields = len(rigs) if decoupled else 0
@@ -597,6 +638,7 @@ class MPMSolver:
             contact_field=wp.array(particles.contact_field.astype(np.int32), dtype=int, device=dev),
             kinematic_field=wp.array(grid_field.astype(np.int32), dtype=int, device=dev),
             kinematic_body=wp.array(kinematic_body, dtype=int, device=dev),
+            body=wp.array(body.astype(np.int32), dtype=int, device=dev),
             labels=particles.labels.copy(),
             label_names=particles.label_names,
         )
@@ -634,6 +676,18 @@ class MPMSolver:
             self.state.bone_transforms = self.driver.current
             self.control = Control(self.driver.targets, self.driver.following, self.driver.recovery_velocity)
         self._interpolate = self.driver is not None and options.kinematic_interpolation == "substep"
+        #: Per-frame choice of the bodies to simulate (``SolverOptions.skip_idle``); None: all, always.
+        self.idle: IdlePlanner | None = None
+        if options.skip_idle and decoupled and options.exact_kinematics:
+            always = np.zeros(self.body_count, bool)
+            for r, rig in enumerate(rigs):  # a weakened drive or its own gravity keeps an avatar moving off its pose
+                soft = rig.kinematic_scale is not None and bool(np.any(np.asarray(rig.kinematic_scale) < 1.0))
+                always[r] = soft or bool(np.any(particles.gravity_scale[body == r] != 0)) or not options.ground_on_response
+            self.idle = IdlePlanner(body, len(rigs), always, self.driver, [len(r.driven_particles) for r in rigs],
+                                    grid.origin, grid.shape, grid.dx, self.num_bodies > 1, options.frame_dt, options.gravity,
+                                    options.ground_y, options.skip_idle_tolerance_m, dev)
+        elif options.skip_idle:
+            log.info("skip_idle: every body is simulated every frame (it needs the decoupled method with exact kinematics)")
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True
@@ -763,21 +817,26 @@ class MPMSolver:
     def choose_substeps(self) -> int:
         """Substeps for the coming frame: fixed, or from CFL (max speed) and the elastic wave speed."""
         o = self.options
+        plan = self.frame_plan
+        if plan is not None and not plan.live.any():
+            return 0  # nothing to simulate this frame (skip_idle)
         if o.substeps is not None:
             return int(o.substeps)
         self._speed.zero_()
-        wp.launch(K.transfer.max_speed, self.num_particles, inputs=[self.state.v, self._speed], device=self.device)
+        wp.launch(K.transfer.max_speed, self.num_particles, device=self.device,
+                  inputs=[self.state.v, self.model.body, self.state.body_live, self._speed])
         vmax = float(self._speed.numpy()[0])
+        wave_speed = self.wave_speed if plan is None else float(self.body_wave_speed[plan.live].max())
         limits = [o.frame_dt]
         if vmax > 0:
             limits.append(o.cfl * self.grid.dx / vmax)
-        if self.wave_speed > 0:
-            limits.append(o.wave_safety * self.grid.dx / self.wave_speed)
+        if wave_speed > 0:
+            limits.append(o.wave_safety * self.grid.dx / wave_speed)
         n = int(math.ceil(o.frame_dt / min(limits) - 1e-9))
         if n > o.max_substeps:
             raise SimulationError(
                 f"frame {self.frame}: {n} substeps needed (max speed {vmax:.3g} m/s, wave speed "
-                f"{self.wave_speed:.3g} m/s, dx {self.grid.dx} m) exceeds max_substeps={o.max_substeps}")
+                f"{wave_speed:.3g} m/s, dx {self.grid.dx} m) exceeds max_substeps={o.max_substeps}")
         return max(n, 1)
 
     def run_substeps(self, n: int, dt: float, on_substep=None) -> None:
@@ -811,7 +870,9 @@ class MPMSolver:
         t0 = time.perf_counter()
         if self.driver is not None:
             self.driver.update(self.frame, self.state, self.control)
-            wp.synchronize_device(self.device)
+        if self.idle is not None:
+            self.idle.plan(self.frame, self.state, self.control, self.model)
+        wp.synchronize_device(self.device)
         self.timing.kinematic_s += time.perf_counter() - t0
 
     def finish_frame(self, on_substep=None) -> int:
@@ -819,15 +880,18 @@ class MPMSolver:
         speed above ``max_speed_mps`` (see ``check_health``). ``on_substep``: see ``run_substeps``."""
         t1 = time.perf_counter()
         n = self.choose_substeps()
-        dt = self.options.frame_dt / n
+        dt = self.options.frame_dt / max(n, 1)
         self.reset_health()
-        self.run_substeps(n, dt, on_substep)
+        if n:
+            self.run_substeps(n, dt, on_substep)
+            self.timing.dt_history.append(dt)
+        if self.idle is not None:  # the skipped bodies' frame: LBS for avatars, rest for sleeping objects
+            self.idle.advance(self.state, self.model, self._lower, self._upper)
         log.debug("frame %d: %d substeps of %.3g s", self.frame, n, dt)
         self.complete_frame(n)
         self.timing.substep_s += time.perf_counter() - t1
         self.timing.substeps += n
         self.timing.frames += 1
-        self.timing.dt_history.append(dt)
         return n
 
     def complete_frame(self, count: int) -> None:
@@ -841,6 +905,12 @@ class MPMSolver:
         """``begin_frame()`` then ``finish_frame()``: simulate one frame, return its substep count."""
         self.begin_frame()
         return self.finish_frame(on_substep)
+
+    @property
+    def frame_plan(self) -> FramePlan | None:
+        """Which bodies the current frame simulates (``SolverOptions.skip_idle``; set by ``begin_frame``),
+        None without ``skip_idle``. ``idle.history`` holds every frame's."""
+        return self.idle.history[-1] if self.idle is not None and self.idle.history else None
 
     def _label(self, particle: int) -> str:
         label = int(self.labels[particle])
@@ -884,6 +954,55 @@ class MPMSolver:
     def escaped_count(self) -> int:
         """How many particle updates were stopped at the domain walls so far."""
         return int(self.escaped.numpy()[0])
+
+    # ---------------------------------------------------------------- checkpoints
+    #: What ``state_dict`` saves: the time-varying device arrays (``State``, the driver's recovered and
+    #: commanded transforms, the contact and escape sums) by name. The grids are not: every substep
+    #: clears what the previous one wrote before its P2G, so a fresh solver's zero grids continue alike.
+    _CHECKPOINT_ARRAYS = ("state.x", "state.v", "state.C", "state.F", "state.kinematic_velocity", "state.kinematic_C",
+                          "state.body_live", "driver.current", "driver.following", "driver.tracked",
+                          "driver.estimated", "driver.recovery_velocity", "contact_impulse", "escaped")
+
+    def state_dict(self) -> dict:
+        """Everything that evolves, as host copies, at a frame boundary (between ``finish_frame`` and the
+        next ``begin_frame``): ``load_state_dict`` on a solver built from the same particles, grid,
+        options and rigs continues exactly as this one (bit-identical on the CPU). Arrays by name
+        (``_CHECKPOINT_ARRAYS``) plus ``frame``, the timing counters and the idle planner's host state."""
+        out = {}
+        for name in self._CHECKPOINT_ARRAYS:
+            owner, _, attr = name.rpartition(".")
+            holder = getattr(self, owner) if owner else self
+            if holder is not None:
+                out[name] = getattr(holder, attr).numpy().copy()
+        t = self.timing
+        out["frame"] = self.frame
+        out["timing"] = {"substeps": t.substeps, "frames": t.frames, "substep_s": t.substep_s,
+                         "kinematic_s": t.kinematic_s, "dt_history": list(t.dt_history)}
+        if self.idle is not None:
+            out["idle"] = self.idle.state_dict()
+        return out
+
+    def load_state_dict(self, saved: dict) -> None:
+        """Continue from ``state_dict()`` of a solver of the same scene and options (arrays assigned in
+        place, so captured CUDA graphs stay valid). Raises ``ValueError`` naming an array whose shape
+        does not match (a checkpoint of another scene)."""
+        for name in self._CHECKPOINT_ARRAYS:
+            owner, _, attr = name.rpartition(".")
+            holder = getattr(self, owner) if owner else self
+            if holder is None:
+                continue
+            target = getattr(holder, attr)
+            value = np.asarray(saved[name])
+            if value.shape != target.numpy().shape:
+                raise ValueError(f"checkpoint array {name}: shape {value.shape}, this solver's is {target.numpy().shape} "
+                                 "(a checkpoint of another scene)")
+            target.assign(value)
+        self.frame = int(saved["frame"])
+        t = saved["timing"]
+        self.timing = SolverTiming(int(t["substeps"]), int(t["frames"]), float(t["substep_s"]), float(t["kinematic_s"]),
+                                   list(t["dt_history"]))
+        if self.idle is not None:
+            self.idle.load_state_dict(saved["idle"])
 
     def take_contact_impulses(self) -> np.ndarray:
         """The momentum [N s] each physics field (body) has received from the others through multi-field

@@ -20,6 +20,7 @@ import test_health_errors as E
 import test_kinematic_interpolation as I
 import test_plasticity as P
 import test_settle as S
+import test_skip_idle as SI
 import test_solver as T
 
 try:
@@ -33,6 +34,9 @@ runs = ([("active region on CUDA", A.test_cuda_active_region_matches_the_whole_g
     ("below yield", P.test_block_below_yield_moves_exactly_like_the_elastic_hencky_block),
     ("pose servo", S.test_a_push_decays_like_a_critically_damped_oscillator),
     ("no servo drift", S.test_without_the_servo_the_push_carries_the_body_away),
+    ("skip idle alone", SI.test_an_avatar_alone_moves_by_lbs_alone_and_ends_where_the_simulated_one_ends),
+    ("skip idle thrown ball", SI.test_a_ball_thrown_from_far_reaches_the_avatar_in_the_same_frame_and_leaves_at_the_same_speed),
+    ("skip idle settles", SI.test_after_a_hit_the_avatar_is_skipped_again_once_it_has_settled),
     ("interp spinning", lambda: I.test_substep_targets_follow_the_arc_within_a_frame_and_both_modes_track_at_frame_ends(I.spinning_block)),
     ("interp leg", lambda: I.test_substep_targets_follow_the_arc_within_a_frame_and_both_modes_track_at_frame_ends(I.kicking_leg)),
     ("interp ref g2p", I.test_substep_targets_are_not_worse_with_the_reference_g2p),

@@ -9,10 +9,11 @@ generation off (all kernels are defined at import; importing compiles nothing):
 * ``structs``: the device views (model, state, grids, options, health record) the transfer and grid kernels take.
 * ``region``: the active grid region (node boxes written by P2G) and region-limited clearing.
 * ``kinematics``: Kabsch per bone, next pose, LBS and kinematic velocities of the driver.
+* ``idle``: which bodies may meet in the coming frame, settled responses, the LBS-only advance (``sim.idle``).
 
 Units: metres, seconds, kilograms, pascals.
 """
 
-from . import constitutive, grid, kinematics, region, structs, transfer
+from . import constitutive, grid, idle, kinematics, region, structs, transfer
 
-__all__ = ["constitutive", "grid", "kinematics", "region", "structs", "transfer"]
+__all__ = ["constitutive", "grid", "idle", "kinematics", "region", "structs", "transfer"]

@@ -13,7 +13,8 @@ import warp as wp
 @wp.struct
 class ParticleModel:
     """Static per-particle data (``sim.Model``): mass [kg], rest volume [m^3], Lamé mu and lambda [Pa],
-    gravity multiplier, material code, von Mises yield stress [Pa], physics-grid field, kinematic grid (-1: none)."""
+    gravity multiplier, material code, von Mises yield stress [Pa], physics-grid field, kinematic grid (-1: none),
+    body (the avatar or object the particle belongs to; ``sim.idle``)."""
 
     mass: wp.array(dtype=float)
     volume: wp.array(dtype=float)
@@ -24,12 +25,14 @@ class ParticleModel:
     yield_stress: wp.array(dtype=float)
     contact_field: wp.array(dtype=int)
     kinematic_field: wp.array(dtype=int)
+    body: wp.array(dtype=int)
 
 
 @wp.struct
 class ParticleState:
     """Time-varying per-particle data (``sim.State``): x [m], v [m/s], C [1/s], F, and the commanded
-    velocity [m/s] and affine velocity [1/s]."""
+    velocity [m/s] and affine velocity [1/s]; per body, whether it is simulated this frame (``body_live``:
+    the transfers skip the particles of a body with 0)."""
 
     x: wp.array(dtype=wp.vec3)
     v: wp.array(dtype=wp.vec3)
@@ -37,6 +40,7 @@ class ParticleState:
     F: wp.array(dtype=wp.mat33)
     kinematic_velocity: wp.array(dtype=wp.vec3)
     kinematic_C: wp.array(dtype=wp.mat33)
+    body_live: wp.array(dtype=int)
 
 
 @wp.struct

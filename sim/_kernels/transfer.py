@@ -74,7 +74,7 @@ def p2g(
     """
     p = wp.tid()
     x = state.x
-    if not wp.isfinite(x[p]):
+    if state.body_live[model.body[p]] == 0 or not wp.isfinite(x[p]):
         return
     v, C, F = state.v, state.C, state.F
     mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
@@ -162,6 +162,8 @@ def g2p(
     ``max_speed`` [m/s], is recorded in ``health`` (``report_bad``) with this ``substep`` index.
     """
     p = wp.tid()
+    if state.body_live[model.body[p]] == 0:
+        return
     x, v, C, F = state.x, state.v, state.C, state.F
     if not wp.isfinite(x[p]):
         report_bad(health.record, health.speed, substep, p, HEALTH_POSITION, 0.0)
@@ -243,9 +245,12 @@ def g2p(
 
 
 @wp.kernel
-def max_speed(v: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+def max_speed(v: wp.array(dtype=wp.vec3), body: wp.array(dtype=int), body_live: wp.array(dtype=int),
+              out: wp.array(dtype=float)):
+    """``out[0]`` <- the largest speed [m/s] of a particle whose body is simulated (atomic max)."""
     p = wp.tid()
-    wp.atomic_max(out, 0, wp.length(v[p]))
+    if body_live[body[p]] != 0:
+        wp.atomic_max(out, 0, wp.length(v[p]))
 
 
 @wp.kernel
