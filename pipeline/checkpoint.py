@@ -35,7 +35,7 @@ from gaussians.core.atomic import atomic_open
 from .config import ConfigError
 
 __all__ = ["CHECKPOINT_DIR", "RunCheckpoint", "RunLock", "save_checkpoint", "load_checkpoint", "remove_checkpoint",
-           "config_differences"]
+           "config_differences", "write_pickle", "read_pickle"]
 
 log = logging.getLogger(__name__)
 
@@ -99,26 +99,40 @@ def loads_shared(data: bytes, shared: dict):
     return _Unpickler(io.BytesIO(data), shared).load()
 
 
-def save_checkpoint(out: Path, checkpoint: RunCheckpoint) -> Path:
-    """Write ``OUT/.checkpoint/checkpoint.pkl`` atomically (temporary file, fsync, rename)."""
-    path = Path(out) / CHECKPOINT_DIR / _FILE
+def write_pickle(path: Path, obj) -> Path:
+    """``obj`` pickled into ``path`` atomically (temporary file, fsync, rename); folders made as needed."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
-        pickle.dump({"format": _FORMAT, **checkpoint.__dict__}, f, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
     return path
+
+
+def read_pickle(path: Path, what: str):
+    """``write_pickle``'s object (None when ``path`` does not exist); ``ConfigError`` naming the file
+    and ``what`` it should hold when it cannot be read."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ConfigError(f"{path}: unreadable {what} ({e}); remove it to start again") from None
+
+
+def save_checkpoint(out: Path, checkpoint: RunCheckpoint) -> Path:
+    """Write ``OUT/.checkpoint/checkpoint.pkl`` atomically (temporary file, fsync, rename)."""
+    return write_pickle(Path(out) / CHECKPOINT_DIR / _FILE, {"format": _FORMAT, **checkpoint.__dict__})
 
 
 def load_checkpoint(out: Path) -> RunCheckpoint | None:
     """The checkpoint in ``OUT/.checkpoint/`` (None when there is none). Raises ``ConfigError`` for one
     this version cannot read."""
     path = Path(out) / CHECKPOINT_DIR / _FILE
-    if not path.is_file():
+    data = read_pickle(path, "checkpoint")
+    if data is None:
         return None
-    try:
-        with open(path, "rb") as f:
-            data = pickle.load(f)
-    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
-        raise ConfigError(f"{path}: unreadable checkpoint ({e}); remove {path.parent} to start the run again") from None
     if not isinstance(data, dict) or data.get("format") != _FORMAT:
         raise ConfigError(f"{path}: checkpoint format must be {_FORMAT}; remove {path.parent} to start the run again")
     data.pop("format")

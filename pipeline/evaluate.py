@@ -177,30 +177,21 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
 
 
 def _save_eval_checkpoint(path: Path, data: dict) -> None:
-    import pickle
+    from .checkpoint import write_pickle
 
-    from gaussians.core.atomic import atomic_open
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(path, "wb") as f:
-        pickle.dump(data, f, protocol=pickle.HIGHEST_PROTOCOL)
+    write_pickle(path, data)
 
 
 def _load_eval_checkpoint(path: Path, key: dict) -> dict | None:
-    import pickle
-
+    from .checkpoint import read_pickle
     from .config import ConfigError
 
-    if not Path(path).is_file():
+    data = read_pickle(path, "evaluation checkpoint")
+    if data is None:
         return None
-    try:
-        with open(path, "rb") as f:
-            data = pickle.load(f)
-    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
-        raise ConfigError(f"{path}: unreadable evaluation checkpoint ({e}); remove it to evaluate from the start") from None
     if not isinstance(data, dict) or data.get("key") != key:
         raise ConfigError(f"{path}: an evaluation checkpoint of other methods, frames or options; remove it, or "
-                         "evaluate into another --out")
+                          "evaluate into another --out")
     return data
 
 
