@@ -38,6 +38,7 @@ def main_simulate(argv: list[str] | None = None) -> int:
                         help="continue a killed or interrupted run into the same --out from its last checkpoint "
                              "(sim.checkpoint_every_frames)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--debug", action="store_true", help="on an input error, show the traceback too")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
@@ -59,6 +60,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
         result = run(cfg, out, render=False if args.no_render else None,
                      cache_dir=None if args.no_cache else REPO / "outputs" / "cache", resume=args.resume)
     except ConfigError as e:  # an input met while preparing the scene (a bad file, a refused avatar fit)
+        if args.debug:
+            raise
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

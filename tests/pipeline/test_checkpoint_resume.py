@@ -182,3 +182,17 @@ def test_an_interrupted_evaluation_resumes_with_the_same_tables(tmp_path, monkey
     (tmp_path / "d.pkl").write_bytes(b"\x80\x05truncated")
     with pytest.raises(ConfigError, match="unreadable evaluation checkpoint"):
         evaluate_methods(scene, checkpoint=tmp_path / "d.pkl", **kw)
+
+
+def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_path):
+    out = tmp_path / "ctrl_c"
+    proc = subprocess.Popen(_script(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None and not (out / CHECKPOINT_DIR / "checkpoint.pkl").is_file():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "interrupted;" in err and "--resume" in err, err[-2000:]
+    assert not (out / ".lock").exists() and not (out / "video.mp4").exists()
