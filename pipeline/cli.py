@@ -39,6 +39,9 @@ def main_simulate(argv: list[str] | None = None) -> int:
                              "(sim.checkpoint_every_frames)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--debug", action="store_true", help="on an input error, show the traceback too")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="prepare the scene, print particles, grid, substeps, memory and an estimated time "
+                             "(from a short timed probe), write nothing, exit")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
@@ -56,9 +59,20 @@ def main_simulate(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else REPO / "outputs" / cfg.name
+    cache_dir = None if args.no_cache else REPO / "outputs" / "cache"
+    if args.dry_run:
+        from .dry_run import dry_run, format_dry_run
+
+        try:
+            print(format_dry_run(dry_run(cfg, cache_dir)))
+        except ConfigError as e:
+            if args.debug:
+                raise
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        return 0
     try:
-        result = run(cfg, out, render=False if args.no_render else None,
-                     cache_dir=None if args.no_cache else REPO / "outputs" / "cache", resume=args.resume)
+        result = run(cfg, out, render=False if args.no_render else None, cache_dir=cache_dir, resume=args.resume)
     except ConfigError as e:  # an input met while preparing the scene (a bad file, a refused avatar fit)
         if args.debug:
             raise

@@ -30,6 +30,7 @@ import yaml
 
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
+from .dry_run import check_memory
 from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
@@ -122,8 +123,9 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
     t_scene = time.perf_counter() - t_start
 
     s = cfg.sim
-    solver = MPMSolver(scene.particles, scene.grid, SolverOptions(method=s.method, **solver_options(cfg)), scene.rigs,
-                       device=device)
+    options = SolverOptions(method=s.method, **solver_options(cfg))
+    check_memory(scene, options, device)  # a scene that cannot fit stops here, naming the keys that shrink it
+    solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
     deformer = GaussianDeformer(scene, solver)
     recorder = RunRecorder(scene, solver, cfg.eval_frames())
     every = s.checkpoint_every_frames

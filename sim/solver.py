@@ -37,7 +37,7 @@ from .kinematics import KinematicDriver, KinematicRig, rig_root_position
 from .materials import MATERIALS
 
 __all__ = ["GridSpec", "ParticleSet", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
-           "lame_parameters", "servo_conflict"]
+           "lame_parameters", "servo_conflict", "solver_memory_bytes"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,29 @@ def servo_conflict(settle_time_s: float | None, pose_tracking_gain: float = 0.0,
     both fractions from ``settle_time_s``, so they must be 0 while it is on (the one rule; ``SolverOptions``
     and the config's validation both ask it)."""
     return settle_time_s is not None and bool(pose_tracking_gain or response_damping)
+
+
+def solver_memory_bytes(particles: "ParticleSet", grid: "GridSpec", options: "SolverOptions",
+                        rigs: "list[KinematicRig] | tuple" = ()) -> int:
+    """What ``MPMSolver(particles, grid, options, rigs)`` allocates on its device [bytes], from the sizes
+    alone (before anything is allocated): per particle the state and model (184 B), the physics grid
+    (16 B per node and contact field), the kinematic grids (16 B per node and avatar, decoupled), the
+    idle planner's node flags (1 B per node and body), per driven particle the driver's skinning data,
+    and the motion's transforms (64 B per joint and frame). Within a few per cent of what is allocated
+    (``tests/sim/test_memory_estimate.py``)."""
+    n = len(particles)
+    nodes = int(np.prod(grid.shape))
+    fields = int(particles.contact_field.max()) + 1 if n else 1
+    decoupled = options.method == "decoupled"
+    kinematic = len(rigs) if decoupled and rigs else 0
+    total = 184 * n + 16 * nodes * fields + (16 * nodes * kinematic if kinematic else 16)
+    if options.skip_idle and decoupled and options.exact_kinematics:
+        bodies = int(particles.body.max()) + 1 if particles.body is not None and n else len(rigs) + 1
+        total += nodes * max(bodies, len(rigs), 1)
+    for r in rigs:
+        d, k, j = len(r.driven_particles), r.skin_indices.shape[1], r.num_joints
+        total += d * (40 + 8 * k) + 20 * len(r.bone_particles) + 64 * j * (r.num_frames + 1 + 10) + 32 * j
+    return int(total)
 
 
 class SimulationError(RuntimeError):

@@ -14,10 +14,11 @@ from sim.idle import SETTLED_MAX
 FRAME_DT = 0.02
 
 
-def _scene(skip_idle: bool, *, frames: int, ball_velocity=(0.0, 0.0, 0.0), ball_x: float = 1.2, settle_time_s=0.1,
+def _scene_parts(skip_idle: bool, *, frames: int, ball_velocity=(0.0, 0.0, 0.0), ball_x: float = 1.2, settle_time_s=0.1,
            spin: bool = True, ball_gravity: float = 0.0, method: str = "decoupled"):
     """A driven block (rig 0, body 0) turning 30 degrees about its centre over the clip (or standing), and a
-    ball (body 1) of radius 0.08 m centred ``ball_x`` m along +x from the block's centre."""
+    ball (body 1) of radius 0.08 m centred ``ball_x`` m along +x from the block's centre:
+    ``(particles, grid, options, rigs)`` and the block's particle count."""
     block = lattice_block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.025, E=1e4, nu=0.3, gravity=0.0, field=0)
     ball = lattice_block([ball_x - 0.08, 0.32, -0.08], [0.16, 0.16, 0.16], 0.025, E=2e4, nu=0.3, gravity=ball_gravity)
     inside = np.linalg.norm(ball.positions - np.array([ball_x, 0.4, 0.0]), axis=1) <= 0.08
@@ -37,7 +38,13 @@ def _scene(skip_idle: bool, *, frames: int, ball_velocity=(0.0, 0.0, 0.0), ball_
     grid = GridSpec.from_bounds([-0.4, 0.0, -0.4], [1.6, 0.8, 0.4], 0.025)
     opts = SolverOptions(method=method, frame_dt=FRAME_DT, gravity=(0.0, -9.81, 0.0), ground_y=0.0,
                          settle_time_s=settle_time_s, skip_idle=skip_idle)
-    return MPMSolver(ps, grid, opts, [rig], device="cpu"), n
+    return (ps, grid, opts, [rig]), n
+
+
+def _scene(skip_idle: bool, **kw):
+    """``_scene_parts``' solver (on the CPU) and the block's particle count."""
+    (ps, grid, opts, rigs), n = _scene_parts(skip_idle, **kw)
+    return MPMSolver(ps, grid, opts, rigs, device="cpu"), n
 
 
 def _run(solver: MPMSolver, frames: int):
