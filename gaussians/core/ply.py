@@ -29,6 +29,11 @@ __all__ = ["write_ply", "read_ply"]
 _F_REST_COUNTS = {0: 1, 9: 4, 24: 9, 45: 16}  # number of f_rest properties -> K
 
 
+#: Largest |log scale| read: e^40 ~ 2e17 m (beyond it a scale overflows float32 once squared); trained
+#: splats stay within about [-15, 3].
+MAX_ABS_LOG_SCALE = 40.0
+
+
 def _first_bad(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
@@ -41,6 +46,13 @@ def _validate(where: str, columns: dict[str, np.ndarray], quats: np.ndarray) -> 
             i = _first_bad(bad)
             what = "scale" if name.startswith("scale") else "value"
             raise ValueError(f"{where}: field {name!r} must be a finite {what}, got {col[i]} at index {i}")
+    for name, col in columns.items():
+        if name.startswith("scale_"):
+            bad = np.abs(col) > MAX_ABS_LOG_SCALE
+            if bad.any():
+                i = _first_bad(bad)
+                raise ValueError(f"{where}: field {name!r} (a log scale) must lie in [-{MAX_ABS_LOG_SCALE:g}, "
+                                 f"{MAX_ABS_LOG_SCALE:g}], got {col[i]} at index {i}")
     zero = np.all(quats == 0, axis=1)
     if zero.any():
         i = _first_bad(zero)
@@ -120,7 +132,8 @@ def read_ply(path: str | os.PathLike) -> GaussianCloud:
         raise ValueError(f"{path}: no such file (an INRIA-layout Gaussian .ply)")
     try:
         ply = PlyData.read(str(path))
-    except (PlyParseError, EOFError, UnicodeDecodeError) as e:  # truncated, not a PLY, a broken header
+    except (PlyParseError, EOFError, UnicodeDecodeError, ValueError, OverflowError, MemoryError) as e:
+        # truncated, not a PLY, a broken header (e.g. a negative or absurd element count)
         raise ValueError(f"{path}: not a readable PLY: {e}") from None
     if "vertex" not in [e.name for e in ply.elements]:
         raise ValueError(f"{path}: must have a 'vertex' element, got {[e.name for e in ply.elements]}")

@@ -37,6 +37,8 @@ from __future__ import annotations
 import logging
 import math
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,9 +96,17 @@ def read_amass(path: str | os.PathLike) -> AmassClip:
     if not path.is_file():
         raise ValueError(f"AMASS file {str(path)!r} does not exist")
     try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
+        return _read_amass(path)
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, TypeError) as e:  # truncated or not an archive
         raise ValueError(f"AMASS file {path} must be a NumPy .npz archive: {e}") from None
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"AMASS file {path}: {e}") from None  # e.g. a member that is no number array
+
+
+def _read_amass(path: Path) -> AmassClip:
+    data = np.load(path, allow_pickle=False)
     with data:
         keys = set(data.files)
         if "poses" not in keys or "trans" not in keys:
