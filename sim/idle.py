@@ -107,6 +107,8 @@ class IdlePlanner:
         self.occupancy = wp.zeros((self.num_bodies, *(int(n) for n in grid_shape)), dtype=wp.int8, device=device)
         self.pairs = wp.zeros((self.num_bodies, self.num_bodies), dtype=int, device=device)
         self.below_ground = wp.zeros(self.num_bodies, dtype=int, device=device)
+        self._empty_boxes = np.tile(np.array([2**31 - 1] * 3 + [-1] * 3, np.int32), (self.num_bodies, 1))
+        self.boxes = wp.array(self._empty_boxes, dtype=int, device=device)
         self.speed = wp.zeros(self.num_bodies, dtype=float, device=device)
         self.moment = wp.zeros(self.num_bodies, dtype=wp.vec4, device=device)
         self.deviation = wp.zeros((max(self.num_rigs, 1), 3), dtype=float, device=device)
@@ -139,13 +141,24 @@ class IdlePlanner:
         self.occupancy.zero_()
         self.pairs.zero_()
         self.below_ground.zero_()
+        self.boxes.assign(self._empty_boxes)
         n = state.x.shape[0]
         wp.launch(K.idle.mark_paths, n, device=self.device, inputs=[
             state.x, state.v, model.body, model.gravity_scale, self.gravity, self.frame_dt, self.origin,
-            self.inv_dx, self.ground_y, self.occupancy, self.below_ground])
-        if self.num_bodies > 1:
-            wp.launch(K.idle.neighbour_pairs, self.occupancy.shape[1:], device=self.device,
-                      inputs=[self.occupancy, self.reach, self.pairs])
+            self.inv_dx, self.ground_y, self.occupancy, self.boxes, self.below_ground])
+        # The node-by-node test only where two bodies' boxes, grown by the reach, overlap.
+        boxes = self.boxes.numpy().astype(np.int64)
+        lo, hi = None, None
+        for a in range(self.num_bodies):
+            for b in range(a + 1, self.num_bodies):
+                x_lo = np.maximum(boxes[a, :3], boxes[b, :3] - self.reach)
+                x_hi = np.minimum(boxes[a, 3:], boxes[b, 3:] + self.reach)
+                if np.all(x_lo <= x_hi):
+                    lo = x_lo if lo is None else np.minimum(lo, x_lo)
+                    hi = x_hi if hi is None else np.maximum(hi, x_hi)
+        if lo is not None:
+            wp.launch(K.idle.neighbour_pairs, tuple(int(v) for v in hi - lo + 1), device=self.device,
+                      inputs=[self.occupancy, self.reach, wp.vec3i(*(int(v) for v in lo)), self.pairs])
         pairs = self.pairs.numpy().astype(bool)
         return pairs | pairs.T, self.below_ground.numpy().astype(bool)
 

@@ -83,12 +83,14 @@ def mark_paths(
     inv_dx: float,
     ground_y: float,
     occupancy: wp.array4d(dtype=wp.int8),
+    boxes: wp.array2d(dtype=int),
     below_ground: wp.array(dtype=int),
 ):
     """Flag the stencil base of every point particle ``p`` passes through in the coming frame, on its
     body's layer of ``occupancy`` (B, nx, ny, nz): the path ``x + t v + t^2 g / 2`` for ``t`` in
-    ``[0, frame_dt]``, sampled at most a cell apart (up to ``MAX_PATH_SAMPLES``). ``below_ground[b]``
-    <- 1 where a particle of body ``b`` ends the frame below ``ground_y`` (the ground would stop it)."""
+    ``[0, frame_dt]``, sampled at most a cell apart (up to ``MAX_PATH_SAMPLES``); ``boxes[b]`` <- the
+    flagged nodes' box ``(lo xyz, hi xyz)`` (atomic min / max). ``below_ground[b]`` <- 1 where a
+    particle of body ``b`` ends the frame below ``ground_y`` (the ground would stop it)."""
     p = wp.tid()
     b = body[p]
     x0 = x[p]
@@ -102,15 +104,21 @@ def mark_paths(
         t = frame_dt * float(s) / float(samples)
         c = stencil_base_clamped(x0 + t * v[p] + (0.5 * t * t) * acc, origin, inv_dx, dims)
         occupancy[b, c[0], c[1], c[2]] = wp.int8(1)
+        for d in range(3):
+            wp.atomic_min(boxes, b, d, c[d])
+            wp.atomic_max(boxes, b, d + 3, c[d])
     if x1[1] < ground_y:
         below_ground[b] = 1
 
 
 @wp.kernel
-def neighbour_pairs(occupancy: wp.array4d(dtype=wp.int8), reach: int, pairs: wp.array2d(dtype=int)):
+def neighbour_pairs(occupancy: wp.array4d(dtype=wp.int8), reach: int, offset: wp.vec3i, pairs: wp.array2d(dtype=int)):
     """``pairs[a, b]`` <- 1 where bodies ``a != b`` flag nodes at most ``reach`` apart on every axis:
-    they may meet in the coming frame."""
-    i, j, k = wp.tid()
+    they may meet in the coming frame. Thread ``tid`` looks at node ``offset + tid``."""
+    a0, b0, c0 = wp.tid()
+    i = a0 + offset[0]
+    j = b0 + offset[1]
+    k = c0 + offset[2]
     nb = occupancy.shape[0]
     for a in range(nb):
         if occupancy[a, i, j, k] != wp.int8(0):
