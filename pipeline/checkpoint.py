@@ -27,6 +27,7 @@ import os
 import pickle
 import shutil
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,12 +100,21 @@ def loads_shared(data: bytes, shared: dict):
     return _Unpickler(io.BytesIO(data), shared).load()
 
 
+#: Fault injection for the kill tests: seconds to wait between writing a checkpoint and renaming it
+#: onto its name, so a test can kill the run mid-write (``tests/pipeline/test_checkpoint_resume.py``).
+_PAUSE_ENV = "PIAVATAR_TEST_CHECKPOINT_PAUSE_S"
+
+
 def write_pickle(path: Path, obj) -> Path:
     """``obj`` pickled into ``path`` atomically (temporary file, fsync, rename); folders made as needed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
         pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        pause = float(os.environ.get(_PAUSE_ENV, "0") or 0)
+        if pause > 0:
+            f.flush()
+            time.sleep(pause)
     return path
 
 

@@ -196,3 +196,30 @@ def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_p
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "interrupted;" in err and "--resume" in err, err[-2000:]
     assert not (out / ".lock").exists() and not (out / "video.mp4").exists()
+
+
+def test_sigkill_while_a_checkpoint_is_written_keeps_the_previous_one(tmp_path, uninterrupted):
+    from pipeline.checkpoint import load_checkpoint
+
+    out = tmp_path / "mid_write"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PIAVATAR_TEST_CHECKPOINT_PAUSE_S": "2"}  # each write takes 2 s
+    proc = subprocess.Popen(_script(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    folder = out / CHECKPOINT_DIR
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:  # the first checkpoint is there, the second being written
+        if (folder / "checkpoint.pkl").is_file() and list(folder.glob(".checkpoint.pkl.*")):
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = load_checkpoint(out)  # the previous checkpoint, whole: the half-written one never took the name
+    assert saved is not None and saved.frames_done == 3
+    done = subprocess.run(_script(out, "--resume"), capture_output=True, text=True,
+                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "at frame 3 of" in done.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert _without_wall_times(metrics) == _without_wall_times(uninterrupted.metrics)
+    assert read_video_frame_count(out / "video.mp4") == FRAMES
+    assert not folder.exists() and not list(out.glob(".*.tmp"))
