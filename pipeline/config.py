@@ -331,8 +331,8 @@ class SimConfig:
     skip_idle: bool = _option(True, solver="skip_idle")
     """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
     its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped
-    by the ground moves by LBS alone; an object at rest with nothing near sleeps; a frame with nothing
-    to simulate runs no substep. ``metrics.json`` ``skip_idle`` says which bodies each frame simulated.
+    by the ground moves by LBS alone; an object at rest with nothing near sleeps, one in free flight
+    moves ballistically; a frame with nothing to simulate runs no substep. ``metrics.json`` ``skip_idle`` says which bodies each frame simulated.
     Decoupled method only; false: every body, every frame."""
     skip_idle_tolerance_m: float = _option(1.0e-3, solver="skip_idle_tolerance_m", gt=0)
     """Largest deviation [m] from its pose of an avatar that is skipped (what it jumps when skipping

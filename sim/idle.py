@@ -22,7 +22,9 @@ kinematic update, ``IdlePlanner.plan`` decides per body (an avatar or an object,
   means of the window's first and second halves within ``tolerance_m``) and stayed within
   ``SETTLED_MAX * tolerance_m`` of where it was, and no particle moved more than that per frame. An
   elastic ball resting on the ground keeps bouncing on it by a few mm (MPM barely damps it); that
-  counts as rest, a slow roll does not. Objects in free flight are simulated, not moved ballistically.
+  counts as rest, a slow roll does not. An object in free flight (nothing near, its path clear of the
+  ground and the walls, moving as a stress-free translation: every particle within ``tolerance_m`` per
+  frame of its mean velocity, ``|F - I| <= FREE_FLIGHT_STRAIN``) moves ballistically, with no grid.
 
 The transfers skip the particles of a body that is not simulated (``State.body_live``), the grid
 work follows (the active region holds only the simulated bodies), and a frame with no simulated body
@@ -38,7 +40,7 @@ import warp as wp
 
 from . import _kernels as K
 
-__all__ = ["IdlePlanner", "FramePlan", "MARGIN_NODES", "SETTLED_MAX", "SLEEP_FRAMES"]
+__all__ = ["IdlePlanner", "FramePlan", "MARGIN_NODES", "SETTLED_MAX", "SLEEP_FRAMES", "FREE_FLIGHT_STRAIN"]
 
 #: Nodes added to the reach of the contact test for paths a contact bends within the frame.
 MARGIN_NODES = 1
@@ -48,6 +50,9 @@ MARGIN_NODES = 1
 SETTLED_MAX = 10.0
 #: Frames an object must stay at rest (less than the tolerance of motion over all of them) to sleep.
 SLEEP_FRAMES = 10
+#: Largest entry of ``|F - I|`` of an object moved ballistically (a stress-free body: a strained one
+#: would start to vibrate).
+FREE_FLIGHT_STRAIN = 1.0e-3
 
 
 @dataclass
@@ -58,7 +63,7 @@ class FramePlan:
         live: Per body, whether it is simulated, shape (B,), bool.
         reasons: Per body, why it is simulated (``"contact"``, ``"unsettled"``, ``"ground"``,
             ``"always"``: soft region, own gravity or a method that needs it; ``"awake"``: an object
-            not at rest) or why not (``"settled"``, ``"asleep"``), one str each.
+            not at rest) or why not (``"settled"``, ``"asleep"``, ``"ballistic"``), one str each.
         deviation: Per avatar, how far it is from settling: ``(mean distance [m], largest distance [m],
             largest response speed times frame_dt [m])`` of its driven particles from their LBS targets
             (settled: at most ``(1, SETTLED_MAX, SETTLED_MAX)`` tolerances), shape (R, 3).
@@ -81,6 +86,7 @@ class IdlePlanner:
         rig_sizes: Driven particles per rig, shape (R,).
         grid_origin: Lowest grid node [m], shape (3,); ``grid_shape``: nodes per axis; ``dx``: spacing [m].
         multi_field: Whether bodies meet through multi-field contact (one node further).
+        wall_cells: The grid's wall thickness [cells] (``GridSpec.wall_cells``).
         frame_dt: Frame duration [s]; ``gravity``: [m/s^2], shape (3,); ``ground_y``: ground height [m].
         tolerance_m: Largest deviation [m] from its target of an avatar that is skipped (and how far
             a sleeping object may have moved over ``SLEEP_FRAMES`` frames).
@@ -89,7 +95,7 @@ class IdlePlanner:
 
     def __init__(self, body: np.ndarray, num_rigs: int, always_live: np.ndarray, driver, rig_sizes, grid_origin,
                  grid_shape, dx: float, multi_field: bool, frame_dt: float, gravity, ground_y: float,
-                 tolerance_m: float, device) -> None:
+                 tolerance_m: float, device, wall_cells: int = 3) -> None:
         self.num_rigs = int(num_rigs)
         self.num_bodies = int(body.max()) + 1 if len(body) else max(self.num_rigs, 1)
         self.num_bodies = max(self.num_bodies, self.num_rigs)
@@ -111,6 +117,14 @@ class IdlePlanner:
         self.boxes = wp.array(self._empty_boxes, dtype=int, device=device)
         self.speed = wp.zeros(self.num_bodies, dtype=float, device=device)
         self.moment = wp.zeros(self.num_bodies, dtype=wp.vec4, device=device)
+        self.momentum = wp.zeros(self.num_bodies, dtype=wp.vec3, device=device)
+        self.mean_velocity = wp.zeros(self.num_bodies, dtype=wp.vec3, device=device)
+        self.rigidity = wp.zeros((self.num_bodies, 2), dtype=float, device=device)
+        # Free flight: the path's nodes this far from the walls and above the ground.
+        margin = int(wall_cells) + self.reach + 1
+        self.clear_lo = np.full(3, margin, np.int64)
+        self.clear_hi = np.asarray(grid_shape, np.int64) - 1 - margin
+        self.origin_y, self.dx = float(grid_origin[1]), float(dx)
         self.deviation = wp.zeros((max(self.num_rigs, 1), 3), dtype=float, device=device)
         self.rig_sizes = np.maximum(np.asarray(rig_sizes, np.int64), 1)
         rig_of_driven = np.repeat(np.arange(self.num_rigs, dtype=np.int32), np.asarray(rig_sizes, np.int64))
@@ -170,10 +184,17 @@ class IdlePlanner:
         pairs, below = self.meetings(state, model)
         self.speed.zero_()
         self.moment.zero_()
+        self.momentum.zero_()
         wp.launch(K.idle.body_motion, state.v.shape[0], device=self.device,
-                  inputs=[state.x, state.v, model.mass, model.body, self.speed, self.moment])
+                  inputs=[state.x, state.v, model.mass, model.body, self.speed, self.moment, self.momentum])
         speed = self.speed.numpy().astype(np.float64)
         moment = self.moment.numpy().astype(np.float64)
+        self.mean_velocity.assign((self.momentum.numpy() / np.maximum(moment[:, 3:], 1e-30)).astype(np.float32))
+        self.rigidity.zero_()
+        wp.launch(K.idle.body_rigidity, state.v.shape[0], device=self.device,
+                  inputs=[state.v, state.F, model.body, self.mean_velocity, self.rigidity])
+        internal, strain = self.rigidity.numpy().astype(np.float64).T
+        boxes = self.boxes.numpy().astype(np.int64)
         self.centres = (self.centres + [moment[:, :3] / np.maximum(moment[:, 3:], 1e-30)])[-(SLEEP_FRAMES + 1):]
 
         live = np.zeros(B, bool)
@@ -196,9 +217,15 @@ class IdlePlanner:
         moving = live.copy()
         for o in objects:
             moving[o] = not self.asleep[o] and not at_rest[o]
+        mode = live.astype(np.int32)
         for o in objects:
             near = bool(np.any(pairs[o] & (moving | (np.arange(B) < R))))
-            if self.always_live[o] or moving[o]:
+            free = (not pairs[o].any() and internal[o] * self.frame_dt <= tol and strain[o] <= FREE_FLIGHT_STRAIN
+                    and bool(np.all(boxes[o, :3] >= self.clear_lo)) and bool(np.all(boxes[o, 3:] <= self.clear_hi))
+                    and self.origin_y + self.dx * boxes[o, 1] > self.ground_y + (self.reach + 1) * self.dx)
+            if moving[o] and free and not self.always_live[o]:
+                live[o], reasons[o], mode[o] = False, "ballistic", K.idle.BODY_BALLISTIC
+            elif self.always_live[o] or moving[o]:
                 live[o], reasons[o] = True, "always" if self.always_live[o] else "awake"
             elif near:  # a simulated body, or an avatar (even a skipped one), comes near: wake it
                 live[o], reasons[o] = True, "contact"
@@ -206,7 +233,8 @@ class IdlePlanner:
             else:
                 live[o], reasons[o] = False, "asleep"
                 self.asleep[o] = True
-        state.body_live.assign(live.astype(np.int32))
+        mode[live] = K.idle.BODY_SIMULATED
+        state.body_live.assign(mode)
         plan = FramePlan(live, reasons, deviation[:, [1, 0, 2]] * [1.0, 1.0, self.frame_dt])
         self.history.append(plan)
         return plan
@@ -225,5 +253,5 @@ class IdlePlanner:
     def advance(self, state, model, lower, upper) -> None:
         """The frame of the bodies not simulated (``K.idle.advance_idle``); after the substeps."""
         wp.launch(K.idle.advance_idle, state.x.shape[0], device=self.device, inputs=[
-            model.body, state.body_live, self.num_rigs, state.device_view(), self.frame_dt, lower, upper,
-            self.ground_y])
+            model.body, state.body_live, self.num_rigs, state.device_view(), model.gravity_scale, self.gravity,
+            self.frame_dt, lower, upper, self.ground_y])

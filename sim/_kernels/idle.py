@@ -18,6 +18,10 @@ from .structs import ParticleState
 
 #: Most samples along one particle's path through a frame (a faster particle is sampled more sparsely).
 MAX_PATH_SAMPLES = 64
+#: ``State.body_live`` values: skipped (an avatar by LBS, an object asleep), simulated, in free flight.
+BODY_SKIPPED = 0
+BODY_SIMULATED = 1
+BODY_BALLISTIC = 2
 
 
 @wp.kernel
@@ -53,14 +57,38 @@ def body_motion(
     body: wp.array(dtype=int),
     speed: wp.array(dtype=float),
     moment: wp.array(dtype=wp.vec4),
+    momentum: wp.array(dtype=wp.vec3),
 ):
     """Per body ``b``: ``speed[b]`` <- its largest particle speed [m/s] (atomic max), ``moment[b]`` +=
-    ``(m x, m)`` [kg m, kg] (its centre of mass is ``xyz / w``); zero both first."""
+    ``(m x, m)`` [kg m, kg] (its centre of mass is ``xyz / w``), ``momentum[b]`` += ``m v`` [kg m/s];
+    zero all three first."""
     p = wp.tid()
     b = body[p]
     wp.atomic_max(speed, b, wp.length(v[p]))
     m = mass[p]
     wp.atomic_add(moment, b, wp.vec4(m * x[p][0], m * x[p][1], m * x[p][2], m))
+    wp.atomic_add(momentum, b, m * v[p])
+
+
+@wp.kernel
+def body_rigidity(
+    v: wp.array(dtype=wp.vec3),
+    F: wp.array(dtype=wp.mat33),
+    body: wp.array(dtype=int),
+    mean_velocity: wp.array(dtype=wp.vec3),
+    out: wp.array2d(dtype=float),
+):
+    """Per body ``b``: ``out[b] = (largest |v_p - v_b|, largest entry of |F - I|)`` (atomic max; zero it
+    first), ``v_b`` its mass-weighted mean velocity: how far it is from a stress-free translation."""
+    p = wp.tid()
+    b = body[p]
+    wp.atomic_max(out, b, 0, wp.length(v[p] - mean_velocity[b]))
+    E = F[p] - wp.identity(n=3, dtype=float)
+    strain = float(0.0)
+    for i in range(3):
+        for j in range(3):
+            strain = wp.max(strain, wp.abs(E[i, j]))
+    wp.atomic_max(out, b, 1, strain)
 
 
 @wp.func
@@ -142,6 +170,8 @@ def advance_idle(
     body_live: wp.array(dtype=int),
     num_rigs: int,
     state: ParticleState,
+    gravity_scale: wp.array(dtype=float),
+    gravity: wp.vec3,
     frame_dt: float,
     lower: wp.vec3,
     upper: wp.vec3,
@@ -151,10 +181,18 @@ def advance_idle(
     with its commanded velocity (``x += frame_dt v_k``, its LBS target at the frame's end; the box and
     the ground stop it as in ``g2p``), ``v = v_k`` and ``C = C_k`` (the two grids see the same momentum
     when it is simulated again) and keeps its F (with ``v = v_k`` the decoupled update leaves F as it
-    is); a sleeping object's particle stays at rest (``v = 0``, ``C = 0``)."""
+    is); a sleeping object's particle stays at rest (``v = 0``, ``C = 0``); an object in free flight
+    (``BODY_BALLISTIC``) moves as a stress-free body under gravity, ``x += T v + T^2 g / 2``, ``v += T g``
+    (exact; the substeps' symplectic Euler lands ``T^2 g / (2 n)`` lower over ``n`` substeps)."""
     p = wp.tid()
     b = body[p]
-    if body_live[b] != 0:
+    mode = body_live[b]
+    if mode == BODY_SIMULATED:
+        return
+    if mode == BODY_BALLISTIC:
+        g = gravity_scale[p] * gravity
+        state.x[p] = state.x[p] + frame_dt * state.v[p] + (0.5 * frame_dt * frame_dt) * g
+        state.v[p] = state.v[p] + frame_dt * g
         return
     if b >= num_rigs:
         state.v[p] = wp.vec3()

@@ -32,7 +32,7 @@ class ParticleModel:
 class ParticleState:
     """Time-varying per-particle data (``sim.State``): x [m], v [m/s], C [1/s], F, and the commanded
     velocity [m/s] and affine velocity [1/s]; per body, whether it is simulated this frame (``body_live``:
-    the transfers skip the particles of a body with 0)."""
+    the transfers take the particles of a body with 1 only; ``sim._kernels.idle.BODY_*``)."""
 
     x: wp.array(dtype=wp.vec3)
     v: wp.array(dtype=wp.vec3)

@@ -74,7 +74,7 @@ def p2g(
     """
     p = wp.tid()
     x = state.x
-    if state.body_live[model.body[p]] == 0 or not wp.isfinite(x[p]):
+    if state.body_live[model.body[p]] != 1 or not wp.isfinite(x[p]):
         return
     v, C, F = state.v, state.C, state.F
     mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
@@ -162,7 +162,7 @@ def g2p(
     ``max_speed`` [m/s], is recorded in ``health`` (``report_bad``) with this ``substep`` index.
     """
     p = wp.tid()
-    if state.body_live[model.body[p]] == 0:
+    if state.body_live[model.body[p]] != 1:
         return
     x, v, C, F = state.x, state.v, state.C, state.F
     if not wp.isfinite(x[p]):
@@ -249,7 +249,7 @@ def max_speed(v: wp.array(dtype=wp.vec3), body: wp.array(dtype=int), body_live: 
               out: wp.array(dtype=float)):
     """``out[0]`` <- the largest speed [m/s] of a particle whose body is simulated (atomic max)."""
     p = wp.tid()
-    if body_live[body[p]] != 0:
+    if body_live[body[p]] == 1:
         wp.atomic_max(out, 0, wp.length(v[p]))
 
 

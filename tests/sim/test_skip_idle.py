@@ -64,11 +64,12 @@ def test_an_avatar_alone_moves_by_lbs_alone_and_ends_where_the_simulated_one_end
     off, _ = _scene(False, frames=frames)
     x_on, steps_on, plans = _run(on, frames)
     x_off, steps_off, _ = _run(off, frames)
-    # The block is never simulated (nothing near it, its response zero); the resting ball is simulated
-    # until it has been at rest SLEEP_FRAMES frames, then sleeps: from then on no substep at all.
+    # The block is never simulated (nothing near it, its response zero); the ball, weightless and at rest in
+    # free space, moves ballistically (by nothing) until it has been at rest SLEEP_FRAMES frames, then
+    # sleeps: no substep at all.
     assert [p.reasons[0] for p in plans] == ["settled"] * frames
-    assert [p.reasons[1] for p in plans[:10]] == ["awake"] * 10 and [p.reasons[1] for p in plans[10:]] == ["asleep"] * 10
-    assert np.all(steps_on[10:] == 0) and np.all(steps_off > 0)
+    assert [p.reasons[1] for p in plans[:10]] == ["ballistic"] * 10 and [p.reasons[1] for p in plans[10:]] == ["asleep"] * 10
+    assert np.all(steps_on == 0) and np.all(steps_off > 0)
     # Where the simulated block goes, the skipped one goes (float32 rounding of one LBS each frame) ...
     np.testing.assert_allclose(x_on[:, :n], x_off[:, :n], atol=2e-5)
     # ... and that is its LBS target, every frame.
@@ -95,9 +96,11 @@ def test_a_ball_thrown_from_far_reaches_the_avatar_in_the_same_frame_and_leaves_
     hit_on = int(np.argmax(speed_on > -2.5))  # the first frame the ball is slowed: contact
     hit_off = int(np.argmax(speed_off > -2.5))
     assert hit_on == hit_off and 10 < hit_on < 25, (speed_on, speed_off)
-    # The block was skipped while the ball flew at it from far, simulated for the contact.
+    # The block was skipped while the ball flew at it from far (ballistically, with no grid), both were
+    # simulated for the contact.
     reasons = [p.reasons[0] for p in plans]
     assert reasons[:5] == ["settled"] * 5 and "contact" in reasons[hit_on - 2: hit_on + 1], reasons
+    assert [p.reasons[1] for p in plans[:5]] == ["ballistic"] * 5 and np.all(steps_on[:5] == 0)
     np.testing.assert_allclose(speed_on, speed_off, atol=0.02 * 3.0)
     np.testing.assert_allclose(ball_on, ball_off, atol=2e-3)
     assert np.abs(x_on[:, :n] - x_off[:, :n]).max() < 2e-3  # the struck block, within the tolerance
@@ -134,3 +137,22 @@ def test_skip_idle_is_off_for_methods_whose_driven_bodies_carry_stress():
         assert solver.idle is None and solver.frame_plan is None
     with pytest.raises(ValueError, match="skip_idle_tolerance_m must be > 0"):
         SolverOptions(skip_idle=True, skip_idle_tolerance_m=0.0)
+
+
+def test_a_ball_in_free_flight_under_gravity_moves_ballistically_as_the_simulated_one():
+    frames = 12  # thrown up and away from the block: nothing near, well above the ground
+    kw = dict(frames=frames, ball_velocity=(2.0, 2.0, 0.0), ball_x=0.6, spin=False, ball_gravity=1.0)
+    on, n = _scene(True, **kw)
+    off, _ = _scene(False, **kw)
+    x_on, steps_on, plans = _run(on, frames)
+    x_off, steps_off, _ = _run(off, frames)
+    assert all(p.reasons == ["settled", "ballistic"] for p in plans) and np.all(steps_on == 0)
+    t = FRAME_DT * np.arange(frames + 1)
+    analytic = x_on[0, n:].mean(0) + np.outer(t, [2.0, 2.0, 0.0]) + 0.5 * np.outer(t**2, [0.0, -9.81, 0.0])
+    np.testing.assert_allclose(x_on[:, n:].mean(1), analytic, atol=1e-5)  # exact free flight
+    # The substeps' symplectic Euler falls T^2 g / (2 n) further per frame (n substeps), the only difference.
+    fall = x_on[:, n:].mean(1)[:, 1] - x_off[:, n:].mean(1)[:, 1]
+    expected = np.cumsum([0.0] + [9.81 * FRAME_DT**2 / (2 * k) for k in steps_off])
+    np.testing.assert_allclose(fall, expected, atol=2e-5)
+    assert np.abs(x_on[:, n:].mean(1)[:, [0, 2]] - x_off[:, n:].mean(1)[:, [0, 2]]).max() < 1e-5
+    np.testing.assert_allclose(on.velocities()[n:], off.velocities()[n:], atol=1e-4)
