@@ -108,6 +108,12 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
         if changed:
             raise ConfigError(f"{out}: its checkpoint (frame {saved.frames_done}) was made with another config; "
                               f"differs in {', '.join(changed[:8])}; run without --resume, or into another --out")
+    elif resume and _complete(out, resolved):
+        import json
+
+        log.info("%s holds this config's complete run: nothing to resume", out)
+        videos = [p for p in [out / "video.mp4", *(out / f"{c.name}.mp4" for c in cfg.render.cameras[1:])] if p.is_file()]
+        return RunResult(out, json.loads((out / "metrics.json").read_text()), videos)
     elif resume:
         log.info("no checkpoint in %s: the run starts at frame 0", out)
     else:
@@ -205,6 +211,20 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
     ckpt.remove_checkpoint(out)
     return RunResult(out, result.to_dict(), renderer.videos if renderer else [], solver.state_dict(),
                      first if saved is not None else None)
+
+
+def _complete(out: Path, resolved: dict) -> bool:
+    """Whether ``out`` holds a finished run (``metrics.json`` without an error) of the config ``resolved``."""
+    import json
+
+    from .checkpoint import config_differences
+
+    try:
+        metrics = json.loads((out / "metrics.json").read_text())
+        previous = yaml.safe_load((out / "config.resolved.yaml").read_text())
+    except (OSError, ValueError, yaml.YAMLError):
+        return False
+    return "error" not in metrics and isinstance(previous, dict) and not config_differences(previous, resolved)
 
 
 def _copy_template_fits(scene, out: Path) -> None:

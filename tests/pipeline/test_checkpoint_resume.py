@@ -77,6 +77,8 @@ def test_ctrl_c_keeps_the_last_checkpoint_and_resume_ends_as_an_uninterrupted_ru
     assert resumed.resumed_from_frame == 6
     _assert_same_run(resumed, uninterrupted)
     assert not (out / CHECKPOINT_DIR).exists()  # a finished run keeps no checkpoint
+    again = run(_cfg(), out, progress=False, resume=True)  # complete: nothing is recomputed
+    assert again.solver_state is None and again.metrics == json.loads((out / "metrics.json").read_text())
 
 
 def _script(out: Path, *extra: str) -> list[str]:
