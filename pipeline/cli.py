@@ -39,6 +39,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
                              "(sim.checkpoint_every_frames)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--debug", action="store_true", help="on an input error, show the traceback too")
+    parser.add_argument("--export-ply", action="store_true",
+                        help="write every frame's Gaussians as 3DGS PLYs into OUT/ply/<avatar>/ (render.export_ply)")
     parser.add_argument("--dry-run", action="store_true",
                         help="prepare the scene, print particles, grid, substeps, memory and an estimated time "
                              "(from a short timed probe), write nothing, exit")
@@ -53,6 +55,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
     overrides = list(args.overrides)
     if args.device is not None:
         overrides.append(f"sim.device={args.device}")
+    if args.export_ply:
+        overrides.append("render.export_ply.every=1")
     try:
         cfg = load_config(args.config, overrides)
     except ConfigError as e:

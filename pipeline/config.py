@@ -439,6 +439,16 @@ class CameraConfig:
 
 
 @dataclass
+class ExportPlyConfig:
+    """``render.export_ply``: the deformed Gaussians as INRIA-layout 3DGS PLYs (``pipeline.export``)."""
+
+    every: int = _option(0, ge=0)
+    """Write every this many frames into ``OUT/ply/<avatar or object>/<frame>.ply`` (0: none)."""
+    what: Literal["surface", "all"] = "surface"
+    """``surface``: the avatars' Gaussians; ``all``: the objects' too."""
+
+
+@dataclass
 class RenderConfig:
     enabled: bool = True
     """Render frames and write the video."""
@@ -458,6 +468,8 @@ class RenderConfig:
     """Also write ``gallery.png``: the first, middle and last frame of every camera."""
     save_frames: bool = False
     """Also write every frame as ``frames/<camera>/<frame>.png``."""
+    export_ply: ExportPlyConfig = field(default_factory=ExportPlyConfig)
+    """Per-frame Gaussian export (``--export-ply``: every frame), with or without rendering."""
 
 
 @dataclass

@@ -31,6 +31,7 @@ import yaml
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
 from .dry_run import check_memory
+from .export import export_frame
 from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
@@ -169,6 +170,7 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
             renderer.cut_segment() if renderer else [], elapsed))
         log.debug("checkpoint at frame %d", frames_done)
 
+    export = cfg.render.export_ply
     last_checkpoint = time.perf_counter()
     try:
         bar = tqdm(total=s.frames, initial=first, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
@@ -177,10 +179,13 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
             solver.begin_frame()
             x = solver.positions()
             recorder.record(frame, x, solver.velocities())
+            gaussians = None
             if renderer is not None:
                 gaussians = renderer.render(frame, x, deformer)
                 if fidelity is not None and frame in eval_frames:
                     recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
+            if export.every and frame % export.every == 0:
+                export_frame(out, frame, scene, gaussians if gaussians is not None else deformer(x), export.what)
             n = solver.finish_frame()
             if t_first_frame is None:
                 t_first_frame = time.perf_counter() - t0

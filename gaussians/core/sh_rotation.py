@@ -123,3 +123,35 @@ def rotate_sh(sh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         # sum_i sh'_i Y_i(e) = sum_j sh_j Y_j(R^T e) = sum_j sh_j sum_i M_ji Y_i(e)  =>  sh' = M^T sh = X sh
         out[:, lo:hi, :] = np.einsum("ij,njc->nic", x, sh[:, lo:hi, :].astype(np.float64))
     return out.astype(sh.dtype, copy=False)
+
+
+def rotate_sh_each(sh: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """``rotate_sh`` with a rotation per Gaussian (a deformed cloud's SH into the world frame).
+
+    Args:
+        sh: SH coefficients, shape (N, K, 3), K in {1, 4, 9, 16}, 3DGS band order.
+        rotations: Proper rotations ``R_n`` (rest -> world), shape (N, 3, 3).
+
+    Returns:
+        Shape (N, K, 3), the dtype of ``sh``: Gaussian n's colour along ``R_n d`` is ``sh``'s along ``d``.
+    """
+    sh = np.asarray(sh)
+    r = np.asarray(rotations, dtype=np.float64)
+    if sh.ndim != 3 or sh.shape[2] != 3 or sh.shape[1] not in (1, 4, 9, 16):
+        raise ValueError(f"sh must have shape (N, K, 3) with K in (1, 4, 9, 16), got {sh.shape}")
+    if r.shape != (sh.shape[0], 3, 3):
+        raise ValueError(f"rotations must have shape ({sh.shape[0]}, 3, 3), got {r.shape}")
+    k = sh.shape[1]
+    out = sh.astype(np.float64, copy=True)
+    if k == 1:
+        return out.astype(sh.dtype, copy=False)
+    e = fibonacci_sphere(_FIT_DIRECTIONS)
+    a = sh_basis(e, k)
+    rotated = np.einsum("ej,njk->nek", e, r)  # row e of n: e^T R_n = (R_n^T e)^T
+    b = sh_basis(rotated.reshape(-1, 3), k).reshape(len(r), len(e), k)
+    for band in range(1, int(round(np.sqrt(k)))):
+        lo, hi = band * band, (band + 1) * (band + 1)
+        pinv = np.linalg.pinv(a[:, lo:hi])  # (2l+1, E): the same fit as band_rotation_matrices, per Gaussian
+        m_t = np.einsum("ie,nej->nij", pinv, b[:, :, lo:hi])  # M_n^T = X_n
+        out[:, lo:hi, :] = np.einsum("nij,njc->nic", m_t, sh[:, lo:hi, :].astype(np.float64))
+    return out.astype(sh.dtype, copy=False)
