@@ -60,6 +60,8 @@ class RunMetrics:
             speed times the frame time [m]; skipped when below 1, 10 and 10 ``sim.skip_idle_tolerance_m``), and
             ``particle_frames_simulated``, the fraction of particle-frames that were simulated (1 for
             the always-simulate run); None without it.
+        environment: What made the run: versions of piavatar, warp, torch, numpy, python, the device's
+            name, the git commit (and whether the tree had changes) when run from a checkout.
         scene: Particle, Gaussian and bone counts, grid shape and spacing, escaped particle updates.
         error: Why the run stopped early (None when it finished).
         frames_completed: Frames simulated before the error (with ``error`` only).
@@ -75,10 +77,12 @@ class RunMetrics:
     error: str | None = None
     frames_completed: int | None = None
     skip_idle: dict | None = None
+    environment: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         out = {"method": self.method, "device": self.device, "per_frame": self.per_frame, "objects": self.objects,
-               "avatars": self.avatars, "timing": self.timing, "scene": self.scene, "skip_idle": self.skip_idle}
+               "avatars": self.avatars, "timing": self.timing, "scene": self.scene, "skip_idle": self.skip_idle,
+               "environment": self.environment}
         if self.error is not None:
             out["error"] = self.error
             out["frames_completed"] = self.frames_completed
@@ -89,6 +93,38 @@ class RunMetrics:
         path = Path(out_dir) / "metrics.json"
         write_atomic(path, json.dumps(self.to_dict(), indent=2))
         return path
+
+
+def run_environment(device) -> dict:
+    """Versions, device name and git commit of this run (``RunMetrics.environment``)."""
+    import importlib.metadata
+    import platform
+    import subprocess
+    import sys
+
+    def version(name: str) -> str | None:
+        module = sys.modules.get(name)
+        if module is not None and hasattr(module, "__version__"):
+            return str(module.__version__)
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    out = {"piavatar": version("piavatar"), "warp": version("warp") or version("warp-lang"), "torch": version("torch"),
+           "numpy": np.__version__, "python": platform.python_version(), "device": getattr(device, "name", str(device))}
+    repo = Path(__file__).resolve().parents[1]
+    if (repo / ".git").exists():
+        try:
+            commit = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+            dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=10)
+            if commit.returncode == 0:
+                out["git_commit"] = commit.stdout.strip()
+                out["git_dirty"] = bool(dirty.stdout.strip())
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return out
 
 
 class RunRecorder:
@@ -241,7 +277,7 @@ class RunRecorder:
                 "escaped_particle_updates": solver.escaped_count,
             },
             error=error, frames_completed=timing.frames if error is not None else None,
-            skip_idle=self.skip_idle_summary(),
+            skip_idle=self.skip_idle_summary(), environment=run_environment(solver.device),
         )
 
     def skip_idle_summary(self) -> dict | None:

@@ -30,6 +30,8 @@ def test_a_scene_without_contact_gives_the_same_metrics_with_skipping_on_and_off
     assert skip["frames_without_substeps"] == 24 and skip["particle_frames_simulated"] == 0.0
     assert set(r[0] for r in skip["reasons"]) == {"settled"}
     assert on["timing"]["substeps"] == 0 and off["timing"]["substeps"] > 0
+    env = on["environment"]  # what made the run
+    assert env["device"] == "CPU" and env["warp"] and env["numpy"] and env["piavatar"], env
     for a, b in zip(on["per_frame"], off["per_frame"]):  # the simulated avatar is 0.02 mm off its pose
         assert a["frame"] == b["frame"]
         assert abs(a["mean_m"] - b["mean_m"]) < 1e-4 and a["pck_1cm"] == b["pck_1cm"] == 1.0, (a, b)
