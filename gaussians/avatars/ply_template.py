@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,6 +117,17 @@ def read_template(path: str | os.PathLike, k_weights: int = 4) -> Template:
         return Template(av.rig, av.mesh_vertices, av.mesh_faces, av.mesh_skin_indices, av.mesh_skin_weights)
     if not path.is_file():
         raise ValueError(f"template {path} must be a template .npz or an avatar folder, got no such file")
+    try:
+        return _read_template_npz(path, k_weights)
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:  # truncated, or not an archive
+        raise ValueError(f"template {path} must be a NumPy .npz archive: {e}") from None
+    except (ValueError, TypeError, IndexError) as e:  # a malformed array met by the rig or the template
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"template {path}: {e}") from None
+
+
+def _read_template_npz(path: Path, k_weights: int) -> Template:
     with np.load(path, allow_pickle=False) as data:
         _require(path, data, ["format_version", "joint_names", "parents", "rest_transforms", "tails", "vertices", "faces"])
         _check_version(path, data)

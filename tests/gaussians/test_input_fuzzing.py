@@ -217,3 +217,62 @@ def test_broken_configs_are_accepted_or_rejected_with_the_key(profile):
         assert cfg.sim.frames >= 1 and cfg.sim.dx_m > 0 and math.isfinite(cfg.sim.dx_m)
 
     case()
+
+
+# ----------------------------------------------------------------------------------------- templates
+
+def _template_arrays() -> dict:
+    rest = np.tile(np.eye(4, dtype=np.float32), (2, 1, 1))
+    rest[1, 1, 3] = 0.5
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    return {"format_version": np.int32(1), "joint_names": np.array(["root", "spine"]), "parents": np.array([-1, 0], np.int32),
+            "rest_transforms": rest, "tails": np.array([[0, 0.5, 0], [0, 1, 0]], np.float32), "vertices": vertices,
+            "faces": np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]], np.int32),
+            "skin_indices": np.array([[0, 1]] * 4, np.int32), "skin_weights": np.array([[0.5, 0.5]] * 4, np.float32)}
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_broken_template_files_are_read_or_named(tmp_path, profile):
+    from gaussians.avatars.ply_template import read_template
+    from gaussians.avatars.rig_io import RIG_FORMAT_VERSION
+
+    base = _template_arrays()
+    base["format_version"] = np.int32(RIG_FORMAT_VERSION)
+    keys = sorted(base)
+
+    @profile
+    @given(drop=st.one_of(st.none(), st.sampled_from(keys)),
+           change=st.one_of(st.none(), st.tuples(st.sampled_from(keys), st.sampled_from(
+               ["nan", "shape", "big_index", "negative_index", "text", "empty"]))),
+           cut=st.one_of(st.none(), st.floats(0.0, 1.0)))
+    def case(drop, change, cut):
+        arrays = {k: v.copy() for k, v in base.items()}
+        if change is not None:
+            key, how = change
+            a = arrays[key]
+            if how == "nan" and a.dtype.kind == "f":
+                a.reshape(-1)[0] = np.nan
+            elif how == "shape":
+                arrays[key] = a.reshape(-1)[: max(a.size - 1, 0)]
+            elif how in ("big_index", "negative_index") and a.dtype.kind == "i" and a.size:
+                a.reshape(-1)[0] = 10**6 if how == "big_index" else -5
+            elif how == "text":
+                arrays[key] = np.array(["x"] * max(a.size, 1))
+            elif how == "empty":
+                arrays[key] = a[:0] if a.ndim else np.array([], a.dtype)
+        if drop is not None:
+            arrays.pop(drop)
+        path = tmp_path / "template.npz"
+        np.savez(path, **arrays)
+        if cut is not None:
+            data = path.read_bytes()
+            path.write_bytes(data[: int(cut * len(data))])
+
+        def check(t):
+            assert np.all(np.isfinite(t.vertices)) and np.all(np.isfinite(t.skin_weights))
+            assert t.faces.min() >= 0 and t.faces.max() < len(t.vertices)
+            assert t.skin_indices.min() >= 0 and t.skin_indices.max() < len(t.rig)
+
+        _accepted_or_named(read_template, path, check)
+
+    case()
