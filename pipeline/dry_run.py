@@ -16,11 +16,22 @@ import numpy as np
 
 from .config import Config, ConfigError
 
-__all__ = ["free_memory_bytes", "check_memory", "dry_run", "format_dry_run"]
+__all__ = ["resolve_device", "free_memory_bytes", "check_memory", "dry_run", "format_dry_run"]
 
 #: Keys that shrink the simulation's memory, as the guard names them.
 SHRINK_KEYS = ("sim.dx_m (the grid's nodes scale as 1/dx^3)", "sim.domain_margin_m / sim.domain_upper_m (the box)",
                "avatar.num_gaussians (particles)")
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` -> ``cuda`` when Warp sees a CUDA device, else ``cpu``; other names pass through."""
+    import warp as wp
+
+    if name == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    if name.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
+    return name
 
 
 def free_memory_bytes(device: str) -> int | None:
@@ -69,7 +80,6 @@ def dry_run(cfg: Config, cache_dir=None, probe_frames: int = 1) -> dict:
 
     from .cache import prepare_scene_cached
     from .config import solver_options
-    from .run import resolve_device
 
     device = resolve_device(cfg.sim.device)
     t0 = time.perf_counter()

@@ -54,7 +54,8 @@ class RunMetrics:
         timing: Substeps, simulation / render / scene / first-frame / total seconds, ms per substep, dt range.
         skip_idle: With ``sim.skip_idle`` (``sim.idle``): ``bodies`` (the avatars' and objects' names),
             per frame ``simulated`` (a bool per body) and ``reasons`` (per body: ``contact``, ``unsettled``,
-            ``ground``, ``awake``, ``always`` when simulated; ``settled``, ``asleep`` when not),
+            ``ground``, ``awake``, ``fast``, ``always`` when simulated; ``settled``, ``asleep``,
+            ``ballistic`` when not),
             ``frames_simulated`` (per body name), ``frames_without_substeps``, ``avatar_deviation_m`` (per
             frame, per avatar: mean and largest particle distance from its pose [m] and largest response
             speed times the frame time [m]; skipped when below 1, 10 and 10 ``sim.skip_idle_tolerance_m``), and

@@ -30,7 +30,7 @@ import yaml
 
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
-from .dry_run import check_memory
+from .dry_run import check_memory, resolve_device
 from .export import export_frame
 from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
@@ -54,17 +54,6 @@ class RunResult:
     videos: list[Path] = field(default_factory=list)
     solver_state: dict | None = None
     resumed_from_frame: int | None = None
-
-
-def resolve_device(name: str) -> str:
-    """``auto`` -> ``cuda`` when Warp sees a CUDA device, else ``cpu``; other names pass through."""
-    import warp as wp
-
-    if name == "auto":
-        return "cuda" if wp.is_cuda_available() else "cpu"
-    if name.startswith("cuda") and not wp.is_cuda_available():
-        raise ValueError(f"sim.device: {name!r} requested but Warp sees no CUDA device; use cpu or auto")
-    return name
 
 
 def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, progress: bool = True,

@@ -63,7 +63,7 @@ class FramePlan:
         live: Per body, whether it is simulated, shape (B,), bool.
         reasons: Per body, why it is simulated (``"contact"``, ``"unsettled"``, ``"ground"``,
             ``"always"``: soft region, own gravity or a method that needs it; ``"awake"``: an object
-            not at rest) or why not (``"settled"``, ``"asleep"``, ``"ballistic"``), one str each.
+            not at rest; ``"fast"``: a particle above the speed bound, for the health check to stop the run) or why not (``"settled"``, ``"asleep"``, ``"ballistic"``), one str each.
         deviation: Per avatar, how far it is from settling: ``(mean distance [m], largest distance [m],
             largest response speed times frame_dt [m])`` of its driven particles from their LBS targets
             (settled: at most ``(1, SETTLED_MAX, SETTLED_MAX)`` tolerances), shape (R, 3).
@@ -87,6 +87,8 @@ class IdlePlanner:
         grid_origin: Lowest grid node [m], shape (3,); ``grid_shape``: nodes per axis; ``dx``: spacing [m].
         multi_field: Whether bodies meet through multi-field contact (one node further).
         wall_cells: The grid's wall thickness [cells] (``GridSpec.wall_cells``).
+        max_speed_mps: The solver's speed bound: a body with a faster particle is simulated, so that the
+            substeps' health check stops the run as it would without skipping.
         frame_dt: Frame duration [s]; ``gravity``: [m/s^2], shape (3,); ``ground_y``: ground height [m].
         tolerance_m: Largest deviation [m] from its target of an avatar that is skipped (and how far
             a sleeping object may have moved over ``SLEEP_FRAMES`` frames).
@@ -95,7 +97,7 @@ class IdlePlanner:
 
     def __init__(self, body: np.ndarray, num_rigs: int, always_live: np.ndarray, driver, rig_sizes, grid_origin,
                  grid_shape, dx: float, multi_field: bool, frame_dt: float, gravity, ground_y: float,
-                 tolerance_m: float, device, wall_cells: int = 3) -> None:
+                 tolerance_m: float, device, wall_cells: int = 3, max_speed_mps: float = float("inf")) -> None:
         self.num_rigs = int(num_rigs)
         self.num_bodies = int(body.max()) + 1 if len(body) else max(self.num_rigs, 1)
         self.num_bodies = max(self.num_bodies, self.num_rigs)
@@ -104,6 +106,7 @@ class IdlePlanner:
         self.driver = driver
         self.frame_dt = float(frame_dt)
         self.tolerance_m = float(tolerance_m)
+        self.max_speed = float(max_speed_mps)
         self.gravity = wp.vec3(*(float(g) for g in gravity))
         self.ground_y = float(max(ground_y, -3.0e38))
         self.device = device
@@ -203,8 +206,8 @@ class IdlePlanner:
         for r in range(R):
             largest, mean, response = deviation[r]
             settled = mean <= tol and largest <= SETTLED_MAX * tol and response * self.frame_dt <= SETTLED_MAX * tol
-            why = ("always" if self.always_live[r] else "unsettled" if not settled else "ground" if below[r]
-                   else "contact" if pairs[r].any() else "settled")
+            why = ("always" if self.always_live[r] else "fast" if speed[r] > self.max_speed else "unsettled"
+                   if not settled else "ground" if below[r] else "contact" if pairs[r].any() else "settled")
             live[r] = why != "settled"
             reasons[r] = why
         objects = range(R, B)
@@ -223,7 +226,10 @@ class IdlePlanner:
             free = (not pairs[o].any() and internal[o] * self.frame_dt <= tol and strain[o] <= FREE_FLIGHT_STRAIN
                     and bool(np.all(boxes[o, :3] >= self.clear_lo)) and bool(np.all(boxes[o, 3:] <= self.clear_hi))
                     and self.origin_y + self.dx * boxes[o, 1] > self.ground_y + (self.reach + 1) * self.dx)
-            if moving[o] and free and not self.always_live[o]:
+            if speed[o] > self.max_speed:  # the substeps' health check names it and stops the run
+                live[o], reasons[o] = True, "fast"
+                self.asleep[o] = False
+            elif moving[o] and free and not self.always_live[o]:
                 live[o], reasons[o], mode[o] = False, "ballistic", K.idle.BODY_BALLISTIC
             elif self.always_live[o] or moving[o]:
                 live[o], reasons[o] = True, "always" if self.always_live[o] else "awake"
