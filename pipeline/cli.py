@@ -15,6 +15,21 @@ __all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "ma
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _setup_logging(verbose: bool, quiet: bool = False, log_file: str | None = None) -> None:
+    """Log to stderr (warnings only with ``quiet``) and, with ``log_file``, everything to that file too."""
+    level = logging.DEBUG if verbose else logging.INFO
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    handlers = [logging.StreamHandler()]
+    handlers[0].setLevel(logging.WARNING if quiet else level)
+    if log_file:
+        Path(log_file).parent.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(log_file))
+        handlers[-1].setLevel(level)
+    for h in handlers:
+        h.setFormatter(fmt)
+    logging.basicConfig(level=level, handlers=handlers, force=True)
+
+
 def _setup_warp() -> None:
     os.environ.setdefault("WARP_CACHE_PATH", str(REPO / ".cache" / "warp"))
     import warp as wp
@@ -44,9 +59,11 @@ def main_simulate(argv: list[str] | None = None) -> int:
     parser.add_argument("--dry-run", action="store_true",
                         help="prepare the scene, print particles, grid, substeps, memory and an estimated time "
                              "(from a short timed probe), write nothing, exit")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, only warnings and errors on stderr")
+    parser.add_argument("--log-file", default=None, metavar="PATH",
+                        help="also write the full log (info, or debug with -v) to PATH, appended")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
 
     from .config import ConfigError, load_config
@@ -76,7 +93,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
             return 2
         return 0
     try:
-        result = run(cfg, out, render=False if args.no_render else None, cache_dir=cache_dir, resume=args.resume)
+        result = run(cfg, out, render=False if args.no_render else None, cache_dir=cache_dir, resume=args.resume,
+                     progress=not args.quiet)
     except ConfigError as e:  # an input met while preparing the scene (a bad file, a refused avatar fit)
         if args.debug:
             raise
