@@ -36,7 +36,7 @@ from gaussians.core.atomic import atomic_open
 from .config import ConfigError
 
 __all__ = ["CHECKPOINT_DIR", "RunCheckpoint", "RunLock", "save_checkpoint", "load_checkpoint", "remove_checkpoint",
-           "config_differences", "write_pickle", "read_pickle"]
+           "config_differences", "write_pickle", "read_pickle", "checkpoint_due"]
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +129,14 @@ def read_pickle(path: Path, what: str):
             return pickle.load(f)
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
         raise ConfigError(f"{path}: unreadable {what} ({e}); remove it to start again") from None
+
+
+def checkpoint_due(frames_done: int, every: int | None, since_s: float, interval_s: float) -> bool:
+    """Whether a checkpoint is due after ``frames_done`` frames: every ``every`` frames, or with ``every``
+    None once ``interval_s`` [s] of wall time have passed since the last one (``since_s``); never for 0."""
+    if every == 0:
+        return False
+    return frames_done % every == 0 if every else since_s >= interval_s
 
 
 def save_checkpoint(out: Path, checkpoint: RunCheckpoint) -> Path:

@@ -100,6 +100,7 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
     """
     from sim import MPMSolver, SolverOptions
 
+    from .checkpoint import checkpoint_due
     from .deform import GaussianDeformer
     from .image_fidelity import ImageFidelity
 
@@ -159,9 +160,8 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
                                                               rig.bone_joints)})
             if f < frames[-1]:
                 solver.finish_frame()
-                due = ((f + 1) % checkpoint_every_frames == 0 if checkpoint_every_frames
-                       else time.perf_counter() - last_save >= EVAL_CHECKPOINT_INTERVAL_S)
-                if checkpoint is not None and due and checkpoint_every_frames != 0:
+                if checkpoint is not None and checkpoint_due(f + 1, checkpoint_every_frames,
+                                                             time.perf_counter() - last_save, EVAL_CHECKPOINT_INTERVAL_S):
                     _save_eval_checkpoint(checkpoint, {
                         "key": progress_key, "results": results, "method": method, "next_frame": f + 1,
                         "solver": solver.state_dict(), "table1": table1, "table2": table2,

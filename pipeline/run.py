@@ -181,8 +181,8 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
             bar.set_postfix(substeps=n)
             bar.update(1)
             done = frame + 1
-            if every != 0 and done < s.frames and (
-                    done % every == 0 if every else time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
+            if done < s.frames and ckpt.checkpoint_due(done, every, time.perf_counter() - last_checkpoint,
+                                                       CHECKPOINT_INTERVAL_S):
                 checkpoint(done)
                 last_checkpoint = time.perf_counter()
         bar.close()

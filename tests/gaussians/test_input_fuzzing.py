@@ -38,6 +38,15 @@ def _accepted_or_named(read, path: Path, check) -> None:
     check(data)
 
 
+def _write_npz(path: Path, arrays: dict, cut: float | None) -> Path:
+    """``arrays`` saved as ``.npz`` at ``path``, truncated to the fraction ``cut`` of its bytes (None: whole)."""
+    np.savez(path, **arrays)
+    if cut is not None:
+        data = path.read_bytes()
+        path.write_bytes(data[: int(cut * len(data))])
+    return path
+
+
 # ----------------------------------------------------------------------------------------- PLY
 
 def _cloud(n: int, k: int, rng) -> GaussianCloud:
@@ -164,11 +173,7 @@ def test_broken_amass_files_are_read_or_named(tmp_path, profile):
                   "trans": np.zeros((frames, 3)), "mocap_framerate": np.array(rate), "betas": np.zeros(16)}
         if drop is not None:
             arrays.pop(drop)
-        path = tmp_path / "case.npz"
-        np.savez(path, **arrays)
-        if cut is not None:
-            data = path.read_bytes()
-            path.write_bytes(data[: int(cut * len(data))])
+        path = _write_npz(tmp_path / "case.npz", arrays, cut)
 
         def check(clip):
             assert clip.num_frames >= 1 and np.all(np.isfinite(clip.poses)) and np.all(np.isfinite(clip.trans))
@@ -262,11 +267,7 @@ def test_broken_template_files_are_read_or_named(tmp_path, profile):
                 arrays[key] = a[:0] if a.ndim else np.array([], a.dtype)
         if drop is not None:
             arrays.pop(drop)
-        path = tmp_path / "template.npz"
-        np.savez(path, **arrays)
-        if cut is not None:
-            data = path.read_bytes()
-            path.write_bytes(data[: int(cut * len(data))])
+        path = _write_npz(tmp_path / "template.npz", arrays, cut)
 
         def check(t):
             assert np.all(np.isfinite(t.vertices)) and np.all(np.isfinite(t.skin_weights))
