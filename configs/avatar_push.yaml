@@ -1,21 +1,25 @@
 # Avatar-to-avatar contact, the paper's push: avatar 0 pushes avatar 1 in the chest with both hands
 # (procedural `push`, palms out); avatar 1 stands idle 0.55 m in front of it, facing it. Each avatar has
-# its own pose servo (avatar.settle_time_s): the pusher's is stiff (0.05 s), so it pushes through; the
-# pushed avatar's compliant (0.3 s), so it is moved as a whole and then settles back onto its pose.
+# its own drive: the pusher's is stiff, a pose servo of 0.05 s (avatar.settle_time_s) and a response time
+# of 5 ms (avatar.response_time_s: its hands give way to the other body only for a few ms), so it pushes
+# through; the pushed avatar's is compliant (servo 0.3 s, no response time), so it is moved as a whole
+# and then settles back onto its pose.
 # Claims (tests/pipeline/test_avatar_scenes.py, reduced size: 1500 Gaussians, dx 5 cm, 66 frames): the struck
-# avatar's root moves >= 3 cm off its pose (metrics.json avatars[1].root_offset_m; measured 3.3 cm at frame 30)
-# and returns to within a third of its peak (0.9 cm at frame 66); the momentum the two avatars exchange
+# avatar's root moves >= 3 cm off its pose (metrics.json avatars[1].root_offset_m; measured 5.9 cm at frame 28)
+# and returns to within a third of its peak (1.4 cm at frame 66); the momentum the two avatars exchange
 # through multi-field contact (the per-field contact impulse summed in the grid update,
-# avatars[i].contact_impulse_Ns / _total_Ns, 17 N s) is equal and opposite within 5 %, over the run and in
+# avatars[i].contact_impulse_Ns / _total_Ns, 27 N s) is equal and opposite within 5 %, over the run and in
 # every frame, and points along the push (+z on avatar 1). The peak is about J tau / (e M) (J: the impulse,
-# tau: the pushed avatar's settle_time_s, M: its mass): a one-tau servo for both (0.15 s) moves it 3 mm.
+# tau: the pushed avatar's settle_time_s, M: its mass): without the pusher's response time J is 17 N s and
+# the peak 3.3 cm; a one-tau servo for both (0.15 s) moves it 3 mm.
 #   python scripts/simulate_and_render.py configs/avatar_push.yaml --out outputs/avatar_push
 # World frame: metres, seconds, y up, ground at y = 0; avatar 0 faces +z.
 avatars:
-  - avatar: {type: anny, rig: cmu_mb, num_gaussians: 15000, settle_time_s: 0.05}   # a stiff drive: it pushes through
+  - avatar: {type: anny, rig: cmu_mb, num_gaussians: 15000, settle_time_s: 0.05,
+              response_time_s: 0.005}   # a stiff drive: it pushes through
     motion: {type: procedural, name: push, params: {duration_s: 1.3, speed: 1.5, lean_deg: 30.0}}
   - avatar: {type: anny, rig: cmu_mb, num_gaussians: 15000, position_m: [0.0, 0.0, 0.55], yaw_deg: 180.0,
-              settle_time_s: 0.3}   # a compliant drive: it gives way, then settles
+              settle_time_s: 0.3, response_time_s: null}   # a compliant drive: it gives way, then settles
     motion: {type: procedural, name: idle, params: {duration_s: 1.3}}
 objects: []
 sim:

@@ -29,13 +29,17 @@ sim:
   gravity_mps2: [0.0, -9.81, 0.0]
   avatar_gravity: false
   ground_friction: 0.5
-  contact: shared             # one physics grid (sticky), as the paper; multi_field lets bodies separate
-  pose_recovery_alpha: 0.1    # pull particles 10% of the way back onto the recovered skeleton per frame
+  contact: multi_field        # a field per body: foot and ball meet without sticking and separate (shared: one
+                              # sticky grid, as the paper; a heavy ball then hangs on the foot)
+  pose_recovery_alpha: 0.4    # pull particles 40% of the way back onto the recovered skeleton per frame, so the
+                              # flesh an impact pressed in springs back within a few frames
   settle_time_s: 0.08         # critically damped pose servo (tau, s), stiffer than the sim default 0.15 so the kicking
                               # foot is back on its pose before it lands, even after an 8 kg ball; null = the paper's free response
+  response_time_s: 0.008      # the drive's stiffness within a frame (s): the kicking foot gives way to the ball for
+                              # ~8 ms instead of being carried off in the first frame of contact; null = off (the paper)
   max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
-  domain_upper_m: [null, null, 6.0]   # room along +z for the kicked ball (else the wall 0.8 m on turns it back)
+  domain_upper_m: [null, null, 7.0]   # room along +z for the kicked ball (else the wall 0.8 m on turns it back)
   device: auto
 material:
   youngs_modulus_pa: 1.0e5

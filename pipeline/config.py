@@ -171,6 +171,9 @@ class AvatarConfig:
     response_damping: Union[float, Literal["inherit"]] = _option("inherit", servo=True, ge=0, lt=1)
     """This avatar's ``sim.response_damping`` (``inherit`` = the ``sim`` one), in [0, 1); only without a
     servo for this avatar."""
+    response_time_s: Union[float, Literal["inherit"], None] = _option("inherit", servo=True, gt=0)
+    """This avatar's ``sim.response_time_s`` [s] (``inherit`` = the ``sim`` one; null = none for this
+    avatar): how fast its response to a contact is damped within a frame."""
 
 
 @dataclass
@@ -308,6 +311,13 @@ class SimConfig:
     contact the avatar returns to its motion within a few time constants instead of drifting, and a
     planted foot stays put. null = the two fractions as given (0 and 0: the paper's free response). An
     avatar's own ``avatar.settle_time_s`` overrides it for that avatar (a stiff pusher, a compliant target)."""
+    response_time_s: Optional[float] = _option(None, solver="response_time_s", gt=0)
+    """Time constant [s] with which a driven particle's physical response (velocity and affine velocity
+    minus the commanded ones) decays in every substep: the drive's stiffness on a contact's own time
+    scale, which the per-frame servo above cannot give. A limb that is hit deflects by about
+    ``impulse * tau / limb mass`` and is not carried off within the first frame; e.g. 0.01 keeps a
+    kicking foot on its pose through the impact. Attenuated regions keep their free response (a soft
+    belly still jiggles). Needs ``sim.method: decoupled`` with ``exact_kinematics``. null = off (the paper)."""
     max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -730,6 +740,13 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     if servo_conflict(s.settle_time_s, s.pose_tracking_gain, s.response_damping):
         errors.append(f"sim.settle_time_s: sets pose_tracking_gain and response_damping itself; leave those 0, got "
                       f"sim.pose_tracking_gain={s.pose_tracking_gain}, sim.response_damping={s.response_damping}")
+    damped = ["sim.response_time_s"] if s.response_time_s is not None else []
+    damped += [f"{prefix}avatar.response_time_s" for prefix, a, _ in _entries_with_keys(cfg)
+               if a.response_time_s not in ("inherit", None)]
+    if damped and not (s.method == "decoupled" and s.exact_kinematics):
+        errors.append(f"{damped[0]}: needs sim.method: decoupled with sim.exact_kinematics: true (it damps a driven "
+                      f"particle's response to its commanded motion), got sim.method={s.method}, "
+                      f"sim.exact_kinematics={s.exact_kinematics}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
         errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
     for prefix, _, motion in _entries_with_keys(cfg):

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 METHODS = ("decoupled", "basic", "no_stress")
 KINEMATIC_INTERPOLATIONS = ("frame", "substep")
 #: The keys of a ``SolverOptions.rig_servo`` entry.
-SERVO_KEYS = ("settle_time_s", "pose_tracking_gain", "response_damping")
+SERVO_KEYS = ("settle_time_s", "pose_tracking_gain", "response_damping", "response_time_s")
 _INT_MAX = 2**31 - 1
 _HEALTH_WHAT = {K.transfer.HEALTH_POSITION: "a non-finite position", K.transfer.HEALTH_VELOCITY: "a non-finite velocity",
                 K.transfer.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
@@ -70,7 +70,7 @@ def solver_memory_bytes(particles: "ParticleSet", grid: "GridSpec", options: "So
     fields = int(particles.contact_field.max()) + 1 if n else 1
     decoupled = options.method == "decoupled"
     kinematic = len(rigs) if decoupled and rigs else 0
-    total = 184 * n + 16 * nodes * fields + (16 * nodes * kinematic if kinematic else 16)
+    total = 188 * n + 16 * nodes * fields + (16 * nodes * kinematic if kinematic else 16)
     if options.skip_idle and decoupled and options.exact_kinematics:
         bodies = int(particles.body.max()) + 1 if particles.body is not None and n else len(rigs) + 1
         total += nodes * max(bodies, len(rigs), 1)
@@ -78,6 +78,20 @@ def solver_memory_bytes(particles: "ParticleSet", grid: "GridSpec", options: "So
         d, k, j = len(r.driven_particles), r.skin_indices.shape[1], r.num_joints
         total += d * (40 + 8 * k) + 20 * len(r.bone_particles) + 64 * j * (r.num_frames + 1 + 10) + 32 * j
     return int(total)
+
+
+def response_rates(num_particles: int, rigs: "list[KinematicRig] | tuple", options: "SolverOptions") -> np.ndarray:
+    """``Model.response_rate``: per particle the decay rate [1/s] of its physical response, shape (P,),
+    float32: ``1 / options.response_time(r)`` for rig ``r``'s driven particles at full drive
+    (``kinematic_scale`` 1 or unset), 0 for attenuated ones, objects and rigs without one."""
+    rates = np.zeros(num_particles, np.float32)
+    for r, rig in enumerate(rigs):
+        tau = options.response_time(r)
+        if tau is None:
+            continue
+        full = np.ones(len(rig.driven_particles), bool) if rig.kinematic_scale is None else np.asarray(rig.kinematic_scale) >= 1.0
+        rates[rig.driven_particles[full]] = 1.0 / tau
+    return rates
 
 
 class SimulationError(RuntimeError):
@@ -288,9 +302,17 @@ class SolverOptions:
             per frame the deviation from the pose and the response velocity shrink by the same factor
             (a repeated root: critical damping, no overshoot); a deviation an impact left decays as
             ``exp(-t / tau)`` once the response has been damped. None: the two fractions as given.
-        rig_servo: Per-rig overrides of the three options above, a stiff drive for one avatar and a
+        response_time_s: Time constant [s] with which a driven particle's physical response ``v - v_k``
+            (and its affine part ``C - C_k``) decays in every substep's G2P, by ``exp(-dt / tau)``: the
+            drive's stiffness on a contact's own time scale (a few ms), which the once-per-frame servo
+            above cannot give. A limb that is hit deflects by about ``J tau / m`` (impulse ``J``, limb
+            mass ``m``: still growing with the object's mass and speed) instead of being carried off
+            within the first frame; the removed momentum goes to the drive, as with the servo.
+            Attenuated particles (``KinematicRig.kinematic_scale < 1``: a soft belly, garments) keep
+            their free response. Needs the decoupled method with exact kinematics. None: off (the paper).
+        rig_servo: Per-rig overrides of the four options above, a stiff drive for one avatar and a
             compliant one for another: entry ``i`` (a mapping of any of ``settle_time_s``,
-            ``pose_tracking_gain``, ``response_damping``) applies to rig ``i``; a missing key, or a rig
+            ``pose_tracking_gain``, ``response_damping``, ``response_time_s``) applies to rig ``i``; a missing key, or a rig
             past the end, keeps the value above. Its own ``settle_time_s`` replaces the two fractions for
             that rig; ``{"settle_time_s": None}`` turns the rig's servo off (the fractions above, 0 and 0
             with a servo on: the paper's free response). ``servo_gains(i)`` resolves rig ``i``'s gains.
@@ -345,6 +367,7 @@ class SolverOptions:
     pose_tracking_gain: float = 0.0
     response_damping: float = 0.0
     settle_time_s: float | None = None
+    response_time_s: float | None = None
     rig_servo: tuple[dict, ...] = ()
     ground_on_response: bool = True
     max_bone_deviation_deg: float = 10.0
@@ -380,9 +403,16 @@ class SolverOptions:
             raise ValueError("give either settle_time_s or pose_tracking_gain / response_damping, not both "
                              f"(got settle_time_s={self.settle_time_s}, pose_tracking_gain={self.pose_tracking_gain}, "
                              f"response_damping={self.response_damping})")
+        if self.response_time_s is not None and not self.response_time_s > 0:
+            raise ValueError(f"response_time_s must be > 0 (or None), got {self.response_time_s}")
         self.rig_servo = tuple(dict(o) for o in self.rig_servo)
         for i, o in enumerate(self.rig_servo):
             self._check_rig_servo(f"rig_servo[{i}]", o)
+        wants_response = self.response_time_s is not None or any(o.get("response_time_s") for o in self.rig_servo)
+        if wants_response and not (self.method == "decoupled" and self.exact_kinematics):
+            raise ValueError("response_time_s needs method 'decoupled' with exact_kinematics (the response is "
+                             f"v - v_k of a driven particle), got method={self.method!r}, "
+                             f"exact_kinematics={self.exact_kinematics}")
 
     def _check_rig_servo(self, key: str, o: dict) -> None:
         unknown = sorted(set(o) - set(SERVO_KEYS))
@@ -391,6 +421,8 @@ class SolverOptions:
         tau = o.get("settle_time_s", self.settle_time_s)
         if "settle_time_s" in o and tau is not None and not tau > 0:
             raise ValueError(f"{key}.settle_time_s must be > 0 (or None), got {tau}")
+        if o.get("response_time_s") is not None and not o["response_time_s"] > 0:
+            raise ValueError(f"{key}.response_time_s must be > 0 (or None), got {o['response_time_s']}")
         if not 0.0 <= o.get("pose_tracking_gain", 0.0) <= 1.0:
             raise ValueError(f"{key}.pose_tracking_gain must lie in [0, 1], got {o['pose_tracking_gain']}")
         if not 0.0 <= o.get("response_damping", 0.0) < 1.0:
@@ -409,6 +441,11 @@ class SolverOptions:
             return o.get("pose_tracking_gain", self.pose_tracking_gain), o.get("response_damping", self.response_damping)
         rate = 1.0 - math.exp(-self.frame_dt / tau)
         return rate, rate
+
+    def response_time(self, rig: int | None = None) -> float | None:
+        """``response_time_s`` of rig ``rig`` (its ``rig_servo`` override, else the options' own)."""
+        o = self.rig_servo[rig] if rig is not None and rig < len(self.rig_servo) else {}
+        return o.get("response_time_s", self.response_time_s)
 
 
 class _DeviceView:
@@ -452,6 +489,8 @@ class Model(_DeviceView):
             unless the method is ``decoupled``).
         kinematic_body: Physics-grid body of each kinematic grid's particles, shape (max(K, 1),), int32.
         body: The avatar or object each particle belongs to (``ParticleSet.body``), shape (P,), int32.
+        response_rate: Decay rate [1/s] of a driven particle's physical response in G2P
+            (``1 / SolverOptions.response_time(rig)``), shape (P,), float32; 0 = none.
         labels: Label index per particle (host copy, for error messages), shape (P,), int32, -1 = none.
         label_names: Names of the labels.
     """
@@ -467,12 +506,13 @@ class Model(_DeviceView):
     kinematic_field: wp.array
     kinematic_body: wp.array
     body: wp.array
+    response_rate: wp.array
     labels: np.ndarray
     label_names: tuple[str, ...]
 
     _view_struct = K.structs.ParticleModel
     _view_fields = ("mass", "volume", "mu", "lam", "gravity_scale", "material", "yield_stress", "contact_field",
-                    "kinematic_field", "body")
+                    "kinematic_field", "body", "response_rate")
 
 
 
@@ -662,6 +702,8 @@ class MPMSolver:
             kinematic_field=wp.array(grid_field.astype(np.int32), dtype=int, device=dev),
             kinematic_body=wp.array(kinematic_body, dtype=int, device=dev),
             body=wp.array(body.astype(np.int32), dtype=int, device=dev),
+            response_rate=wp.array(response_rates(n, rigs, options) if decoupled else np.zeros(n, np.float32),
+                                   dtype=float, device=dev),
             labels=particles.labels.copy(),
             label_names=particles.label_names,
         )

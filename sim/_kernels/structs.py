@@ -14,7 +14,8 @@ import warp as wp
 class ParticleModel:
     """Static per-particle data (``sim.Model``): mass [kg], rest volume [m^3], Lamé mu and lambda [Pa],
     gravity multiplier, material code, von Mises yield stress [Pa], physics-grid field, kinematic grid (-1: none),
-    body (the avatar or object the particle belongs to; ``sim.idle``)."""
+    body (the avatar or object the particle belongs to; ``sim.idle``), decay rate of a driven particle's
+    physical response [1/s] (0: none)."""
 
     mass: wp.array(dtype=float)
     volume: wp.array(dtype=float)
@@ -26,6 +27,7 @@ class ParticleModel:
     contact_field: wp.array(dtype=int)
     kinematic_field: wp.array(dtype=int)
     body: wp.array(dtype=int)
+    response_rate: wp.array(dtype=float)
 
 
 @wp.struct

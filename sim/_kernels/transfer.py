@@ -154,8 +154,10 @@ def g2p(
     basic: ``F <- (I + dt grad v) F``. With ``exact_kinematics`` a driven particle's velocity is
     its own commanded velocity plus the physical response, the difference of the two grid fields:
     ``v_p = v_k,p + sum_i w_ip (v_i - v_i^k)`` (instead of ``sum_i w_ip v_i``), so commanded
-    motion is not smoothed by the grid while contact, stress and gravity act as usual. Particles that would leave ``[lower, upper]`` are stopped at
-    the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
+    motion is not smoothed by the grid while contact, stress and gravity act as usual; a particle with
+    ``model.response_rate > 0`` keeps only ``exp(-dt rate)`` of that response and of its affine part
+    ``C - C_k`` (before the F update, so F and x see the same motion). Particles that would leave
+    ``[lower, upper]`` are stopped at the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
 
     ``MATERIAL_VON_MISES`` particles with ``yield_stress > 0`` get the von Mises return mapping
     after the F update. A particle whose new x, v or F is not finite, or whose speed exceeds
@@ -201,10 +203,16 @@ def g2p(
     new_F = F[p]
     if use_kinematic:
         Ck = (4.0 * inv_dx * inv_dx) * Bk
-        new_F = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * new_F
         state.kinematic_C[p] = Ck
         if params.exact_kinematics != 0:
-            new_v = new_v - vk_grid + state.kinematic_velocity[p]
+            rate = model.response_rate[p]
+            if rate > 0.0:  # the drive's stiffness within a frame: the response decays by exp(-dt rate)
+                keep = wp.exp(-dt * rate)
+                new_C = Ck + keep * (new_C - Ck)
+                new_v = state.kinematic_velocity[p] + keep * (new_v - vk_grid)
+            else:
+                new_v = new_v - vk_grid + state.kinematic_velocity[p]
+        new_F = (identity + dt * new_C) * wp.inverse(identity + dt * Ck) * new_F
     else:
         new_F = (identity + dt * new_C) * new_F
     if model.material[p] == MATERIAL_VON_MISES:

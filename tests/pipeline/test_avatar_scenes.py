@@ -45,20 +45,21 @@ def _assert_moved_and_settled(root_offset_m: list[float], min_peak_m: float) -> 
 
 
 def test_avatar_push_moves_the_other_who_settles_and_momentum_is_exchanged_both_ways(tmp_path):
-    # a stiff pusher (avatar.settle_time_s 0.05 s) and a compliant target (0.3 s): measured 3.3 cm at frame 30,
-    # 0.9 cm at frame 66, impulse 17 N s
+    # a stiff pusher (avatar.settle_time_s 0.05 s, response_time_s 5 ms) and a compliant target (0.3 s): measured
+    # 5.9 cm at frame 28, 1.4 cm at frame 66, impulse 27 N s (3.3 cm and 17 N s without the response time)
     avatars = _run("avatar_push", tmp_path, "sim.frames=66")
-    _assert_exchanged_both_ways(avatars, min_impulse_ns=5.0)
-    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.03)
+    _assert_exchanged_both_ways(avatars, min_impulse_ns=20.0)
+    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.045)
     # before the hands arrive (frame ~18) only the 5 cm grid's reach between the resting bodies (1.7 mm)
     assert max(avatars[1]["root_offset_m"][:15]) < 0.003
 
 
 def test_avatar_strike_moves_the_other_who_settles_and_momentum_is_exchanged_both_ways(tmp_path):
-    # one fist brings ~4 N s: the compliant target's servo (0.3 s) bounds its root to ~J tau / (e M) = 1 cm
+    # a stiff fist (response_time_s 5 ms) brings 8.6 N s (4 N s without): the compliant target's servo (0.3 s)
+    # bounds its root to ~J tau / (e M); measured 2.1 cm at frame 24 (1.0 cm without), 0.4 cm at 66
     avatars = _run("avatar_strike", tmp_path, "sim.frames=66")
-    _assert_exchanged_both_ways(avatars, min_impulse_ns=1.0)
-    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.008)
+    _assert_exchanged_both_ways(avatars, min_impulse_ns=6.0)
+    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.017)
     assert max(avatars[1]["root_offset_m"][:12]) < 0.002  # untouched before the fist arrives (frame ~14)
 
 

@@ -57,3 +57,21 @@ def test_walk_with_the_ground_stays_on_its_pose_with_the_servo(tmp_path):
     assert at_100["frame"] == 100 and at_100["mean_m"] <= 0.005 and at_100["pck_2cm"] >= 0.95, at_100
     assert servo["avatars"][0]["max_foot_slip_m"] <= 0.01, servo["avatars"][0]["feet"]
     assert free["per_frame"][-1]["mean_m"] > 1.5 * at_100["mean_m"], (free["per_frame"][-1], at_100)
+
+
+def test_the_default_drive_keeps_the_kicking_leg_nearer_its_pose_and_kicks_harder(tmp_path):
+    """``configs/default.yaml``'s within-frame stiffness (``sim.response_time_s`` 8 ms): against the same scene
+    without it, the kicking leg's peak distance to its target is smaller and the ball leaves faster (the foot
+    gives way for milliseconds instead of the whole frame), and the leg still deflects during the contact."""
+
+    from pipeline.config import load_config
+    from pipeline.run import run
+
+    peaks, speeds = {}, {}
+    for name, tau in (("stiff", "0.008"), ("yielding", "null")):
+        cfg = load_config(REPO / "configs" / "default.yaml", SMALL + ["sim.skip_idle=false", f"sim.response_time_s={tau}"])
+        metrics = run(cfg, tmp_path / name, render=False, progress=False).metrics
+        leg = metrics["avatars"][0]["regions"]["right_leg"]["mean_distance_m_per_frame"]
+        peaks[name], speeds[name] = max(leg), max(metrics["objects"][0]["speed_mps"])
+    assert 0.001 < peaks["stiff"] < 0.8 * peaks["yielding"], peaks
+    assert speeds["stiff"] > 1.05 * speeds["yielding"] > 1.0, speeds

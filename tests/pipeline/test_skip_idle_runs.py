@@ -44,8 +44,10 @@ def test_the_kick_simulates_the_contact_and_skips_the_rest_with_the_same_outcome
     off = _metrics(tmp_path, "off", *common, "sim.skip_idle=false")
     skip = on["skip_idle"]
     reasons = [r[0] for r in skip["reasons"]]
-    # Near the resting ball at first, alone (skipped) while the leg swings back, simulated for the kick.
-    assert "settled" in reasons[15:30] and all(r != "settled" for r in reasons[36:46]), reasons
+    # Near the resting ball at first, alone (skipped) while the leg swings back, simulated for the kick and
+    # until its response has settled (measured: frames 35-43), skipped again after.
+    assert "settled" in reasons[15:30] and all(r != "settled" for r in reasons[35:42]), reasons
+    assert reasons[-1] == "settled", reasons
     assert "asleep" in [r[1] for r in skip["reasons"][15:35]]  # the resting ball sleeps until the foot comes
     assert skip["frames_without_substeps"] > 0 and skip["particle_frames_simulated"] < 0.8, skip
     assert on["timing"]["substeps"] < off["timing"]["substeps"]

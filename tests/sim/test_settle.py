@@ -11,10 +11,11 @@ from sim import GridSpec, KinematicRig, MPMSolver, ParticleSet, SolverOptions
 
 
 def _pushed_blocks_track(settle_time_s, rig_servo=(), blocks: int = 1, frames: int = 30, frame_dt: float = 0.02,
-                         push_mps: float = 0.5) -> np.ndarray:
+                         push_mps: float = 0.5, response_time_s=None, kinematic_scale=None) -> np.ndarray:
     """``blocks`` driven blocks 0.6 m apart along z (each its own rig and field), told to stand still, each
     given a sideways velocity ``push_mps`` at frame 0 (what an impact leaves); returns each centre's offset
-    from its commanded pose [m] at the start of every frame, shape (frames + 1, blocks)."""
+    from its commanded pose [m] at the start of every frame, shape (frames + 1, blocks). ``kinematic_scale``:
+    each rig's per-particle drive (None = full)."""
     parts = [lattice_block([-0.1, 0.3, -0.1 + 0.6 * b], [0.2, 0.2, 0.2], 0.025, E=1e4, nu=0.3, gravity=0.0, field=b)
              for b in range(blocks)]
     ps = ParticleSet.concatenate(parts)
@@ -25,12 +26,13 @@ def _pushed_blocks_track(settle_time_s, rig_servo=(), blocks: int = 1, frames: i
         n = len(part)
         rigs.append(KinematicRig(np.arange(start, start + n, dtype=np.int32), part.positions.copy(),
                                  np.zeros((n, 1), np.int32), np.ones((n, 1), np.float32), np.array([-1], np.int32),
-                                 np.arange(n, dtype=np.int32), np.zeros(n, np.int32), targets))
+                                 np.arange(n, dtype=np.int32), np.zeros(n, np.int32), targets,
+                                 kinematic_scale=None if kinematic_scale is None else np.full(n, kinematic_scale, np.float32)))
         start += n
     grid = GridSpec.from_bounds([-1.2, 0.0, -0.5], [1.2, 0.8, 0.5 + 0.6 * (blocks - 1)], 0.05)
     opts = SolverOptions(method="decoupled", frame_dt=frame_dt, substeps=10, gravity=(0.0, 0.0, 0.0),
                          ground_y=float("-inf"), settle_time_s=settle_time_s, rig_servo=rig_servo,
-                         max_bone_deviation_deg=0.0)
+                         max_bone_deviation_deg=0.0, response_time_s=response_time_s)
     solver = MPMSolver(ps, grid, opts, rigs, device="cpu")
     x0 = np.array([part.positions.mean(0)[0] for part in parts])
 
@@ -122,3 +124,64 @@ def test_rig_servo_gains_and_errors():
         SolverOptions(rig_servo=({"settle_time_s": None, "pose_tracking_gain": 2},))
     with pytest.raises(ValueError, match=r"rig_servo must have at most one entry per rig \(1\), got 2"):
         _pushed_blocks_track(0.1, rig_servo=({}, {}), frames=1)
+
+
+# ------------------------------------------------------------------ response_time_s: damping within a frame
+
+
+def _damped_offset(u0: float, tau: float, dt: float, substeps: int) -> np.ndarray:
+    """The offset [m] after each of ``substeps`` substeps of a body whose response ``u0`` [m/s] keeps
+    ``exp(-dt / tau)`` per substep (G2P damps before it advects): ``dt u0 sum_{k<=n} keep^k``."""
+    keep = np.exp(-dt / tau)
+    return dt * u0 * np.cumsum(keep ** np.arange(1, substeps + 1))
+
+
+def test_a_response_time_stops_a_pushed_body_within_its_time_constant():
+    """No per-frame servo, ``response_time_s`` 0.01 s: the push decays every substep, so the body stops
+    after about ``u0 tau`` (4.5 mm: ``u0 dt keep / (1 - keep)`` with 2 ms substeps) instead of drifting
+    (0.1 m in 10 frames), matching the discrete analytic offset; it does not come back (the servo's part)."""
+    frame_dt, tau, u0 = 0.02, 0.01, 0.5
+    e = _pushed_block_track(None, response_time_s=tau, frames=10)
+    analytic = _damped_offset(u0, tau, frame_dt / 10, 10 * 10)[9::10]
+    np.testing.assert_allclose(e[1:], analytic, rtol=0.01, atol=2e-5)
+    keep = np.exp(-0.002 / tau)
+    assert e[-1] == pytest.approx(u0 * 0.002 * keep / (1 - keep), rel=0.01)
+    assert abs(e[-1] - e[-2]) < 1e-5
+
+
+def test_a_response_time_and_the_servo_together_settle_with_a_smaller_peak():
+    with_both = _pushed_block_track(0.1, response_time_s=0.01)
+    servo_only = _pushed_block_track(0.1)
+    # the push is taken out within the first frame: the peak is at most u0 tau_r (4.5 mm), not u0 tau / e (18 mm)
+    assert with_both.max() < 0.0046 and servo_only.max() > 0.018
+    assert abs(with_both[-1]) < 0.1 * with_both.max()  # and the servo brings the body back
+
+
+def test_an_attenuated_region_keeps_its_free_response():
+    """``kinematic_scale`` < 1 (a soft belly): ``response_time_s`` leaves it alone, so it is carried by its
+    push exactly as without the option (bit for bit)."""
+    soft = _pushed_block_track(None, response_time_s=0.01, kinematic_scale=0.5, frames=6)
+    free = _pushed_block_track(None, kinematic_scale=0.5, frames=6)
+    np.testing.assert_array_equal(soft, free)
+
+
+def test_each_rig_its_own_response_time():
+    e = _pushed_blocks_track(None, rig_servo=({"response_time_s": 0.005}, {}, {"response_time_s": None}), blocks=3,
+                             frames=10, response_time_s=0.02)
+    for b, tau in ((0, 0.005), (1, 0.02)):
+        keep = np.exp(-0.002 / tau)  # the discrete limit u0 dt keep / (1 - keep), about u0 tau
+        assert e[-1, b] == pytest.approx(0.5 * 0.002 * keep / (1 - keep), rel=0.02), (b, e[:, b])
+    np.testing.assert_allclose(e[1:, 2], 0.5 * 0.02 * np.arange(1, 11), rtol=0.05)  # none: carried away
+
+
+def test_response_time_options_and_errors():
+    o = SolverOptions(response_time_s=0.01, rig_servo=({"response_time_s": 0.002}, {"response_time_s": None}))
+    assert (o.response_time(0), o.response_time(1), o.response_time(2), o.response_time()) == (0.002, None, 0.01, 0.01)
+    with pytest.raises(ValueError, match="response_time_s must be > 0"):
+        SolverOptions(response_time_s=0.0)
+    with pytest.raises(ValueError, match=r"rig_servo\[0\].response_time_s must be > 0"):
+        SolverOptions(rig_servo=({"response_time_s": -1.0},))
+    with pytest.raises(ValueError, match="response_time_s needs method 'decoupled' with exact_kinematics"):
+        SolverOptions(method="basic", response_time_s=0.01)
+    with pytest.raises(ValueError, match="response_time_s needs method 'decoupled' with exact_kinematics"):
+        SolverOptions(exact_kinematics=False, rig_servo=({"response_time_s": 0.01},))
