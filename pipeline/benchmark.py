@@ -458,11 +458,20 @@ def _strict_json(value):
 
 
 def write_table3(result: dict, out_dir: str | os.PathLike) -> list[Path]:
-    """Write ``table3.md`` and ``table3.json`` (non-finite numbers as null) into ``out_dir`` (atomically)."""
+    """Write ``table3.md`` and ``table3.json`` (non-finite numbers as null) into ``out_dir`` (atomically), and
+    ``table3.png`` (``pipeline.plots.plot_table3``: the substep's regions stacked) when matplotlib is there
+    (the ``plots`` extra; else logged)."""
+    from .plots import matplotlib_missing, plot_table3
+
     out = Path(out_dir)
     paths = [out / "table3.md", out / "table3.json"]
     write_atomic(paths[0], table3_markdown(result))
     write_atomic(paths[1], json.dumps(_strict_json(result), indent=2, allow_nan=False))
+    missing = matplotlib_missing("table3.png")
+    if missing:
+        log.info(missing)
+    else:
+        paths.append(plot_table3(result, out / "table3.png"))
     return paths
 
 

@@ -15,12 +15,23 @@ __all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "ma
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _setup_logging(verbose: bool, quiet: bool = False, log_file: str | None = None) -> None:
-    """Log to stderr (warnings only with ``quiet``) and, with ``log_file``, everything to that file too."""
+def _add_logging_flags(parser: argparse.ArgumentParser) -> None:
+    """``-v``, ``--quiet`` and ``--log-file``, the same on every command (``_setup_logging`` reads them)."""
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, only warnings and errors on stderr")
+    parser.add_argument("--log-file", default=None, metavar="PATH",
+                        help="also write the full log (info, or debug with -v) to PATH, appended")
+
+
+def _setup_logging(verbose: bool, quiet: bool = False, log_file: str | None = None,
+                   default_level: int = logging.INFO) -> None:
+    """Log to stderr (at ``default_level``, debug with ``verbose``, warnings only with ``quiet``) and, with
+    ``log_file``, everything from info (debug with ``verbose``) to that file too."""
     level = logging.DEBUG if verbose else logging.INFO
+    stderr_level = logging.WARNING if quiet else (logging.DEBUG if verbose else default_level)
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
     handlers = [logging.StreamHandler()]
-    handlers[0].setLevel(logging.WARNING if quiet else level)
+    handlers[0].setLevel(stderr_level)
     if log_file:
         Path(log_file).parent.mkdir(parents=True, exist_ok=True)
         handlers.append(logging.FileHandler(log_file))
@@ -52,16 +63,16 @@ def main_simulate(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="continue a killed or interrupted run into the same --out from its last checkpoint "
                              "(sim.checkpoint_every_frames)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("--debug", action="store_true", help="on an input error, show the traceback too")
     parser.add_argument("--export-ply", action="store_true",
                         help="write every frame's Gaussians as 3DGS PLYs into OUT/ply/<avatar>/ (render.export_ply)")
+    parser.add_argument("--export-particles", action="store_true",
+                        help="write every frame's simulation particles (kind, label, velocity, stress norm) as "
+                             "point-cloud PLYs into OUT/particles/ (render.export_particles)")
     parser.add_argument("--dry-run", action="store_true",
                         help="prepare the scene, print particles, grid, substeps, memory and an estimated time "
                              "(from a short timed probe), write nothing, exit")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar, only warnings and errors on stderr")
-    parser.add_argument("--log-file", default=None, metavar="PATH",
-                        help="also write the full log (info, or debug with -v) to PATH, appended")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
@@ -74,6 +85,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
         overrides.append(f"sim.device={args.device}")
     if args.export_ply:
         overrides.append("render.export_ply.every=1")
+    if args.export_particles:
+        overrides.append("render.export_particles=1")
     try:
         cfg = load_config(args.config, overrides)
     except ConfigError as e:
@@ -150,8 +163,9 @@ def main_benchmark(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=None, help="--avatars: render width [px] (default: the config's)")
     parser.add_argument("--height", type=int, default=None, help="--avatars: render height [px] (default: the config's)")
     parser.add_argument("--no-render", action="store_true", help="--avatars: skip the rendering column")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
+    _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
     import warp as wp
 
@@ -234,8 +248,9 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="continue an evaluation into the same --out that was killed or interrupted "
                              "(its checkpoint: OUT/.checkpoint/evaluate.pkl, written about every 60 s)")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
     import warp as wp
 
@@ -275,7 +290,8 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     try:
         with RunLock(out):
             result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
-                                      solver_options=options, image_size=args.image_size, checkpoint=checkpoint)
+                                      solver_options=options, image_size=args.image_size, checkpoint=checkpoint,
+                                      progress=not args.quiet)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -306,9 +322,9 @@ def main_sweep(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="output folder (default: outputs/<config name>/sweep)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
     parser.add_argument("--no-cache", action="store_true", help="prepare every scene (no outputs/cache)")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
 
     from .config import ConfigError, load_config
@@ -324,7 +340,8 @@ def main_sweep(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else REPO / "outputs" / name / "sweep"
     try:
         result = run_sweep(args.config, grid, out, overrides=args.overrides, frames=frames, max_error=args.max_error,
-                           device=args.device, cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+                           device=args.device, cache_dir=None if args.no_cache else REPO / "outputs" / "cache",
+                           progress=not args.quiet)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -359,15 +376,15 @@ def main_stress(argv: list[str] | None = None) -> int:
                         help="a handful of cases; exit 1 unless every case inside the stable envelope is stable")
     parser.add_argument("--out", default=None, help="output folder (default: outputs/stress[_quick]/)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
 
     from .stress import envelope_failures, full_cases, quick_cases, run_stress
 
     out = Path(args.out) if args.out else REPO / "outputs" / ("stress_quick" if args.quick else "stress")
-    rows = run_stress(quick_cases() if args.quick else full_cases(), out, device=args.device)
+    rows = run_stress(quick_cases() if args.quick else full_cases(), out, device=args.device, progress=not args.quiet)
     for r in rows:
         print(f"{r['case']:32s} {r['status']:9s} {'in ' if r['in_envelope'] else 'out'} envelope  "
               f"substeps/frame {r['max_substeps_per_frame'] or '-'}  sim {r['sim_s']:.1f} s  {r['detail'][:120]}")
@@ -396,10 +413,9 @@ def main_fit_template(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=None, help="refinement steps (default 400)")
     parser.add_argument("--body", default=None, metavar="FILE.pt",
                         help="Anny's body exported by python -m gaussians.avatars.anny_body (for machines without anny)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
     import gaussians
     from gaussians.avatars.template_fit import FitOptions, fit_template
@@ -412,7 +428,7 @@ def main_fit_template(argv: list[str] | None = None) -> int:
         if not Path(args.ply).is_file():
             raise ValueError(f"{args.ply}: no such file (a trained Gaussian .ply)")
         cloud = gaussians.read_ply(args.ply)
-        fit = fit_template(cloud, options, where=args.ply, progress=True, body_file=args.body)
+        fit = fit_template(cloud, options, where=args.ply, progress=not args.quiet, body_file=args.body)
     except ValueError as e:  # bad file, not a human, a fit that leaves the Gaussians: one message, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -454,8 +470,9 @@ def main_render_ply(argv: list[str] | None = None) -> int:
     parser.add_argument("--background", type=_triple, default=(1.0, 1.0, 1.0), help="RGB in [0, 1]")
     parser.add_argument("--antialiased", action="store_true", help="gsplat antialiased opacity compensation")
     parser.add_argument("--device", default=None, help="Warp device (default: auto)")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    _setup_logging(args.verbose, args.quiet, args.log_file)
     try:
         from render import render_ply
 
@@ -485,8 +502,9 @@ def main_gallery(argv: list[str] | None = None) -> int:
     parser.add_argument("--run-dir", default=None, help="where --configs runs go (default: outputs/)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="--configs: overrides sim.device")
     parser.add_argument("--no-cache", action="store_true", help="--configs: prepare every scene (no outputs/cache)")
+    _add_logging_flags(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    _setup_logging(args.verbose, args.quiet, args.log_file)
 
     from .gallery import make_gallery, parse_frames, run_missing_configs
 
@@ -500,7 +518,8 @@ def main_gallery(argv: list[str] | None = None) -> int:
             overrides = list(args.overrides) + ([f"sim.device={args.device}"] if args.device else [])
             try:
                 folders += run_missing_configs(args.configs, overrides, Path(args.run_dir) if args.run_dir else REPO / "outputs",
-                                               cache_dir=None if args.no_cache else REPO / "outputs" / "cache")
+                                               cache_dir=None if args.no_cache else REPO / "outputs" / "cache",
+                                               progress=not args.quiet)
             except SimulationError as e:  # the run kept its video so far; the gallery would show a broken scene
                 raise ValueError(f"a --configs run stopped: {e}") from None
         result = make_gallery(folders, args.out, frames, args.height, montage=not args.no_montage)

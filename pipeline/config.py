@@ -317,7 +317,8 @@ class SimConfig:
     scale, which the per-frame servo above cannot give. A limb that is hit deflects by about
     ``impulse * tau / limb mass`` and is not carried off within the first frame; e.g. 0.01 keeps a
     kicking foot on its pose through the impact. Attenuated regions keep their free response (a soft
-    belly still jiggles). Needs ``sim.method: decoupled`` with ``exact_kinematics``. null = off (the paper)."""
+    belly still jiggles). Acts with ``sim.method: decoupled`` and ``exact_kinematics`` only (the other
+    methods run without it, so one config compares them). null = off (the paper)."""
     max_bone_deviation_deg: float = _option(10.0, solver="max_bone_deviation_deg", ge=0)
     """Largest rotation [deg] by which a recovered bone may leave the rotation commanded for the frame
     just simulated (0 = unlimited): keeps a bone whose particles an impact scattered from flipping."""
@@ -480,6 +481,10 @@ class RenderConfig:
     """Also write every frame as ``frames/<camera>/<frame>.png``."""
     export_ply: ExportPlyConfig = field(default_factory=ExportPlyConfig)
     """Per-frame Gaussian export (``--export-ply``: every frame), with or without rendering."""
+    export_particles: int = _option(0, ge=0)
+    """Write the simulation particles (surface, interior, bone, object; velocity, label, Kirchhoff stress
+    norm) every this many frames as point-cloud PLYs into ``OUT/particles/<frame>.ply`` (0: none;
+    ``--export-particles``: every frame), for debugging."""
 
 
 @dataclass
@@ -740,13 +745,6 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     if servo_conflict(s.settle_time_s, s.pose_tracking_gain, s.response_damping):
         errors.append(f"sim.settle_time_s: sets pose_tracking_gain and response_damping itself; leave those 0, got "
                       f"sim.pose_tracking_gain={s.pose_tracking_gain}, sim.response_damping={s.response_damping}")
-    damped = ["sim.response_time_s"] if s.response_time_s is not None else []
-    damped += [f"{prefix}avatar.response_time_s" for prefix, a, _ in _entries_with_keys(cfg)
-               if a.response_time_s not in ("inherit", None)]
-    if damped and not (s.method == "decoupled" and s.exact_kinematics):
-        errors.append(f"{damped[0]}: needs sim.method: decoupled with sim.exact_kinematics: true (it damps a driven "
-                      f"particle's response to its commanded motion), got sim.method={s.method}, "
-                      f"sim.exact_kinematics={s.exact_kinematics}")
     if s.device not in ("auto", "cpu", "cuda") and not s.device.startswith("cuda:"):
         errors.append(f"sim.device: must be auto, cpu, cuda or cuda:N, got {s.device!r}")
     for prefix, _, motion in _entries_with_keys(cfg):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import time
 from pathlib import Path
 
@@ -23,6 +24,8 @@ import numpy as np
 
 from ._io import write_atomic
 from .metrics import tracking_metrics
+
+log = logging.getLogger(__name__)
 
 __all__ = ["skeleton_errors", "evaluate_methods", "write_tables"]
 
@@ -217,7 +220,10 @@ def _csv(result: dict, table: str, keys: list[str]) -> str:
 
 
 def write_tables(result: dict, out_dir: str | Path) -> list[Path]:
-    """Write ``table1.{md,csv,json}`` and ``table2.{md,csv,json}`` into ``out_dir``."""
+    """Write ``table1.{md,csv,json}`` and ``table2.{md,csv,json}`` into ``out_dir``, and ``table1.png``
+    (``pipeline.plots.plot_table1``) when matplotlib is there (the ``plots`` extra; else logged)."""
+    from .plots import matplotlib_missing, plot_table1
+
     out = Path(out_dir)
     paths = []
     image = all(k in row for r in result["methods"].values() for row in r["table1"] for k in IMAGE_KEYS)
@@ -231,4 +237,9 @@ def write_tables(result: dict, out_dir: str | Path) -> list[Path]:
                                                              for m, r in result["methods"].items()}}
         write_atomic(out / f"{name}.json", json.dumps(payload, indent=2))
         paths += [out / f"{name}.md", out / f"{name}.csv", out / f"{name}.json"]
+    missing = matplotlib_missing("table1.png")
+    if missing:
+        log.info(missing)
+    else:
+        paths.append(plot_table1(result, out / "table1.png"))
     return paths

@@ -5,6 +5,11 @@ avatar (and per object with ``what="all"``): the frame's means, each covariance 
 (its eigen-decomposition), the SH rotated with the Gaussian (``M``'s rotation, band by band:
 ``gaussians.core.sh_rotation.rotate_sh_each``), the opacity as its logit. Any 3DGS viewer or renderer
 opens a frame unchanged and draws what the run drew (``tests/pipeline/test_export.py``).
+
+``export_particles(out, frame, scene, x, v, stress)`` writes ``OUT/particles/<frame:05d>.ply``: every
+simulated particle as a point with its velocity, label (body region or object, ``label_names`` in the
+header's comments), kind (``PARTICLE_KINDS``), body and Kirchhoff stress norm [Pa], for debugging in any
+point-cloud tool.
 """
 
 from __future__ import annotations
@@ -18,7 +23,11 @@ from gaussians.core.ply import write_ply
 from gaussians.core.sh_rotation import rotate_sh_each
 from gaussians.core.types import GaussianCloud
 
-__all__ = ["cloud_from_covariances", "export_frame", "group_names"]
+__all__ = ["PARTICLE_KINDS", "cloud_from_covariances", "export_frame", "export_particles", "group_names",
+           "particle_kinds"]
+
+#: What a particle is, the ``kind`` attribute of ``export_particles``: its index in this tuple.
+PARTICLE_KINDS = ("surface", "interior", "bone", "object")
 
 #: Smallest standard deviation [m] written (a flat Gaussian's zero eigenvalue).
 _MIN_SCALE_M = 1.0e-7
@@ -85,3 +94,56 @@ def export_frame(out: Path, frame: int, scene, gaussians, what: str = "surface")
             gaussians.means[rows], covariances[rows], gaussians.sh[rows, :k], gaussians.opacities[rows], rotations[rows]))
     return [write_ply(Path(out) / "ply" / name / f"{frame:05d}.ply", GaussianCloud.concatenate(clouds))
             for name, clouds in parts.items()]  # one SH degree per file (lower ones zero-padded)
+
+
+def particle_kinds(scene) -> np.ndarray:
+    """Per particle of ``scene``, its index in ``PARTICLE_KINDS``, shape (P,), uint8: an avatar particle that
+    carries a rendered Gaussian is ``surface``, one of its rig's bone particles ``bone``, any other avatar
+    particle ``interior``; every particle no rig drives is ``object``."""
+    kinds = np.full(len(scene.particles), PARTICLE_KINDS.index("object"), np.uint8)
+    for rig in scene.rigs:
+        kinds[rig.driven_particles] = PARTICLE_KINDS.index("interior")
+    for g in scene.render_groups:
+        if g.rig is not None and g.rig >= 0:
+            kinds[g.particle_index] = PARTICLE_KINDS.index("surface")
+    for rig in scene.rigs:
+        kinds[rig.driven_particles[rig.bone_particles]] = PARTICLE_KINDS.index("bone")
+    return kinds
+
+
+def export_particles(out: Path, frame: int, scene, positions: np.ndarray, velocities: np.ndarray,
+                     stress_norms: np.ndarray, kinds: np.ndarray | None = None) -> Path:
+    """Write frame ``frame``'s particles as a binary point-cloud PLY ``out/particles/<frame:05d>.ply``
+    (atomically): ``x y z`` [m], ``vx vy vz`` [m/s], ``label`` (index into the header comment
+    ``label_names``, -1 none), ``kind`` (index into the comment ``kinds``), ``body``, ``stress`` (Kirchhoff
+    stress norm [Pa]).
+
+    Args:
+        positions: Particle positions [m], shape (P, 3).
+        velocities: Particle velocities [m/s], shape (P, 3).
+        stress_norms: Kirchhoff stress norms [Pa] (``MPMSolver.stress_norms``), shape (P,).
+        kinds: ``particle_kinds(scene)`` (computed when None; pass it to export many frames).
+    """
+    from plyfile import PlyData, PlyElement
+
+    from gaussians.core.atomic import atomic_open
+
+    ps = scene.particles
+    n = len(ps)
+    kinds = particle_kinds(scene) if kinds is None else kinds
+    body = ps.body if ps.body is not None else np.where(ps.kinematic_field >= 0, ps.kinematic_field,
+                                                        len(scene.rigs)).astype(np.int32)
+    rows = np.empty(n, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("vx", "f4"), ("vy", "f4"), ("vz", "f4"),
+                              ("label", "i4"), ("kind", "u1"), ("body", "i4"), ("stress", "f4")])
+    for name, column in zip(("x", "y", "z"), np.asarray(positions, np.float32).T):
+        rows[name] = column
+    for name, column in zip(("vx", "vy", "vz"), np.asarray(velocities, np.float32).T):
+        rows[name] = column
+    rows["label"], rows["kind"], rows["body"], rows["stress"] = ps.labels, kinds, body, stress_norms
+    comments = [f"piavatar particles, frame {frame}", "label_names " + " ".join(name.replace(" ", "_") for name in ps.label_names or ("-",)),
+                "kinds " + " ".join(PARTICLE_KINDS), "units m, m/s, Pa (stress: Kirchhoff stress norm)"]
+    path = Path(out) / "particles" / f"{frame:05d}.ply"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "wb") as f:
+        PlyData([PlyElement.describe(rows, "vertex")], text=False, comments=comments).write(f)
+    return path

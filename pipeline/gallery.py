@@ -309,9 +309,10 @@ def make_gallery(folders: Sequence[str | os.PathLike], out_dir: str | os.PathLik
 
 
 def run_missing_configs(configs: Sequence[str | os.PathLike], overrides: Sequence[str], run_dir: str | os.PathLike,
-                        cache_dir: str | os.PathLike | None = None) -> list[Path]:
+                        cache_dir: str | os.PathLike | None = None, progress: bool = True) -> list[Path]:
     """Run (rendering on) each config whose folder ``run_dir/<config name>`` has no ``video.mp4`` and
-    ``metrics.json`` yet; an existing one is reused as it is (delete it to run again).
+    ``metrics.json`` yet; an existing one is reused as it is (delete it to run again). ``progress``: each
+    run's progress bar.
 
     Every config is loaded (with ``overrides``) before anything runs, so a typo fails at once.
 
@@ -343,6 +344,6 @@ def run_missing_configs(configs: Sequence[str | os.PathLike], overrides: Sequenc
             log.info("%s: reusing %s (delete it to run again)", cfg.name, folder)
         else:
             log.info("%s: running into %s", cfg.name, folder)
-            run(cfg, folder, render=True, cache_dir=cache_dir)
+            run(cfg, folder, render=True, cache_dir=cache_dir, progress=progress)
         folders.append(folder)
     return folders

@@ -31,7 +31,7 @@ import yaml
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
 from .dry_run import check_memory, resolve_device
-from .export import export_frame
+from .export import export_frame, export_particles, particle_kinds
 from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
@@ -160,6 +160,8 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
         log.debug("checkpoint at frame %d", frames_done)
 
     export = cfg.render.export_ply
+    particles_every = cfg.render.export_particles
+    kinds = particle_kinds(scene) if particles_every else None
     last_checkpoint = time.perf_counter()
     try:
         bar = tqdm(total=s.frames, initial=first, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
@@ -175,6 +177,8 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
                     recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
             if export.every and frame % export.every == 0:
                 export_frame(out, frame, scene, gaussians if gaussians is not None else deformer(x), export.what)
+            if particles_every and frame % particles_every == 0:
+                export_particles(out, frame, scene, x, solver.velocities(), solver.stress_norms(), kinds)
             n = solver.finish_frame()
             if t_first_frame is None:
                 t_first_frame = time.perf_counter() - t0

@@ -302,13 +302,12 @@ def write_sweep(result: SweepResult, out_dir: str | os.PathLike) -> list[Path]:
                "cost": "sim_s", "error": "mean_m", "rows": result.rows, "pareto": result.pareto,
                "max_error_m": result.max_error, "cheapest": result.cheapest}
     write_atomic(paths[1], json.dumps(payload, indent=2, default=_json_default, allow_nan=True))
-    try:
-        import matplotlib
-    except ImportError:
-        result.plot_skipped = "matplotlib is not installed (pip install -e '.[plots]'): sweep.png skipped"
+    from .plots import matplotlib_missing
+
+    result.plot_skipped = matplotlib_missing("sweep.png")
+    if result.plot_skipped:
         log.info(result.plot_skipped)
     else:
-        matplotlib.use("Agg")
         paths.append(_plot(result, out / "sweep.png"))
     result.paths = paths
     return paths

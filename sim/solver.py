@@ -309,7 +309,9 @@ class SolverOptions:
             mass ``m``: still growing with the object's mass and speed) instead of being carried off
             within the first frame; the removed momentum goes to the drive, as with the servo.
             Attenuated particles (``KinematicRig.kinematic_scale < 1``: a soft belly, garments) keep
-            their free response. Needs the decoupled method with exact kinematics. None: off (the paper).
+            their free response. Only with the decoupled method and exact kinematics (the response is
+            ``v - v_k``); other methods run without it (logged), so one config compares methods. None:
+            off (the paper).
         rig_servo: Per-rig overrides of the four options above, a stiff drive for one avatar and a
             compliant one for another: entry ``i`` (a mapping of any of ``settle_time_s``,
             ``pose_tracking_gain``, ``response_damping``, ``response_time_s``) applies to rig ``i``; a missing key, or a rig
@@ -408,11 +410,6 @@ class SolverOptions:
         self.rig_servo = tuple(dict(o) for o in self.rig_servo)
         for i, o in enumerate(self.rig_servo):
             self._check_rig_servo(f"rig_servo[{i}]", o)
-        wants_response = self.response_time_s is not None or any(o.get("response_time_s") for o in self.rig_servo)
-        if wants_response and not (self.method == "decoupled" and self.exact_kinematics):
-            raise ValueError("response_time_s needs method 'decoupled' with exact_kinematics (the response is "
-                             f"v - v_k of a driven particle), got method={self.method!r}, "
-                             f"exact_kinematics={self.exact_kinematics}")
 
     def _check_rig_servo(self, key: str, o: dict) -> None:
         unknown = sorted(set(o) - set(SERVO_KEYS))
@@ -702,8 +699,8 @@ class MPMSolver:
             kinematic_field=wp.array(grid_field.astype(np.int32), dtype=int, device=dev),
             kinematic_body=wp.array(kinematic_body, dtype=int, device=dev),
             body=wp.array(body.astype(np.int32), dtype=int, device=dev),
-            response_rate=wp.array(response_rates(n, rigs, options) if decoupled else np.zeros(n, np.float32),
-                                   dtype=float, device=dev),
+            response_rate=wp.array(response_rates(n, rigs, options) if decoupled and options.exact_kinematics
+                                   else np.zeros(n, np.float32), dtype=float, device=dev),
             labels=particles.labels.copy(),
             label_names=particles.label_names,
         )
@@ -754,12 +751,16 @@ class MPMSolver:
                                     options.max_speed_mps)
         elif options.skip_idle:
             log.info("skip_idle: every body is simulated every frame (it needs the decoupled method with exact kinematics)")
+        if rigs and not (decoupled and options.exact_kinematics) and any(
+                options.response_time(r) is not None for r in range(len(rigs))):
+            log.info("response_time_s: off (it needs the decoupled method with exact kinematics)")
         self.timing = SolverTiming()
         #: Capture each frame's substeps as a CUDA graph (CUDA only; ignored on CPU).
         self.use_cuda_graphs = True
         self._graphs: dict[int, object] = {}
         self.frame = 0
         self._no_fields = None  # kinematic_field of -1 everywhere (``without_kinematic_grids``), made when needed
+        self._stress_norm = None  # ``stress_norms``' output, made when first asked for
         self._origin = wp.vec3(*grid.origin)
         self._lower = wp.vec3(*lo.astype(np.float32))
         self._upper = wp.vec3(*hi.astype(np.float32))
@@ -1088,6 +1089,15 @@ class MPMSolver:
 
     def deformation_gradients(self) -> np.ndarray:
         return self.state.F.numpy()
+
+    def stress_norms(self) -> np.ndarray:
+        """Frobenius norm [Pa] of each particle's Kirchhoff stress (its material's, from the current F),
+        shape (P,), float32 (one launch and a host copy; diagnostics and exports)."""
+        if self._stress_norm is None:
+            self._stress_norm = wp.zeros(self.num_particles, dtype=float, device=self.device)
+        wp.launch(K.transfer.kirchhoff_stress_norm, self.num_particles, device=self.device,
+                  inputs=[self.model.device_view(), self.state.F, self._stress_norm])
+        return self._stress_norm.numpy()
 
     def set_positions(self, x: np.ndarray) -> None:
         """Overwrite the particle positions [m], shape (P, 3), float32 (in place: graphs stay valid)."""

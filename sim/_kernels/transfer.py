@@ -270,3 +270,11 @@ def find_nonfinite(
     ok = wp.isfinite(x[p]) and wp.isfinite(v[p]) and wp.isfinite(F[p])
     if not ok:
         wp.atomic_min(first_bad, 0, p)
+
+
+@wp.kernel
+def kirchhoff_stress_norm(model: ParticleModel, F: wp.array(dtype=wp.mat33), out: wp.array(dtype=float)):
+    """``out[p]`` <- the Frobenius norm [Pa] of particle ``p``'s Kirchhoff stress ``tau(F_p)`` (its material's)."""
+    p = wp.tid()
+    tau = kirchhoff_stress(F[p], model.mu[p], model.lam[p], model.material[p])
+    out[p] = wp.sqrt(wp.ddot(tau, tau))

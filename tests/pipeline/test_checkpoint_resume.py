@@ -188,8 +188,13 @@ def test_an_interrupted_evaluation_resumes_with_the_same_tables(tmp_path, monkey
 
 def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_path):
     out = tmp_path / "ctrl_c"
-    proc = subprocess.Popen(_script(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    # 60 frames: the interrupt lands well inside the run even when this test's polling is starved (a loaded
+    # machine), not after the last frame, when the run has removed its checkpoint and exited with 0
+    # SIGINT back to its default in the child: a test run started as a background job (CI in a script)
+    # inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler at all
+    proc = subprocess.Popen(_script(out, "--set", "sim.frames=60"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None and not (out / CHECKPOINT_DIR / "checkpoint.pkl").is_file():
         time.sleep(0.05)

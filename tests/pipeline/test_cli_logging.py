@@ -20,3 +20,29 @@ def test_quiet_keeps_stderr_clean_and_the_log_file_has_everything(tmp_path):
     text = log.read_text()
     assert " INFO " in text and "MPM:" in text, text[-2000:]
     assert "wrote" in done.stdout  # the summary still goes to stdout
+
+
+def test_every_command_takes_the_same_logging_flags(capsys):
+    import pytest
+
+    from pipeline import cli
+
+    for main in (cli.main_simulate, cli.main_benchmark, cli.main_evaluate, cli.main_sweep, cli.main_stress,
+                 cli.main_fit_template, cli.main_gallery, cli.main_render_ply):
+        with pytest.raises(SystemExit):
+            main(["--help"])
+        text = capsys.readouterr().out
+        for flag in ("--quiet", "--log-file", "--verbose"):
+            assert flag in text, (main.__name__, flag)
+
+
+def test_a_quiet_sweep_logs_into_its_file_only(tmp_path):
+    log = tmp_path / "sweep.log"
+    cmd = [sys.executable, str(REPO / "scripts" / "sweep.py"), "--out", str(tmp_path / "sweep"), "--grid", "sim.frames=2",
+           "--quiet", "--log-file", str(log), "-v", *[a for s in SETS for a in ("--set", s)]]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "%|" not in done.stderr and " INFO " not in done.stderr and " DEBUG " not in done.stderr, done.stderr[-2000:]
+    text = log.read_text()
+    assert " DEBUG " in text and "MPM:" in text, text[-2000:]  # -v: debug into the file
+    assert "wrote" in done.stdout

@@ -149,8 +149,8 @@ def test_an_avatar_can_override_the_pose_servo():
 
 def test_response_time_reaches_the_solver_per_avatar_and_needs_the_decoupled_method():
     """``sim.response_time_s`` and ``avatar.response_time_s`` (the within-frame damping of a contact's
-    response): the avatar's own value goes to ``rig_servo``, the scene cache key ignores both, and a
-    method without kinematic grids is refused with the key named."""
+    response): the avatar's own value goes to ``rig_servo``, the scene cache key ignores both, bad values
+    are refused with the key named."""
     from pipeline.cache import scene_cache_key
     from pipeline.config import solver_options
     from sim import SolverOptions
@@ -160,11 +160,9 @@ def test_response_time_reaches_the_solver_per_avatar_and_needs_the_decoupled_met
     o = SolverOptions(**solver_options(cfg))
     assert (o.response_time(0), o.response_time(1)) == (0.002, None) and o.response_time_s == 0.01
     assert scene_cache_key(config_from_dict({"sim": {"response_time_s": 0.01}})) == scene_cache_key(config_from_dict({}))
-    for data, message in (
-            ({"sim": {"response_time_s": 0.0}}, r"sim.response_time_s: must be > 0"),
-            ({"sim": {"method": "basic", "response_time_s": 0.01}},
-             r"sim.response_time_s: needs sim.method: decoupled with sim.exact_kinematics: true"),
-            ({"sim": {"exact_kinematics": False}, "avatars": [{"avatar": {}}, {"avatar": {"response_time_s": 0.01}}]},
-             r"avatars\[1\].avatar.response_time_s: needs sim.method: decoupled")):
+    for data, message in (({"sim": {"response_time_s": 0.0}}, r"sim.response_time_s: must be > 0"),
+                          ({"avatar": {"response_time_s": "fast"}}, r"avatar.response_time_s: must be float")):
         with pytest.raises(ConfigError, match=message):
             config_from_dict(data)
+    # the default scene (which sets it) compares methods unchanged: basic simply runs without it
+    assert SolverOptions(**solver_options(load_config(overrides=["sim.method=basic"]))).response_time_s == 0.008

@@ -42,7 +42,10 @@ def test_small_walk_evaluation_writes_tables_and_decoupled_wins(tmp_path):
     result = evaluate_methods(scene, ["basic", "decoupled"], [10, 20], device="cpu", progress=False,
                               solver_options={"ground_y": float("-inf")})
     paths = write_tables(result, tmp_path)
-    assert {p.name for p in paths} == {f"table{i}.{e}" for i in (1, 2) for e in ("md", "csv", "json")}
+    from pipeline.plots import matplotlib_missing
+
+    figure = set() if matplotlib_missing("table1.png") else {"table1.png"}  # the plots extra (in dev)
+    assert {p.name for p in paths} == {f"table{i}.{e}" for i in (1, 2) for e in ("md", "csv", "json")} | figure
     t1 = json.loads((tmp_path / "table1.json").read_text())["methods"]
     for b, d in zip(t1["basic"]["rows"], t1["decoupled"]["rows"]):
         assert d["mean_m"] < b["mean_m"] and d["pck_1cm"] >= b["pck_1cm"]

@@ -67,3 +67,39 @@ def test_sh_rotated_per_gaussian_equals_the_one_rotation_version_and_keeps_colou
     np.testing.assert_allclose(eval_sh(each, np.einsum("nij,nj->ni", R, d)), eval_sh(sh, d), atol=1e-5)
     with pytest.raises(ValueError, match=r"rotations must have shape \(6, 3, 3\)"):
         rotate_sh_each(sh, R[:2])
+
+
+def test_exported_particles_are_the_runs_particles_with_their_kinds_labels_and_stress(tmp_path):
+    """``render.export_particles``: every particle of the exported frames as a point-cloud PLY; positions
+    equal the run's (the next frame's export of a resting ball: where it lies), the kinds count what the
+    scene holds (a surface particle per sampled Gaussian's carrier, the rig's bone particles, the ball's),
+    labels name the body regions and the ball, stress is zero at rest and positive once the kick loads."""
+    import plyfile
+
+    from pipeline.export import PARTICLE_KINDS
+    from pipeline.scene_build import prepare_scene
+
+    overrides = ["avatar.num_gaussians=1500", "sim.dx_m=0.05", "sim.device=cpu", "sim.frames=5", "eval.frames=[5]",
+                 "render.enabled=false", "render.export_particles=2"]
+    cfg = load_config(REPO / "configs" / "default.yaml", overrides)
+    run(cfg, tmp_path, progress=False)
+    assert sorted(p.name for p in (tmp_path / "particles").iterdir()) == ["00000.ply", "00002.ply", "00004.ply"]
+    scene = prepare_scene(cfg)
+    data = plyfile.PlyData.read(str(tmp_path / "particles" / "00000.ply"))
+    v = data["vertex"].data
+    assert set(v.dtype.names) == {"x", "y", "z", "vx", "vy", "vz", "label", "kind", "body", "stress"}
+    assert len(v) == len(scene.particles)
+    np.testing.assert_allclose(np.c_[v["x"], v["y"], v["z"]], scene.particles.positions, atol=1e-6)
+    rig = scene.rigs[0]
+    counts = np.bincount(v["kind"], minlength=len(PARTICLE_KINDS))
+    surface = len(np.unique(np.concatenate([g.particle_index for g in scene.render_groups if g.rig == 0])))
+    assert counts[PARTICLE_KINDS.index("bone")] == len(rig.bone_particles)
+    assert counts[PARTICLE_KINDS.index("surface")] == surface
+    assert counts[PARTICLE_KINDS.index("object")] == scene.objects[0].count
+    assert counts.sum() == len(rig.driven_particles) + scene.objects[0].count
+    comments = " ".join(data.comments)
+    assert "kinds surface interior bone object" in comments and "ball" in comments and "left_leg" in comments
+    assert v["stress"].max() < 1.0  # frame 0: F = I everywhere
+    later = plyfile.PlyData.read(str(tmp_path / "particles" / "00004.ply"))["vertex"].data
+    assert np.all(np.isfinite(later["stress"])) and later["stress"].max() > 1.0
+    assert np.all(later["body"][later["kind"] == PARTICLE_KINDS.index("object")] == 1)

@@ -39,7 +39,8 @@ def test_the_kick_keeps_the_stance_foot_planted_with_the_pose_servo(tmp_path):
     without it (the paper's free response), and the deviation after the hit decays with the servo."""
     small = ["avatar.num_gaussians=3000", "sim.dx_m=0.04", "sim.device=cpu", "sim.frames=60", "eval.frames=[60]"]
     out = {}
-    for name, extra in (("servo", []), ("free", ["sim.settle_time_s=null", "sim.pose_recovery_alpha=0"])):
+    for name, extra in (("servo", []), ("free", ["sim.settle_time_s=null", "sim.response_time_s=null",
+                                                 "sim.pose_recovery_alpha=0"])):
         metrics = run(load_config(overrides=small + extra), tmp_path / name, render=False, progress=False).metrics
         out[name] = metrics["avatars"][0]
     servo, free = out["servo"], out["free"]

@@ -181,7 +181,26 @@ def test_response_time_options_and_errors():
         SolverOptions(response_time_s=0.0)
     with pytest.raises(ValueError, match=r"rig_servo\[0\].response_time_s must be > 0"):
         SolverOptions(rig_servo=({"response_time_s": -1.0},))
-    with pytest.raises(ValueError, match="response_time_s needs method 'decoupled' with exact_kinematics"):
-        SolverOptions(method="basic", response_time_s=0.01)
-    with pytest.raises(ValueError, match="response_time_s needs method 'decoupled' with exact_kinematics"):
-        SolverOptions(exact_kinematics=False, rig_servo=({"response_time_s": 0.01},))
+
+
+
+def test_response_time_is_off_for_the_methods_without_a_commanded_response(caplog):
+    """``basic`` has no kinematic grid (no ``v_k`` to damp toward): the same options run it without the
+    damping (logged), exactly as without the option, so one config compares the methods."""
+    import logging
+
+    from sim.solver import response_rates
+
+    ps = lattice_block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.05, E=1e4, gravity=0.0, field=0)
+    n = len(ps)
+    rig = KinematicRig(np.arange(n, dtype=np.int32), ps.positions.copy(), np.zeros((n, 1), np.int32),
+                       np.ones((n, 1), np.float32), np.array([-1], np.int32), np.arange(n, dtype=np.int32),
+                       np.zeros(n, np.int32), np.tile(np.eye(4, dtype=np.float32), (3, 1, 1, 1)))
+    grid = GridSpec.from_bounds([-0.6, 0.0, -0.6], [0.6, 0.8, 0.6], 0.05)
+    np.testing.assert_array_equal(response_rates(n, [rig], SolverOptions(response_time_s=0.01)), 100.0)
+    for method, exact in (("basic", True), ("decoupled", False)):
+        with caplog.at_level(logging.INFO, logger="sim.solver"):
+            solver = MPMSolver(ps, grid, SolverOptions(method=method, exact_kinematics=exact, response_time_s=0.01),
+                               [rig], device="cpu")
+        assert not solver.model.response_rate.numpy().any()
+        assert "response_time_s: off" in caplog.text
