@@ -17,15 +17,24 @@ to an uninterrupted run's. The folder is removed when the run has written its ou
 
 ``RunLock`` keeps a second run out of a folder one is writing into (``OUT/.lock`` holds the owner's
 pid; a lock whose process is gone is taken over).
+
+``stop_on_signals()`` turns Ctrl-C and SIGTERM into a stop request. Inside a frame loop (``frame_loop()``)
+the handler only records it and the loop stops at its next frame boundary (``raise_if_stop_requested``):
+Python runs a signal handler wherever the main thread is, and a ``KeyboardInterrupt`` raised inside a
+callback whose exceptions are ignored (logging's at-fork hook, run each time ffmpeg starts for a video
+segment; a finaliser) would be lost, printed as "Exception ignored". Outside one (preparing the scene)
+it raises at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 import os
 import pickle
 import shutil
+import signal
 import socket
 import time
 from dataclasses import dataclass
@@ -224,3 +233,39 @@ class RunLock:
         if self._held:
             self.path.unlink(missing_ok=True)
             self._held = False
+
+
+_stop_signal: list[int] = []  # the signal that asked the run to stop (``stop_on_signals``), if any
+_frame_loops = [0]  # how many ``frame_loop`` blocks are open (they poll the request themselves)
+
+
+def stop_on_signals() -> None:
+    """Ctrl-C (SIGINT, unless it was ignored when the process started: a background job) and SIGTERM (a batch
+    scheduler's stop) request a clean stop: the handler records the request, and raises ``KeyboardInterrupt``
+    unless a ``frame_loop`` is running (which stops at its next ``raise_if_stop_requested``)."""
+    def stop(signum, frame):
+        _stop_signal.append(signum)
+        if not _frame_loops[0]:
+            raise KeyboardInterrupt(f"signal {signum}")
+
+    _stop_signal.clear()
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+
+@contextlib.contextmanager
+def frame_loop():
+    """The block of a loop that calls ``raise_if_stop_requested`` at every frame boundary: a stop signal
+    inside it is only recorded (see the module docstring)."""
+    _frame_loops[0] += 1
+    try:
+        yield
+    finally:
+        _frame_loops[0] -= 1
+
+
+def raise_if_stop_requested() -> None:
+    """``KeyboardInterrupt`` when a signal asked to stop (``stop_on_signals``): call it at each frame boundary."""
+    if _stop_signal:
+        raise KeyboardInterrupt(f"signal {_stop_signal[0]} (stop requested)")

@@ -76,6 +76,9 @@ def main_simulate(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
+    from .checkpoint import stop_on_signals
+
+    stop_on_signals()  # Ctrl-C and SIGTERM stop cleanly, keeping the last checkpoint
 
     from .config import ConfigError, load_config
     from .run import run
@@ -252,6 +255,9 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file)
     _setup_warp()
+    from .checkpoint import stop_on_signals
+
+    stop_on_signals()
     import warp as wp
 
     from .evaluate import evaluate_methods, write_tables

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import write_atomic
+from .checkpoint import frame_loop, raise_if_stop_requested
 from .metrics import tracking_metrics
 
 log = logging.getLogger(__name__)
@@ -149,27 +150,29 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
                 tqdm = None
             if tqdm is not None:
                 iterator = tqdm(iterator, desc=f"evaluate {method}", unit="frame", mininterval=5.0)
-        for f in iterator:
-            solver.begin_frame()
-            if f in frames:
-                x_all = solver.positions()
-                x = x_all[rig.driven_particles[:n]]
-                row = {"frame": f, **tracking_metrics(x, scene.target_positions(0, f))}
-                if fidelity is not None:
-                    row.update(fidelity.measure(f, deformer(x_all), [("auto", camera)])["auto"])
-                table1.append(row)
-                current = solver.bone_transforms(avatar.rig)
-                table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
-                                                              rig.bone_joints)})
-            if f < frames[-1]:
-                solver.finish_frame()
-                if checkpoint is not None and checkpoint_due(f + 1, checkpoint_every_frames,
-                                                             time.perf_counter() - last_save, EVAL_CHECKPOINT_INTERVAL_S):
-                    _save_eval_checkpoint(checkpoint, {
-                        "key": progress_key, "results": results, "method": method, "next_frame": f + 1,
-                        "solver": solver.state_dict(), "table1": table1, "table2": table2,
-                        "sim_s": time.perf_counter() - t0})
-                    last_save = time.perf_counter()
+        with frame_loop():  # a stop signal is honoured at the next frame boundary
+            for f in iterator:
+                raise_if_stop_requested()
+                solver.begin_frame()
+                if f in frames:
+                    x_all = solver.positions()
+                    x = x_all[rig.driven_particles[:n]]
+                    row = {"frame": f, **tracking_metrics(x, scene.target_positions(0, f))}
+                    if fidelity is not None:
+                        row.update(fidelity.measure(f, deformer(x_all), [("auto", camera)])["auto"])
+                    table1.append(row)
+                    current = solver.bone_transforms(avatar.rig)
+                    table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
+                                                                  rig.bone_joints)})
+                if f < frames[-1]:
+                    solver.finish_frame()
+                    if checkpoint is not None and checkpoint_due(f + 1, checkpoint_every_frames,
+                                                                 time.perf_counter() - last_save, EVAL_CHECKPOINT_INTERVAL_S):
+                        _save_eval_checkpoint(checkpoint, {
+                            "key": progress_key, "results": results, "method": method, "next_frame": f + 1,
+                            "solver": solver.state_dict(), "table1": table1, "table2": table2,
+                            "sim_s": time.perf_counter() - t0})
+                        last_save = time.perf_counter()
         results[method] = {"table1": table1, "table2": table2, "sim_s": time.perf_counter() - t0,
                            "substeps": solver.timing.substeps, "device": str(solver.device)}
         if checkpoint is not None:

@@ -165,30 +165,32 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
     last_checkpoint = time.perf_counter()
     try:
         bar = tqdm(total=s.frames, initial=first, desc=f"{cfg.name} ({device})", unit="frame", disable=not progress)
-        for frame in range(first, s.frames):
-            t0 = time.perf_counter()
-            solver.begin_frame()
-            x = solver.positions()
-            recorder.record(frame, x, solver.velocities())
-            gaussians = None
-            if renderer is not None:
-                gaussians = renderer.render(frame, x, deformer)
-                if fidelity is not None and frame in eval_frames:
-                    recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
-            if export.every and frame % export.every == 0:
-                export_frame(out, frame, scene, gaussians if gaussians is not None else deformer(x), export.what)
-            if particles_every and frame % particles_every == 0:
-                export_particles(out, frame, scene, x, solver.velocities(), solver.stress_norms(), kinds)
-            n = solver.finish_frame()
-            if t_first_frame is None:
-                t_first_frame = time.perf_counter() - t0
-            bar.set_postfix(substeps=n)
-            bar.update(1)
-            done = frame + 1
-            if done < s.frames and ckpt.checkpoint_due(done, every, time.perf_counter() - last_checkpoint,
-                                                       CHECKPOINT_INTERVAL_S):
-                checkpoint(done)
-                last_checkpoint = time.perf_counter()
+        with ckpt.frame_loop():  # a stop signal is honoured at the next frame boundary
+            for frame in range(first, s.frames):
+                ckpt.raise_if_stop_requested()
+                t0 = time.perf_counter()
+                solver.begin_frame()
+                x = solver.positions()
+                recorder.record(frame, x, solver.velocities())
+                gaussians = None
+                if renderer is not None:
+                    gaussians = renderer.render(frame, x, deformer)
+                    if fidelity is not None and frame in eval_frames:
+                        recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
+                if export.every and frame % export.every == 0:
+                    export_frame(out, frame, scene, gaussians if gaussians is not None else deformer(x), export.what)
+                if particles_every and frame % particles_every == 0:
+                    export_particles(out, frame, scene, x, solver.velocities(), solver.stress_norms(), kinds)
+                n = solver.finish_frame()
+                if t_first_frame is None:
+                    t_first_frame = time.perf_counter() - t0
+                bar.set_postfix(substeps=n)
+                bar.update(1)
+                done = frame + 1
+                if done < s.frames and ckpt.checkpoint_due(done, every, time.perf_counter() - last_checkpoint,
+                                                           CHECKPOINT_INTERVAL_S):
+                    checkpoint(done)
+                    last_checkpoint = time.perf_counter()
         bar.close()
         recorder.record(s.frames, solver.positions(), solver.velocities(), recovered=False)
         if renderer is not None:

@@ -22,6 +22,7 @@ import test_plasticity as P
 import test_settle as S
 import test_skip_idle as SI
 import test_solver as T
+import test_stress_norm as SN
 
 try:
     import test_active_region as A
@@ -34,6 +35,10 @@ runs = ([("active region on CUDA", A.test_cuda_active_region_matches_the_whole_g
     ("below yield", P.test_block_below_yield_moves_exactly_like_the_elastic_hencky_block),
     ("pose servo", S.test_a_push_decays_like_a_critically_damped_oscillator),
     ("no servo drift", S.test_without_the_servo_the_push_carries_the_body_away),
+    ("response time", S.test_a_response_time_stops_a_pushed_body_within_its_time_constant),
+    ("response time per rig", S.test_each_rig_its_own_response_time),
+    ("response time soft region", S.test_an_attenuated_region_keeps_its_free_response),
+    ("stress norms", SN.test_stress_norms_match_the_closed_forms_of_a_stretch),
     ("skip idle alone", SI.test_an_avatar_alone_moves_by_lbs_alone_and_ends_where_the_simulated_one_ends),
     ("skip idle thrown ball", SI.test_a_ball_thrown_from_far_reaches_the_avatar_in_the_same_frame_and_leaves_at_the_same_speed),
     ("skip idle settles", SI.test_after_a_hit_the_avatar_is_skipped_again_once_it_has_settled),

@@ -186,7 +186,10 @@ def test_an_interrupted_evaluation_resumes_with_the_same_tables(tmp_path, monkey
         evaluate_methods(scene, checkpoint=tmp_path / "d.pkl", **kw)
 
 
-def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
+def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_path, stop):
+    """Ctrl-C, and SIGTERM (what a batch scheduler sends before it kills): exit 130, the resume command, no
+    traceback, no lock left, no finished video."""
     out = tmp_path / "ctrl_c"
     # 60 frames: the interrupt lands well inside the run even when this test's polling is starved (a loaded
     # machine), not after the last frame, when the run has removed its checkpoint and exited with 0
@@ -198,7 +201,7 @@ def test_ctrl_c_on_the_command_line_stops_cleanly_and_prints_how_to_resume(tmp_p
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None and not (out / CHECKPOINT_DIR / "checkpoint.pkl").is_file():
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(stop)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "interrupted;" in err and "--resume" in err, err[-2000:]
@@ -230,3 +233,27 @@ def test_sigkill_while_a_checkpoint_is_written_keeps_the_previous_one(tmp_path, 
     assert _without_wall_times(metrics) == _without_wall_times(uninterrupted.metrics)
     assert read_video_frame_count(out / "video.mp4") == FRAMES
     assert not folder.exists() and not list(out.glob(".*.tmp"))
+
+
+def test_a_stop_signal_inside_a_frame_loop_is_kept_until_the_frame_boundary():
+    """``stop_on_signals``: inside ``frame_loop`` a SIGTERM is recorded, not raised (a raise there can land in
+    a callback that swallows it), and the next ``raise_if_stop_requested`` stops; outside it raises at once."""
+    from pipeline import checkpoint as ck
+
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        ck.stop_on_signals()
+        with ck.frame_loop():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)  # the handler has run: nothing raised
+            with pytest.raises(KeyboardInterrupt, match="stop requested"):
+                ck.raise_if_stop_requested()
+        ck.stop_on_signals()  # a new request list
+        ck.raise_if_stop_requested()  # nothing pending
+        with pytest.raises(KeyboardInterrupt, match="signal"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])
+        ck._stop_signal.clear()
