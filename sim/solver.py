@@ -306,7 +306,7 @@ class SolverOptions:
             (and its affine part ``C - C_k``) decays in every substep's G2P, by ``exp(-dt / tau)``: the
             drive's stiffness on a contact's own time scale (a few ms), which the once-per-frame servo
             above cannot give. A limb that is hit deflects by about ``J tau / m`` (impulse ``J``, limb
-            mass ``m``: still growing with the object's mass and speed) instead of being carried off
+            mass ``m``; a soft object bounds ``J`` by its own stiffness) instead of being carried off
             within the first frame; the removed momentum goes to the drive, as with the servo.
             Attenuated particles (``KinematicRig.kinematic_scale < 1``: a soft belly, garments) keep
             their free response. Only with the decoupled method and exact kinematics (the response is
