@@ -131,8 +131,7 @@ def export_particles(out: Path, frame: int, scene, positions: np.ndarray, veloci
     ps = scene.particles
     n = len(ps)
     kinds = particle_kinds(scene) if kinds is None else kinds
-    body = ps.body if ps.body is not None else np.where(ps.kinematic_field >= 0, ps.kinematic_field,
-                                                        len(scene.rigs)).astype(np.int32)
+    body = ps.bodies(len(scene.rigs))
     rows = np.empty(n, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("vx", "f4"), ("vy", "f4"), ("vz", "f4"),
                               ("label", "i4"), ("kind", "u1"), ("body", "i4"), ("stress", "f4")])
     for name, column in zip(("x", "y", "z"), np.asarray(positions, np.float32).T):

@@ -241,6 +241,13 @@ class ParticleSet:
     def __len__(self) -> int:
         return len(self.positions)
 
+    def bodies(self, num_rigs: int) -> np.ndarray:
+        """``body``, or where it is None its fallback: a driven particle's ``kinematic_field``, and body
+        ``num_rigs`` for every undriven one; shape (P,), int32."""
+        if self.body is not None:
+            return self.body
+        return np.where(self.kinematic_field >= 0, self.kinematic_field, num_rigs).astype(np.int32)
+
     @property
     def masses(self) -> np.ndarray:
         """Particle masses [kg], shape (P,)."""
@@ -432,7 +439,7 @@ class SolverOptions:
     def servo_gains(self, rig: int | None = None) -> tuple[float, float]:
         """``(pose_tracking_gain, response_damping)`` per frame, from ``settle_time_s`` when it is set; of
         rig ``rig`` with its ``rig_servo`` override (None: the options' own, as for a rig without one)."""
-        o = self.rig_servo[rig] if rig is not None and rig < len(self.rig_servo) else {}
+        o = self._rig_override(rig)
         tau = o.get("settle_time_s", self.settle_time_s)
         if tau is None:
             return o.get("pose_tracking_gain", self.pose_tracking_gain), o.get("response_damping", self.response_damping)
@@ -441,8 +448,11 @@ class SolverOptions:
 
     def response_time(self, rig: int | None = None) -> float | None:
         """``response_time_s`` of rig ``rig`` (its ``rig_servo`` override, else the options' own)."""
-        o = self.rig_servo[rig] if rig is not None and rig < len(self.rig_servo) else {}
-        return o.get("response_time_s", self.response_time_s)
+        return self._rig_override(rig).get("response_time_s", self.response_time_s)
+
+    def _rig_override(self, rig: int | None) -> dict:
+        """Rig ``rig``'s ``rig_servo`` entry ({} for None, or a rig past the end)."""
+        return self.rig_servo[rig] if rig is not None and rig < len(self.rig_servo) else {}
 
 
 class _DeviceView:
@@ -641,10 +651,8 @@ class MPMSolver:
         stiff = (mu > 0) | (lam > 0)
         rho = particles.densities
         self.wave_speed = float(np.sqrt(((lam + 2 * mu)[stiff] / rho[stiff]).max())) if stiff.any() else 0.0
-        body = particles.body
-        if body is None:
-            body = np.where(fields >= 0, fields, len(rigs)).astype(np.int32)
-        elif np.any(body[fields >= 0] != fields[fields >= 0]):
+        body = particles.bodies(len(rigs))
+        if particles.body is not None and np.any(body[fields >= 0] != fields[fields >= 0]):
             raise ValueError("ParticleSet.body of a driven particle must equal its kinematic_field (its rig's index)")
         #: Bodies (avatars, then objects; ``ParticleSet.body``): the units ``skip_idle`` simulates or skips.
         self.body_count = max(int(body.max()) + 1 if len(body) else 1, len(rigs), 1)
