@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template", "main_render_ply",
-           "main_gallery"]
+           "main_gallery", "main_run_many"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -251,6 +251,7 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="continue an evaluation into the same --out that was killed or interrupted "
                              "(its checkpoint: OUT/.checkpoint/evaluate.pkl, written about every 60 s)")
+    _add_backend_flags(parser, what="method")
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file)
@@ -260,9 +261,15 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     stop_on_signals()
     import warp as wp
 
-    from .evaluate import evaluate_methods, write_tables
+    from .backends import BackendError
+    from .evaluate import EvaluationFailed, evaluate_methods, evaluate_methods_on, write_tables
     from .scene import load_scene, save_scene
 
+    try:
+        backend = _backend_options(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     device = ("cuda" if wp.is_cuda_available() else "cpu") if args.device == "auto" else args.device
     frames = [int(f) for f in args.frames.split(",")] if args.frames else None
     options = {}
@@ -291,14 +298,20 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     from .config import ConfigError
 
     checkpoint = out / CHECKPOINT_DIR / "evaluate.pkl"
+    methods = [m.strip() for m in args.methods.split(",")]
     if not args.resume:
-        checkpoint.unlink(missing_ok=True)
+        for path in [checkpoint] + [out / CHECKPOINT_DIR / f"evaluate-{m}.pkl" for m in methods]:
+            path.unlink(missing_ok=True)
     try:
         with RunLock(out):
-            result = evaluate_methods(scene, [m.strip() for m in args.methods.split(",")], frames, device=device,
-                                      solver_options=options, image_size=args.image_size, checkpoint=checkpoint,
-                                      progress=not args.quiet)
-    except ConfigError as e:
+            if backend.backend == "local":
+                result = evaluate_methods(scene, methods, frames, device=device, solver_options=options,
+                                          image_size=args.image_size, checkpoint=checkpoint, progress=not args.quiet)
+            else:  # a task per method; the device is resolved on each worker
+                result = evaluate_methods_on(backend, scene, methods, frames, device=args.device,
+                                             solver_options=options, image_size=args.image_size,
+                                             checkpoint_dir=out / CHECKPOINT_DIR, progress=not args.quiet)
+    except (ConfigError, BackendError, EvaluationFailed) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -311,32 +324,41 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _add_grid_flags(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--grid KEY=V1,V2,...`` (repeatable: the product) and ``--set`` for every ``what``."""
+    parser.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                        help="values of a config key (dotted, list indices included: objects.0.mass_kg=0.5,8.0; or an "
+                             "alias: dx, substep_safety, cfl, substeps, alpha, fill_spacing, method); repeatable: the "
+                             "cartesian product runs")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
+                        help=f"override a config value for every {what}; repeatable")
+
+
 def main_sweep(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="sweep.py",
         description="Run time against error: one run (rendering off) per combination of --grid values; writes "
                     "sweep.csv, sweep.json and sweep.png (Pareto plot, with the 'plots' extra).")
     parser.add_argument("config", nargs="?", default=None, help="YAML config (default: configs/default.yaml)")
-    parser.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                        help="values of a config key (dotted, or an alias: dx, substep_safety, cfl, substeps, "
-                             "alpha, fill_spacing, method); repeatable: the cartesian product runs")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
-                        help="override a config value for every setting; repeatable")
+    _add_grid_flags(parser, "setting")
     parser.add_argument("--frames", default=None, help="evaluated frames, e.g. 10,20 (the runs stop at the last)")
     parser.add_argument("--max-error", type=float, default=None, metavar="M",
                         help="name the cheapest setting whose mean distance at the last frame is <= M [m]")
     parser.add_argument("--out", default=None, help="output folder (default: outputs/<config name>/sweep)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
     parser.add_argument("--no-cache", action="store_true", help="prepare every scene (no outputs/cache)")
+    _add_backend_flags(parser)
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
 
+    from .backends import BackendError
     from .config import ConfigError, load_config
     from .sweep import parse_grid, run_sweep
 
     try:
+        backend = _backend_options(args)
         grid = parse_grid(args.grid)
         frames = [int(f) for f in args.frames.split(",")] if args.frames else None
         name = load_config(args.config, args.overrides).name
@@ -347,8 +369,8 @@ def main_sweep(argv: list[str] | None = None) -> int:
     try:
         result = run_sweep(args.config, grid, out, overrides=args.overrides, frames=frames, max_error=args.max_error,
                            device=args.device, cache_dir=None if args.no_cache else REPO / "outputs" / "cache",
-                           progress=not args.quiet)
-    except ConfigError as e:
+                           progress=not args.quiet, backend=backend)
+    except (ConfigError, BackendError) as e:  # BackendError: Ray could not start or join its cluster
         print(f"error: {e}", file=sys.stderr)
         return 2
     keys = list(grid)
@@ -371,6 +393,80 @@ def main_sweep(argv: list[str] | None = None) -> int:
     if result.plot_skipped:
         print(result.plot_skipped)
     return 0
+
+
+def _add_backend_flags(parser: argparse.ArgumentParser, what: str = "run") -> None:
+    """``--backend``, ``--address``, ``--gpus-per-run``, ``--cpus-per-run``, ``--max-retries`` (``_backend_options``)."""
+    parser.add_argument("--backend", choices=["local", "ray"], default="local",
+                        help=f"local: one {what} after another in this process; ray: a Ray task per {what} "
+                             "(pip install -e '.[ray]')")
+    parser.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                        help="the Ray cluster to join (auto: the one `ray start` runs here); default: a private "
+                             "local cluster with this machine's cores")
+    parser.add_argument("--gpus-per-run", type=float, default=None, metavar="N",
+                        help="GPUs per Ray task where the cluster has GPUs (default 1; CPU-only clusters: 0)")
+    parser.add_argument("--cpus-per-run", type=float, default=1.0, metavar="N", help="CPUs per Ray task (default 1)")
+    parser.add_argument("--max-retries", type=int, default=3, metavar="N",
+                        help="runs of a task whose worker died (it resumes from its checkpoint); default 3")
+
+
+def _backend_options(args):
+    from .backends import BackendOptions, ray_missing
+
+    if args.backend == "ray" and ray_missing():
+        raise ValueError(ray_missing())
+    return BackendOptions(backend=args.backend, address=args.address, cpus_per_task=args.cpus_per_run,
+                          gpus_per_task=args.gpus_per_run, max_retries=args.max_retries)
+
+
+def main_run_many(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="run_many.py",
+        description="One simulation per config x --grid point, here or on a Ray cluster; each into OUT/runs/<config>-"
+                    "<hash>/, with OUT/runs.csv and runs.json (status, wall time, key metrics) kept up to date. "
+                    "Runs that finished earlier are not recomputed; a run whose worker died resumes from its checkpoint.")
+    parser.add_argument("configs", nargs="*", default=None, help="YAML configs (default: configs/default.yaml)")
+    _add_grid_flags(parser, "run")
+    parser.add_argument("--out", default=None, help="output folder (default: outputs/batch)")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    parser.add_argument("--no-render", action="store_true", help="simulate and evaluate only (no videos)")
+    parser.add_argument("--cache-dir", default=None, metavar="DIR",
+                        help="prepared-scene cache (default: outputs/cache); scenes also travel to the workers")
+    _add_backend_flags(parser)
+    _add_logging_flags(parser)
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
+    _setup_warp()
+
+    from .backends import BackendError
+    from .batch import plan_batch, run_many
+    from .grid import parse_grid
+
+    overrides = list(args.overrides) + ([f"sim.device={args.device}"] if args.device else [])
+    try:
+        backend = _backend_options(args)
+        tasks = plan_batch(args.configs or [None], parse_grid(args.grid), overrides)
+    except ValueError as e:  # ConfigError is a ValueError
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else REPO / "outputs" / "batch"
+    try:
+        result = run_many(tasks, out, backend=backend, render=not args.no_render,
+                          cache_dir=args.cache_dir or REPO / "outputs" / "cache", progress=not args.quiet)
+    except BackendError as e:  # Ray could not start or join its cluster
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"interrupted; {out} keeps the finished runs and each unfinished run's checkpoint: run the same "
+              "command again to continue", file=sys.stderr)
+        return 130
+    for r in result.rows:
+        metric = (f"mean {r['mean_m']:.4f} m, PCK@2cm {r['pck_2cm']:.3f}, {r['wall_s']:.1f} s"
+                  if r["status"] == "ok" else r["error"])
+        print(f"{r['name']}: {r['status']}{' (finished earlier)' if r.get('reused') else ''}: {metric}")
+    print(f"{len(result.rows) - len(result.failed)} of {len(result.rows)} runs ok; wrote {result.paths[0]}, "
+          f"{result.paths[1]}")
+    return 1 if result.failed else 0
 
 
 def main_stress(argv: list[str] | None = None) -> int:

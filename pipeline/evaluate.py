@@ -28,7 +28,7 @@ from .metrics import tracking_metrics
 
 log = logging.getLogger(__name__)
 
-__all__ = ["skeleton_errors", "evaluate_methods", "write_tables"]
+__all__ = ["skeleton_errors", "evaluate_methods", "evaluate_methods_on", "EvaluationFailed", "write_tables"]
 
 TABLE1_KEYS = ["mean_m", "rmse_m", "pck_1cm", "pck_2cm", "pck_3cm"]
 #: Table 1's image-space columns (``pipeline.image_fidelity``), when ``image_size`` > 0.
@@ -180,6 +180,56 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
     if checkpoint is not None:
         Path(checkpoint).unlink(missing_ok=True)
     return {"frames": frames, "methods": results}
+
+
+class EvaluationFailed(RuntimeError):
+    """A method's evaluation task failed on its backend (it raised, or its worker died after its retries)."""
+
+
+def _evaluate_task(scene, method: str, frames: list[int], device: str, solver_options: dict | None, image_size: int,
+                   checkpoint: str | None) -> dict:
+    """One method's evaluation (``evaluate_methods`` with one method) on a backend's worker."""
+    from .batch import quiet_worker
+    from .dry_run import resolve_device
+
+    quiet_worker()
+    return evaluate_methods(scene, [method], frames, device=resolve_device(device), progress=False,
+                            solver_options=solver_options, image_size=image_size,
+                            checkpoint=None if checkpoint is None else Path(checkpoint))["methods"][method]
+
+
+def evaluate_methods_on(backend, scene, methods: list[str], frames: list[int], device: str = "auto",
+                        solver_options: dict | None = None, image_size: int = 256,
+                        checkpoint_dir: Path | None = None, progress: bool = True) -> dict:
+    """``evaluate_methods`` with one task per method on ``backend`` (``pipeline.backends.BackendOptions``):
+    the scene travels once (Ray's object store), each method keeps its own checkpoint
+    ``checkpoint_dir/evaluate-<method>.pkl``, so a method whose worker died continues where it stopped.
+
+    Rows equal ``evaluate_methods``' (each method's simulation is independent); ``sim_s`` is each task's
+    own time, measured while other methods ran beside it. ``device`` is resolved on the worker (``auto``:
+    CUDA where the worker has it). Raises ``EvaluationFailed`` naming the methods that failed.
+    """
+    from tqdm import tqdm
+
+    from .backends import make_executor
+
+    frames = sorted(set(int(f) for f in frames))
+    if not frames or frames[0] < 0 or frames[-1] >= scene.frames:
+        raise ValueError(f"frames must lie in [0, {scene.frames - 1}] (the scene's frames minus one), got {frames}")
+    executor = make_executor(backend)
+    bar = tqdm(total=len(methods), desc=f"evaluate ({executor.name})", unit="method", disable=not progress)
+    try:
+        shared = executor.put(scene)
+        calls = [(shared, m, frames, device, solver_options, image_size,
+                  None if checkpoint_dir is None else str(Path(checkpoint_dir) / f"evaluate-{m}.pkl")) for m in methods]
+        outcomes = executor.map(_evaluate_task, calls, on_done=lambda i, o: bar.update(1))
+    finally:
+        bar.close()
+        executor.close()
+    failed = [f"{m}: {o.error}" for m, o in zip(methods, outcomes) if not o.ok]
+    if failed:
+        raise EvaluationFailed("evaluation failed for " + "; ".join(failed))
+    return {"frames": frames, "methods": {m: o.value for m, o in zip(methods, outcomes)}}
 
 
 def _save_eval_checkpoint(path: Path, data: dict) -> None:

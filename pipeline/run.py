@@ -36,7 +36,7 @@ from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
 
-__all__ = ["RunResult", "resolve_device", "run"]
+__all__ = ["RunResult", "resolve_device", "resolved_config", "is_complete_run", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +75,6 @@ def run(cfg: Config, out_dir: str | os.PathLike, *, render: bool | None = None, 
 
 
 def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir, resume: bool) -> RunResult:
-    import copy
-
     import warp as wp
     from tqdm import tqdm
 
@@ -86,19 +84,15 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
     from .cache import prepare_scene_cached
     from .deform import GaussianDeformer
 
-    cfg = copy.deepcopy(cfg)  # the resolved device and render switch go into our copy, not the caller's config
-    device = resolve_device(cfg.sim.device)
-    cfg.sim.device = device
-    do_render = cfg.render.enabled if render is None else render
-    cfg.render.enabled = do_render
-    resolved = config_to_dict(cfg)
+    cfg, resolved = resolved_config(cfg, render)
+    device, do_render = cfg.sim.device, cfg.render.enabled
     saved = ckpt.load_checkpoint(out) if resume else None
     if saved is not None:
         changed = ckpt.config_differences(saved.config, resolved)
         if changed:
             raise ConfigError(f"{out}: its checkpoint (frame {saved.frames_done}) was made with another config; "
                               f"differs in {', '.join(changed[:8])}; run without --resume, or into another --out")
-    elif resume and _complete(out, resolved):
+    elif resume and is_complete_run(out, resolved):
         import json
 
         log.info("%s holds this config's complete run: nothing to resume", out)
@@ -213,7 +207,18 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
                      first if saved is not None else None)
 
 
-def _complete(out: Path, resolved: dict) -> bool:
+def resolved_config(cfg: Config, render: bool | None = None) -> tuple[Config, dict]:
+    """``(copy, resolved)``: a copy of ``cfg`` with its device resolved and the render switch set (``render``
+    None keeps ``render.enabled``), and that copy as the dict ``config.resolved.yaml`` holds."""
+    import copy
+
+    cfg = copy.deepcopy(cfg)  # the resolved device and render switch go into our copy, not the caller's config
+    cfg.sim.device = resolve_device(cfg.sim.device)
+    cfg.render.enabled = cfg.render.enabled if render is None else render
+    return cfg, config_to_dict(cfg)
+
+
+def is_complete_run(out: Path, resolved: dict) -> bool:
     """Whether ``out`` holds a finished run (``metrics.json`` without an error) of the config ``resolved``."""
     import json
 

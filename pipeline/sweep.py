@@ -9,114 +9,34 @@ importable (the ``plots`` extra), ``sweep.png``: run time against mean distance,
 highlighted. ``pareto_front`` and ``cheapest_within`` work on plain numbers.
 
 Grid keys are dotted config keys (``sim.dx_m``, ``objects.0.mass_kg``) or the short aliases in
-``ALIASES``; an unknown key is reported by the config loader itself, naming the key.
+``ALIASES`` (``pipeline.grid``); an unknown key is reported by the config loader itself, naming the key.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import itertools
 import json
 import logging
 import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
-import yaml
-
-from ._io import atomic_open, write_atomic
+from ._io import atomic_open, csv_cell, write_atomic
+from .backends import BackendOptions, make_executor
+from .grid import ALIASES, expand_grid, override_string, parse_grid
 
 __all__ = ["ALIASES", "SweepResult", "parse_grid", "expand_grid", "run_sweep", "pareto_front", "cheapest_within",
            "write_sweep"]
 
 log = logging.getLogger(__name__)
 
-#: Short grid keys and the config keys they stand for.
-ALIASES = {
-    "dx": "sim.dx_m",
-    "substep_safety": "sim.wave_safety",
-    "wave_safety": "sim.wave_safety",
-    "cfl": "sim.cfl",
-    "substeps": "sim.substeps",
-    "alpha": "sim.pose_recovery_alpha",
-    "fill_spacing": "sim.fill_spacing_m",
-    "method": "sim.method",
-}
-
 #: The columns of ``sweep.csv`` after the grid keys (units in the names).
 RESULT_COLUMNS = ["status", "eval_frame", "mean_m", "rmse_m", "pck_2cm", "peak_mean_m", "object_max_speed_mps",
                   "max_foot_slip_m", "belly_jiggle_amplitude_m", "belly_jiggle_decay_s", "sim_s", "ms_per_substep",
                   "substeps", "particles", "run_dir"]
-
-
-def _split_top_level(text: str) -> list[str]:
-    """Split at commas outside brackets and braces (so ``[0,1,0]`` stays one value)."""
-    parts, depth, start = [], 0, 0
-    for i, ch in enumerate(text):
-        if ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            parts.append(text[start:i])
-            start = i + 1
-    parts.append(text[start:])
-    return [p.strip() for p in parts]
-
-
-def _parse_value(text: str) -> Any:
-    value = yaml.safe_load(text)
-    if isinstance(value, str):  # YAML 1.1 reads "1e5" as a string
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    return value
-
-
-def parse_grid(specs: Sequence[str]) -> dict[str, list]:
-    """``["dx=0.02,0.01", "substep_safety=0.2,0.4"]`` -> ``{"sim.dx_m": [0.02, 0.01], "sim.wave_safety": [0.2, 0.4]}``.
-
-    Each spec is ``KEY=V1,V2,...``: a dotted config key or an alias of ``ALIASES``, values parsed as
-    YAML (commas inside ``[...]`` or ``{...}`` do not split). Order is kept: the last key varies fastest
-    in ``expand_grid``. Raises ``ValueError`` naming the spec for a missing ``=``, an empty key or
-    value, or a key given twice (also through an alias). Whether a key exists is the config's business
-    (``run_sweep`` validates every combination before running any).
-    """
-    grid: dict[str, list] = {}
-    spelled: dict[str, str] = {}
-    for spec in specs:
-        if "=" not in spec:
-            raise ValueError(f"--grid {spec!r}: must look like KEY=V1,V2,... (e.g. dx=0.02,0.01)")
-        name, raw = (s.strip() for s in spec.split("=", 1))
-        if not name:
-            raise ValueError(f"--grid {spec!r}: the key is empty")
-        key = ALIASES.get(name, name)
-        if key in grid:
-            raise ValueError(f"--grid {spec!r}: {key} is already swept (as {spelled[key]!r}); give each key once")
-        texts = _split_top_level(raw)
-        if any(t == "" for t in texts):
-            raise ValueError(f"--grid {spec!r}: empty value; expected comma-separated values like {name}=0.02,0.01")
-        values = [_parse_value(t) for t in texts]
-        if len({json.dumps(v, sort_keys=True, default=str) for v in values}) != len(values):
-            raise ValueError(f"--grid {spec!r}: a value is repeated")
-        grid[key] = values
-        spelled[key] = name
-    return grid
-
-
-def expand_grid(grid: dict[str, list]) -> list[dict[str, Any]]:
-    """The cartesian product of ``grid``: one ``{key: value}`` per combination, the last key varying
-    fastest; an empty grid gives one empty setting (the config as it is)."""
-    keys = list(grid)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
-
-
-def _override(key: str, value: Any) -> str:
-    return f"{key}={json.dumps(value)}"  # JSON is YAML: apply_overrides parses it back to the same value
 
 
 def pareto_front(costs: Sequence[float], errors: Sequence[float]) -> list[int]:
@@ -173,7 +93,7 @@ def _load(config, overrides: list[str]):
 def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: str | os.PathLike, *,
               overrides: Sequence[str] = (), frames: Sequence[int] | None = None, max_error: float | None = None,
               device: str | None = None, cache_dir: str | os.PathLike | None = None,
-              progress: bool = True) -> SweepResult:
+              progress: bool = True, backend: BackendOptions | None = None) -> SweepResult:
     """Run every combination of ``grid`` through the pipeline (rendering off) and write the results.
 
     Args:
@@ -186,7 +106,11 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
         frames: Evaluated frames (``eval.frames``); the simulation runs to the last of them.
         max_error: Bound on the mean distance [m] at the last evaluated frame for ``cheapest``.
         device: Overrides ``sim.device``.
-        cache_dir: Prepared-scene cache (settings that do not change the scene share one preparation).
+        cache_dir: Prepared-scene cache (settings that do not change the scene share one preparation,
+            made once and shared with the runs that need it, also on a Ray cluster).
+        backend: Where the runs go (``pipeline.backends``; default: one after another here). On Ray the
+            runs share the cluster's cores, so their times (``sim_s``, the Pareto front's cost) are those
+            of concurrent runs; the other columns are the local backend's.
 
     Every setting's config is loaded and validated before the first run; a bad key or value raises
     ``ConfigError`` (every problem listed once). A setting whose simulation fails (``SimulationError``)
@@ -194,10 +118,7 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
     """
     from tqdm import tqdm
 
-    from sim import SimulationError
-
     from .config import ConfigError
-    from .run import run
 
     out = Path(out_dir)
     base = ["sim.skip_idle=false"] + list(overrides)  # error against time of the simulation itself, every frame
@@ -210,38 +131,47 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
     cfgs, problems = [], []
     for setting in settings:
         try:
-            cfgs.append(_load(config, base + [_override(k, v) for k, v in setting.items()]))
+            cfgs.append(_load(config, base + [override_string(k, v) for k, v in setting.items()]))
         except ConfigError as e:
             lines = str(e).splitlines()
             problems += [ln.strip() for ln in (lines[1:] or lines) if ln.strip() not in problems]
     if problems:
         raise ConfigError(f"sweep of {config or 'configs/default.yaml'}: invalid settings:\n  " + "\n  ".join(problems))
-    _preload_kernels(cfgs[0].sim.device)
+    executor = make_executor(backend or BackendOptions())
+    try:
+        if executor.name == "local":
+            _preload_kernels(cfgs[0].sim.device)
+        shared = {}
+        if cache_dir is not None:  # each distinct scene prepared once, then shared with its settings' runs
+            from .batch import share_scenes
+            from .cache import scene_cache_key
 
-    rows = []
-    bar = tqdm(list(zip(settings, cfgs)), desc="sweep", unit="run", disable=not progress)
-    for i, (setting, cfg) in enumerate(bar):
-        bar.set_postfix_str(", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in setting.items()))
-        run_dir = out / "runs" / f"{i:03d}"
-        row = {**setting, "status": "ok", "eval_frame": None, "mean_m": math.nan, "rmse_m": math.nan,
-               "pck_2cm": math.nan, "peak_mean_m": math.nan, "object_max_speed_mps": math.nan,
-               "max_foot_slip_m": math.nan, "belly_jiggle_amplitude_m": math.nan, "belly_jiggle_decay_s": math.nan,
-               "sim_s": math.nan, "ms_per_substep": math.nan, "substeps": None,
-               "particles": None, "run_dir": str(run_dir)}
-        try:
-            metrics = run(cfg, run_dir, render=False, progress=False, cache_dir=cache_dir).metrics
-        except SimulationError as e:
-            row["status"] = f"failed: {e}"
-            log.warning("sweep setting %d (%s) failed: %s", i, setting, e)
+            keys = [scene_cache_key(c) for c in cfgs]
+            by_key = {}
+            for k, setting in zip(keys, settings):
+                by_key.setdefault(k, (config, base + [override_string(n, v) for n, v in setting.items()]))
+            shared, unprepared = share_scenes(executor, by_key, cache_dir, progress)
+            if unprepared:
+                raise ConfigError("sweep: preparing a scene failed: " + "; ".join(sorted(set(unprepared.values()))))
         else:
-            last = metrics["per_frame"][-1] if metrics["per_frame"] else {}
-            t = metrics["timing"]
-            row.update(eval_frame=last.get("frame"), mean_m=last.get("mean_m", math.nan),
-                       rmse_m=last.get("rmse_m", math.nan), pck_2cm=last.get("pck_2cm", math.nan),
-                       sim_s=t["sim_s"], ms_per_substep=t["ms_per_substep"], substeps=t["substeps"],
-                       particles=metrics["scene"]["particles"], **_response(metrics))
-        rows.append(row)
-    bar.close()
+            keys = [None] * len(cfgs)
+        rows: list[dict | None] = [None] * len(cfgs)
+        bar = tqdm(total=len(cfgs), desc=f"sweep ({executor.name})", unit="run", disable=not progress)
+
+        def finished(i: int, outcome) -> None:
+            if outcome.ok:
+                rows[i] = {**settings[i], **outcome.value}
+            else:  # a dead worker after its retries, or an unexpected error: recorded like a failed simulation
+                rows[i] = {**settings[i], **_empty_row(out / "runs" / f"{i:03d}"), "status": f"failed: {outcome.error}"}
+                log.warning("sweep setting %d (%s) failed: %s", i, settings[i], outcome.error)
+            bar.set_postfix_str(_label(settings[i]))
+            bar.update(1)
+
+        executor.map(_sweep_task, [(cfg, str(out / "runs" / f"{i:03d}"), None if cache_dir is None else str(cache_dir),
+                                    k, shared.get(k)) for i, (cfg, k) in enumerate(zip(cfgs, keys))], on_done=finished)
+        bar.close()
+    finally:
+        executor.close()
     costs = [r["sim_s"] for r in rows]
     errors = [r["mean_m"] for r in rows]
     result = SweepResult(config=str(config or "configs/default.yaml"), grid=grid, overrides=base, rows=rows,
@@ -249,6 +179,39 @@ def run_sweep(config: str | os.PathLike | None, grid: dict[str, list], out_dir: 
                          cheapest=None if max_error is None else cheapest_within(costs, errors, max_error))
     write_sweep(result, out)
     return result
+
+
+def _empty_row(run_dir: Path) -> dict:
+    return {"status": "ok", "eval_frame": None, "mean_m": math.nan, "rmse_m": math.nan, "pck_2cm": math.nan,
+            "peak_mean_m": math.nan, "object_max_speed_mps": math.nan, "max_foot_slip_m": math.nan,
+            "belly_jiggle_amplitude_m": math.nan, "belly_jiggle_decay_s": math.nan, "sim_s": math.nan,
+            "ms_per_substep": math.nan, "substeps": None, "particles": None, "run_dir": str(run_dir)}
+
+
+def _sweep_task(cfg, run_dir: str, cache_dir: str | None, scene_key: str | None, scene_npz: bytes | None) -> dict:
+    """One setting's run (rendering off) and its row (``RESULT_COLUMNS``); a stopped simulation is a row with
+    its status and NaN numbers. Module level: the Ray backend ships it by reference."""
+    from sim import SimulationError
+
+    from .batch import ensure_cached_scene, quiet_worker
+    from .run import run
+
+    quiet_worker()
+    row = _empty_row(Path(run_dir))
+    if cache_dir is not None and scene_key is not None:
+        ensure_cached_scene(cache_dir, scene_key, scene_npz)
+    try:
+        metrics = run(cfg, run_dir, render=False, progress=False, cache_dir=cache_dir).metrics
+    except SimulationError as e:
+        row["status"] = f"failed: {e}"
+        log.warning("sweep run %s failed: %s", run_dir, e)
+        return row
+    last = metrics["per_frame"][-1] if metrics["per_frame"] else {}
+    t = metrics["timing"]
+    row.update(eval_frame=last.get("frame"), mean_m=last.get("mean_m", math.nan), rmse_m=last.get("rmse_m", math.nan),
+               pck_2cm=last.get("pck_2cm", math.nan), sim_s=t["sim_s"], ms_per_substep=t["ms_per_substep"],
+               substeps=t["substeps"], particles=metrics["scene"]["particles"], **_response(metrics))
+    return row
 
 
 def _response(metrics: dict) -> dict:
@@ -295,7 +258,7 @@ def write_sweep(result: SweepResult, out_dir: str | os.PathLike) -> list[Path]:
     w = csv.DictWriter(buf, fieldnames=columns + ["pareto"], lineterminator="\n")
     w.writeheader()
     for i, row in enumerate(result.rows):
-        w.writerow({**{c: _csv_value(row.get(c)) for c in columns}, "pareto": int(i in result.pareto)})
+        w.writerow({**{c: csv_cell(row.get(c)) for c in columns}, "pareto": int(i in result.pareto)})
     paths = [out / "sweep.csv", out / "sweep.json"]
     write_atomic(paths[0], buf.getvalue())
     payload = {"config": result.config, "grid": result.grid, "overrides": result.overrides,
@@ -311,14 +274,6 @@ def write_sweep(result: SweepResult, out_dir: str | os.PathLike) -> list[Path]:
         paths.append(_plot(result, out / "sweep.png"))
     result.paths = paths
     return paths
-
-
-def _csv_value(v):
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else repr(v)
-    if isinstance(v, (list, dict)):
-        return json.dumps(v)
-    return "" if v is None else v
 
 
 def _json_default(v):
