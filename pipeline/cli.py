@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["main_simulate", "main_benchmark", "main_evaluate", "main_sweep", "main_stress", "main_fit_template", "main_render_ply",
-           "main_gallery", "main_run_many"]
+           "main_gallery", "main_run_many", "main_view"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -634,4 +634,44 @@ def main_gallery(argv: list[str] | None = None) -> int:
         print(f"wrote {result.montage_path} ({result.montage_frames} frames, {w}x{h})")
     for label in result.sheet.labels:
         print("  " + label)
+    return 0
+
+
+def main_view(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="view.py",
+        description="Play a run's exported frames in the browser (viser): a frame slider, play / pause and speed, "
+                    "the Gaussians, the particles by kind, the run's cameras and the ground. The run must have been "
+                    "made with --export-ply and/or --export-particles.")
+    parser.add_argument("run_dir", help="a run's output folder (simulate_and_render.py --out)")
+    parser.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to serve on (default 127.0.0.1; 0.0.0.0 for other machines)")
+    _add_logging_flags(parser)
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
+    from .viewer import RunViewer, scan_run, viser_missing
+
+    missing = viser_missing()
+    if missing:
+        print(f"error: {missing}", file=sys.stderr)
+        return 2
+    try:
+        run = scan_run(args.run_dir)
+        viewer = RunViewer(run, host=args.host, port=args.port)
+    except (ValueError, OSError) as e:  # no exports, an unreadable frame, a port in use
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"viewing {run.out_dir} ({len(run.frames)} frames, {len(run.splats)} splat sets"
+          f"{', particles' if run.particles else ''}{', cameras' if run.cameras else ''}) at {viewer.url}; "
+          "Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            import time
+
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
     return 0

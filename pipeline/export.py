@@ -10,6 +10,9 @@ opens a frame unchanged and draws what the run drew (``tests/pipeline/test_expor
 simulated particle as a point with its velocity, label (body region or object, ``label_names`` in the
 header's comments), kind (``PARTICLE_KINDS``), body and Kirchhoff stress norm [Pa], for debugging in any
 point-cloud tool.
+
+``export_cameras(out, frame, cameras)`` writes ``OUT/cameras/<frame:05d>.json``: the frame's render cameras
+(name, size, intrinsics, world-to-camera), so a viewer (``pipeline.viewer``) can show where they were.
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ from gaussians.core.ply import write_ply
 from gaussians.core.sh_rotation import rotate_sh_each
 from gaussians.core.types import GaussianCloud
 
-__all__ = ["PARTICLE_KINDS", "cloud_from_covariances", "export_frame", "export_particles", "group_names",
-           "particle_kinds"]
+__all__ = ["PARTICLE_KINDS", "cloud_from_covariances", "export_cameras", "export_frame", "export_particles",
+           "group_names", "particle_kinds"]
 
 #: What a particle is, the ``kind`` attribute of ``export_particles``: its index in this tuple.
 PARTICLE_KINDS = ("surface", "interior", "bone", "object")
@@ -145,4 +148,22 @@ def export_particles(out: Path, frame: int, scene, positions: np.ndarray, veloci
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
         PlyData([PlyElement.describe(rows, "vertex")], text=False, comments=comments).write(f)
+    return path
+
+
+def export_cameras(out: Path, frame: int, cameras) -> Path:
+    """Write frame ``frame``'s render cameras (``(name, render.Camera)`` pairs) as ``out/cameras/<frame:05d>.json``
+    (atomically): per camera ``name``, ``width`` / ``height`` [px], ``fx`` / ``fy`` / ``cx`` / ``cy`` [px] and
+    ``world_to_camera`` (4 x 4, OpenCV axes: x right, y down, z forward)."""
+    import json
+
+    from gaussians.core.atomic import atomic_open
+
+    payload = {"frame": frame, "cameras": [
+        {"name": name, "width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+         "world_to_camera": np.asarray(cam.world_to_camera, np.float64).tolist()} for name, cam in cameras]}
+    path = Path(out) / "cameras" / f"{frame:05d}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "w") as f:
+        json.dump(payload, f, indent=1)
     return path

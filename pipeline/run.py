@@ -11,6 +11,9 @@
   (``avatars[i].template_fit``), and where the time went;
 * ``template_fit/``: for a ``ply`` avatar fitted automatically, the fit's ``template.npz``,
   ``fit_report.json`` and ``fit_preview.png`` (from the cache);
+* ``ply/``, ``particles/``, ``cameras/``: per exported frame (``render.export_ply``, ``render.export_particles``)
+  the deformed Gaussians, the particles and, when rendering, the cameras (``pipeline.export``), which
+  ``scripts/view.py`` plays in the browser (``pipeline.viewer``);
 * ``config.resolved.yaml``: the full config actually used.
 
 While it runs, ``OUT/.lock`` keeps other runs out of the folder and ``OUT/.checkpoint/`` holds the
@@ -31,7 +34,7 @@ import yaml
 from ._io import write_atomic
 from .config import Config, ConfigError, config_to_dict, solver_options
 from .dry_run import check_memory, resolve_device
-from .export import export_frame, export_particles, particle_kinds
+from .export import export_cameras, export_frame, export_particles, particle_kinds
 from .frame_renderer import FrameRenderer
 from .image_fidelity import ImageFidelity
 from .recorder import RunMetrics, RunRecorder
@@ -171,10 +174,14 @@ def _run(cfg: Config, out: Path, render: bool | None, progress: bool, cache_dir,
                     gaussians = renderer.render(frame, x, deformer)
                     if fidelity is not None and frame in eval_frames:
                         recorder.record_image(frame, fidelity.measure(frame, gaussians, renderer.last_cameras))
-                if export.every and frame % export.every == 0:
+                ply_due = bool(export.every) and frame % export.every == 0
+                particles_due = bool(particles_every) and frame % particles_every == 0
+                if ply_due:
                     export_frame(out, frame, scene, gaussians if gaussians is not None else deformer(x), export.what)
-                if particles_every and frame % particles_every == 0:
+                if particles_due:
                     export_particles(out, frame, scene, x, solver.velocities(), solver.stress_norms(), kinds)
+                if (ply_due or particles_due) and renderer is not None:  # where the cameras were, for a viewer
+                    export_cameras(out, frame, renderer.last_cameras)
                 n = solver.finish_frame()
                 if t_first_frame is None:
                     t_first_frame = time.perf_counter() - t0

@@ -28,7 +28,7 @@ def test_every_command_takes_the_same_logging_flags(capsys):
     from pipeline import cli
 
     for main in (cli.main_simulate, cli.main_benchmark, cli.main_evaluate, cli.main_sweep, cli.main_stress,
-                 cli.main_fit_template, cli.main_gallery, cli.main_render_ply, cli.main_run_many):
+                 cli.main_fit_template, cli.main_gallery, cli.main_render_ply, cli.main_run_many, cli.main_view):
         with pytest.raises(SystemExit):
             main(["--help"])
         text = capsys.readouterr().out
