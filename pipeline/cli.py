@@ -251,6 +251,12 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="continue an evaluation into the same --out that was killed or interrupted "
                              "(its checkpoint: OUT/.checkpoint/evaluate.pkl, written about every 60 s)")
+    parser.add_argument("--video", action="store_true",
+                        help="also write OUT/methods.mp4: the methods side by side (the avatar alone, the same "
+                             "automatic camera, every frame, each panel labelled), panels in OUT/videos/")
+    parser.add_argument("--video-ghost", action="store_true",
+                        help="with --video: lay the LBS target over each panel as a translucent magenta ghost")
+    parser.add_argument("--video-size", type=int, default=256, metavar="PX", help="panel side [px] (default 256)")
     _add_backend_flags(parser, what="method")
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
@@ -262,11 +268,13 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     import warp as wp
 
     from .backends import BackendError
-    from .evaluate import EvaluationFailed, evaluate_methods, evaluate_methods_on, write_tables
+    from .evaluate import EvaluationFailed, evaluate_methods, evaluate_methods_on, write_comparison_video, write_tables
     from .scene import load_scene, save_scene
 
     try:
         backend = _backend_options(args)
+        if args.video_size <= 0:
+            raise ValueError(f"--video-size must be a positive number of pixels, got {args.video_size}")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -302,15 +310,22 @@ def main_evaluate(argv: list[str] | None = None) -> int:
     if not args.resume:
         for path in [checkpoint] + [out / CHECKPOINT_DIR / f"evaluate-{m}.pkl" for m in methods]:
             path.unlink(missing_ok=True)
+    video = {"video_dir": out / "videos", "video_size": args.video_size, "ghost": args.video_ghost} if args.video else {}
     try:
         with RunLock(out):
             if backend.backend == "local":
                 result = evaluate_methods(scene, methods, frames, device=device, solver_options=options,
-                                          image_size=args.image_size, checkpoint=checkpoint, progress=not args.quiet)
+                                          image_size=args.image_size, checkpoint=checkpoint, progress=not args.quiet,
+                                          **video)
             else:  # a task per method; the device is resolved on each worker
                 result = evaluate_methods_on(backend, scene, methods, frames, device=args.device,
                                              solver_options=options, image_size=args.image_size,
-                                             checkpoint_dir=out / CHECKPOINT_DIR, progress=not args.quiet)
+                                             checkpoint_dir=out / CHECKPOINT_DIR, progress=not args.quiet, **video)
+            if video:
+                labels = {m: f"{m}: mean {1000 * r['table1'][-1]['mean_m']:.1f} mm at frame {r['table1'][-1]['frame']}"
+                          for m, r in result["methods"].items()}
+                write_comparison_video(out / "videos", methods, out / "methods.mp4", labels)
+                print(out / "methods.mp4")
     except (ConfigError, BackendError, EvaluationFailed) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

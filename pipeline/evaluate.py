@@ -28,7 +28,8 @@ from .metrics import tracking_metrics
 
 log = logging.getLogger(__name__)
 
-__all__ = ["skeleton_errors", "evaluate_methods", "evaluate_methods_on", "EvaluationFailed", "write_tables"]
+__all__ = ["skeleton_errors", "evaluate_methods", "evaluate_methods_on", "EvaluationFailed", "write_tables",
+           "write_comparison_video"]
 
 TABLE1_KEYS = ["mean_m", "rmse_m", "pck_1cm", "pck_2cm", "pck_3cm"]
 #: Table 1's image-space columns (``pipeline.image_fidelity``), when ``image_size`` > 0.
@@ -81,7 +82,8 @@ EVAL_CHECKPOINT_INTERVAL_S = 60.0
 
 def evaluate_methods(scene, methods: list[str], frames: list[int], device: str = "cpu", progress: bool = True,
                      solver_options: dict | None = None, image_size: int = 256, checkpoint: Path | None = None,
-                     checkpoint_every_frames: int | None = None) -> dict:
+                     checkpoint_every_frames: int | None = None, video_dir: Path | None = None, video_size: int = 256,
+                     ghost: bool = False) -> dict:
     """Run ``scene`` once per method; Table 1 and 2 rows at each of ``frames`` (state at that frame's start).
 
     Args:
@@ -98,21 +100,24 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
             about every 60 s) and continues from when it exists and was made with the same methods,
             frames and options (else ``pipeline.config.ConfigError``); removed at the end. None: no checkpoints. On the
             CPU a resumed evaluation's rows are bit-identical to an uninterrupted one's.
+        video_dir: Where each method's panel video goes, ``video_dir/<method>.mp4``: the avatar alone, every
+            frame from 0 to the last evaluated one, seen by the automatic camera (``video_size`` [px] square);
+            ``ghost`` lays its LBS target over it as a translucent tint (``image_fidelity.ghost_overlay``).
+            ``write_comparison_video`` puts the panels side by side. A method interrupted mid-way restarts
+            from frame 0 on resume when a video is asked for (its panel is one continuous encoding).
 
     Returns:
         ``{"methods": {method: {"table1": [...], "table2": [...], "sim_s": float, "substeps": int}}}``.
     """
+    from render import auto_camera
     from sim import MPMSolver, SolverOptions
 
     from .checkpoint import checkpoint_due
     from .deform import GaussianDeformer
     from .image_fidelity import ImageFidelity
 
-    camera = None
-    if image_size:
-        from render import auto_camera
-
-        camera = auto_camera(scene.camera_points, width=image_size, height=image_size)
+    camera = auto_camera(scene.camera_points, width=image_size, height=image_size) if image_size else None
+    video_camera = auto_camera(scene.camera_points, width=video_size, height=video_size) if video_dir else None
     frames = sorted(set(int(f) for f in frames))
     if not frames or frames[0] < 0 or frames[-1] >= scene.frames:
         raise ValueError(f"frames must lie in [0, {scene.frames - 1}] (the scene's frames minus one), got {frames}")
@@ -133,12 +138,15 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
         # Tables 1 and 2 measure how the simulation tracks the pose: every frame simulated (skip_idle off).
         options = SolverOptions(method=method, frame_dt=scene.frame_dt, **{**(solver_options or {}), "skip_idle": False})
         solver = MPMSolver(scene.particles, scene.grid, options, scene.rigs, device=device)
-        deformer = GaussianDeformer(scene, solver) if camera is not None else None
-        fidelity = ImageFidelity(scene, 0, device=device) if camera is not None else None
+        images = camera is not None or video_camera is not None
+        deformer = GaussianDeformer(scene, solver) if images else None
+        fidelity = ImageFidelity(scene, 0, device=device) if images else None
         table1, table2 = [], []
         t0 = time.perf_counter()
         first = 0
-        if saved is not None and saved.get("method") == method:
+        if saved is not None and saved.get("method") == method and video_dir is not None:
+            log.info("evaluation of %s restarts at frame 0: its video panel is one continuous encoding", method)
+        elif saved is not None and saved.get("method") == method:
             solver.load_state_dict(saved["solver"])
             table1, table2, first = saved["table1"], saved["table2"], saved["next_frame"]
             t0 -= saved["sim_s"]
@@ -150,16 +158,22 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
                 tqdm = None
             if tqdm is not None:
                 iterator = tqdm(iterator, desc=f"evaluate {method}", unit="frame", mininterval=5.0)
-        with frame_loop():  # a stop signal is honoured at the next frame boundary
+        panel = _panel_writer(video_dir, method, scene.frame_dt)
+        with frame_loop(), panel:  # a stop signal is honoured at the next frame boundary
             for f in iterator:
                 raise_if_stop_requested()
                 solver.begin_frame()
+                deformed = None
+                if video_camera is not None:
+                    deformed = deformer(solver.positions())
+                    panel.append(_panel_frame(fidelity, f, deformed, video_camera, ghost))
                 if f in frames:
                     x_all = solver.positions()
                     x = x_all[rig.driven_particles[:n]]
                     row = {"frame": f, **tracking_metrics(x, scene.target_positions(0, f))}
-                    if fidelity is not None:
-                        row.update(fidelity.measure(f, deformer(x_all), [("auto", camera)])["auto"])
+                    if camera is not None:
+                        deformed = deformed if deformed is not None else deformer(x_all)
+                        row.update(fidelity.measure(f, deformed, [("auto", camera)])["auto"])
                     table1.append(row)
                     current = solver.bone_transforms(avatar.rig)
                     table2.append({"frame": f, **skeleton_errors(current, rig.targets[f], rig.parents, bone_canonical,
@@ -187,7 +201,7 @@ class EvaluationFailed(RuntimeError):
 
 
 def _evaluate_task(scene, method: str, frames: list[int], device: str, solver_options: dict | None, image_size: int,
-                   checkpoint: str | None) -> dict:
+                   checkpoint: str | None, video: dict | None) -> dict:
     """One method's evaluation (``evaluate_methods`` with one method) on a backend's worker."""
     from .batch import quiet_worker
     from .dry_run import resolve_device
@@ -195,12 +209,14 @@ def _evaluate_task(scene, method: str, frames: list[int], device: str, solver_op
     quiet_worker()
     return evaluate_methods(scene, [method], frames, device=resolve_device(device), progress=False,
                             solver_options=solver_options, image_size=image_size,
-                            checkpoint=None if checkpoint is None else Path(checkpoint))["methods"][method]
+                            checkpoint=None if checkpoint is None else Path(checkpoint),
+                            **(video or {}))["methods"][method]
 
 
 def evaluate_methods_on(backend, scene, methods: list[str], frames: list[int], device: str = "auto",
                         solver_options: dict | None = None, image_size: int = 256,
-                        checkpoint_dir: Path | None = None, progress: bool = True) -> dict:
+                        checkpoint_dir: Path | None = None, progress: bool = True, video_dir: Path | None = None,
+                        video_size: int = 256, ghost: bool = False) -> dict:
     """``evaluate_methods`` with one task per method on ``backend`` (``pipeline.backends.BackendOptions``):
     the scene travels once (Ray's object store), each method keeps its own checkpoint
     ``checkpoint_dir/evaluate-<method>.pkl``, so a method whose worker died continues where it stopped.
@@ -220,8 +236,10 @@ def evaluate_methods_on(backend, scene, methods: list[str], frames: list[int], d
     bar = tqdm(total=len(methods), desc=f"evaluate ({executor.name})", unit="method", disable=not progress)
     try:
         shared = executor.put(scene)
+        video = None if video_dir is None else {"video_dir": Path(video_dir), "video_size": video_size, "ghost": ghost}
         calls = [(shared, m, frames, device, solver_options, image_size,
-                  None if checkpoint_dir is None else str(Path(checkpoint_dir) / f"evaluate-{m}.pkl")) for m in methods]
+                  None if checkpoint_dir is None else str(Path(checkpoint_dir) / f"evaluate-{m}.pkl"), video)
+                 for m in methods]
         outcomes = executor.map(_evaluate_task, calls, on_done=lambda i, o: bar.update(1))
     finally:
         bar.close()
@@ -230,6 +248,54 @@ def evaluate_methods_on(backend, scene, methods: list[str], frames: list[int], d
     if failed:
         raise EvaluationFailed("evaluation failed for " + "; ".join(failed))
     return {"frames": frames, "methods": {m: o.value for m, o in zip(methods, outcomes)}}
+
+
+class _NoPanel:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    def append(self, frame) -> None:
+        pass
+
+
+def _panel_writer(video_dir: Path | None, method: str, frame_dt: float):
+    """A video writer of ``video_dir/<method>.mp4`` (written atomically when the method ends), or a no-op."""
+    if video_dir is None:
+        return _NoPanel()
+    from render import VideoWriter
+
+    Path(video_dir).mkdir(parents=True, exist_ok=True)
+    return VideoWriter(Path(video_dir) / f"{method}.mp4", 1.0 / frame_dt)
+
+
+def _panel_frame(fidelity, frame: int, deformed, camera, ghost: bool) -> np.ndarray:
+    """One panel frame, uint8 (H, W, 3): the avatar from its simulated Gaussians, its LBS target as a ghost."""
+    from render import to_uint8
+
+    from .image_fidelity import ghost_overlay
+
+    rgb, _, _, target_alpha = fidelity.render_pair(frame, deformed, camera, target=ghost)
+    return to_uint8(ghost_overlay(rgb, target_alpha) if ghost else rgb)
+
+
+def write_comparison_video(video_dir: Path, methods: list[str], path: Path, labels: dict[str, str] | None = None,
+                           gap_px: int = 4) -> tuple[int, tuple[int, int]]:
+    """The methods' panels (``video_dir/<method>.mp4``) side by side in one MP4 at ``path``, each under a label
+    band with its name (``labels`` may add to it, e.g. the last frame's mean distance); ``pipeline.gallery``'s
+    montage in one row. Returns ``(frames, (height, width))``."""
+    from .gallery import GalleryRun, write_montage
+
+    runs = []
+    for m in methods:
+        video = Path(video_dir) / f"{m}.mp4"
+        from render import read_video_frame_count
+
+        runs.append(GalleryRun(name=(labels or {}).get(m, m), folder=Path(video_dir), video=video, metrics={},
+                               frame_count=read_video_frame_count(video)))
+    return write_montage(runs, path, height=None, gap_px=gap_px, cols=len(runs))
 
 
 def _save_eval_checkpoint(path: Path, data: dict) -> None:

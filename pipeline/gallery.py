@@ -236,8 +236,8 @@ def contact_sheet(runs: Sequence[GalleryRun], frames: str | Sequence[int] = "aut
     return ContactSheet(np.concatenate(parts, axis=0), labels, shown, boxes)
 
 
-def write_montage(runs: Sequence[GalleryRun], path: str | os.PathLike, height: int = 160, gap_px: int = 4,
-                  fps: float | None = None) -> tuple[int, tuple[int, int]]:
+def write_montage(runs: Sequence[GalleryRun], path: str | os.PathLike, height: int | None = 160, gap_px: int = 4,
+                  fps: float | None = None, cols: int | None = None) -> tuple[int, tuple[int, int]]:
     """All runs' videos at once in a near-square grid (row-major), each cell a label band over the frame
     resized to ``height`` [px]; a video that has ended shows its last frame. Streamed: one frame per video
     held. Videos of another frame rate are resampled by time (nearest earlier frame).
@@ -245,9 +245,10 @@ def write_montage(runs: Sequence[GalleryRun], path: str | os.PathLike, height: i
     Args:
         runs: From ``load_runs``.
         path: Output ``.mp4`` (H.264, written atomically).
-        height: Frame height in a cell [px].
+        height: Frame height in a cell [px]; None = the first video's own.
         gap_px: Gap between cells [px].
         fps: Output rate [1/s]; None = the first video's.
+        cols: Cells per row; None = near square (``len(runs)``: one row, side by side).
 
     Returns:
         ``(frames written, (height, width))`` of the encoded video [px] (odd sizes padded to even).
@@ -257,10 +258,11 @@ def write_montage(runs: Sequence[GalleryRun], path: str | os.PathLike, height: i
     readers = [VideoReader(r.video) for r in runs]
     try:
         rate = float(fps or readers[0].fps)
+        height = readers[0].height if height is None else height
         widths = [max(1, round(v.width * height / v.height)) for v in readers]
         cell = (LABEL_PX + int(height), max(widths))
         bands = [_label_band(r.name, cell[1]) for r in runs]
-        cols = math.ceil(math.sqrt(len(runs)))
+        cols = math.ceil(math.sqrt(len(runs))) if cols is None else max(1, int(cols))
         total = max(round(r.frame_count * rate / v.fps) for r, v in zip(runs, readers))
         streams = [iter(v) for v in readers]
         current: list[np.ndarray | None] = [None] * len(runs)

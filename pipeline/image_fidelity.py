@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ImageFidelity", "silhouette_iou", "masked_psnr", "target_surface_gaussians"]
+__all__ = ["ImageFidelity", "silhouette_iou", "masked_psnr", "target_surface_gaussians", "ghost_overlay", "GHOST_RGB"]
 
 #: Alpha above which a pixel belongs to the silhouette.
 SILHOUETTE_ALPHA = 0.5
@@ -98,20 +98,46 @@ class ImageFidelity:
                         outputs=("rgb", "alpha"))
         return np.asarray(img.rgb), np.asarray(img.alpha)
 
+    def _simulated(self, deformed):
+        n, s = self.scene.avatars[self.avatar].num_surface, self.start
+        return (np.asarray(deformed.means[s:s + n], np.float64), deformed.covariances.numpy()[s:s + n].reshape(n, 3, 3),
+                deformed.rotations.numpy()[s:s + n].reshape(n, 3, 3))
+
+    def _target(self, frame: int):
+        g = self.group
+        return target_surface_gaussians(self.scene, self.avatar, frame, g.skin_indices, g.skin_weights,
+                                        g.rest_covariances)
+
+    def render_pair(self, frame: int, deformed, camera, target: bool = True):
+        """The avatar alone through ``camera``: ``(rgb (H, W, 3), alpha (H, W))`` of its simulated Gaussians and,
+        with ``target``, of its LBS target (else None, None)."""
+        rgb_s, alpha_s = self._render(*self._simulated(deformed), camera)
+        if not target:
+            return rgb_s, alpha_s, None, None
+        rgb_t, alpha_t = self._render(*self._target(frame), camera)
+        return rgb_s, alpha_s, rgb_t, alpha_t
+
     def measure(self, frame: int, deformed, cameras) -> dict:
         """``{camera name: {"iou", "psnr_db"}}`` for ``frame``; ``deformed``: the frame's
         ``pipeline.deform.DeformedGaussians``; ``cameras``: ``(name, render.Camera)`` pairs."""
-        n, s = self.scene.avatars[self.avatar].num_surface, self.start
-        sim_means = np.asarray(deformed.means[s:s + n], np.float64)
-        sim_cov = deformed.covariances.numpy()[s:s + n].reshape(n, 3, 3)
-        sim_rot = deformed.rotations.numpy()[s:s + n].reshape(n, 3, 3)
-        g = self.group
-        t_means, t_cov, t_rot = target_surface_gaussians(self.scene, self.avatar, frame, g.skin_indices, g.skin_weights,
-                                                         g.rest_covariances)
+        simulated, target = self._simulated(deformed), self._target(frame)
         out = {}
         for name, cam in cameras:
-            rgb_s, alpha_s = self._render(sim_means, sim_cov, sim_rot, cam)
-            rgb_t, alpha_t = self._render(t_means, t_cov, t_rot, cam)
+            rgb_s, alpha_s = self._render(*simulated, cam)
+            rgb_t, alpha_t = self._render(*target, cam)
             union = (alpha_s > SILHOUETTE_ALPHA) | (alpha_t > SILHOUETTE_ALPHA)
             out[name] = {"iou": silhouette_iou(alpha_s, alpha_t), "psnr_db": masked_psnr(rgb_s, rgb_t, union)}
         return out
+
+
+#: Colour (RGB in [0, 1]) and strength of the LBS-target ghost drawn over a comparison panel.
+GHOST_RGB = (0.85, 0.1, 0.55)
+GHOST_STRENGTH = 0.35
+
+
+def ghost_overlay(rgb: np.ndarray, target_alpha: np.ndarray, strength: float = GHOST_STRENGTH,
+                  color=GHOST_RGB) -> np.ndarray:
+    """``rgb`` (H, W, 3) in [0, 1] with the target's silhouette (alpha (H, W)) laid over it as a translucent
+    tint: ``rgb (1 - s a) + s a color``; where the simulation left its pose, the ghost shows beside it."""
+    a = strength * np.clip(np.asarray(target_alpha, np.float64), 0.0, 1.0)[..., None]
+    return (np.asarray(rgb, np.float64) * (1.0 - a) + a * np.asarray(color, np.float64)).astype(np.float32)

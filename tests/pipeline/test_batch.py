@@ -208,12 +208,16 @@ def test_ray_sweep_and_evaluation_equal_the_local_backend(ray_cluster, tmp_path)
     options = {"ground_y": float("-inf")}
     here = evaluate_methods(scene, ["basic", "decoupled"], [2, 4], progress=False, solver_options=options, image_size=0)
     there = evaluate_methods_on(ray, scene, ["basic", "decoupled"], [2, 4], device="cpu", solver_options=options,
-                                image_size=0, progress=False, checkpoint_dir=tmp_path / "ckpt")
+                                image_size=0, progress=False, checkpoint_dir=tmp_path / "ckpt",
+                                video_dir=tmp_path / "videos", video_size=64)
     for m in ("basic", "decoupled"):
         assert here["methods"][m]["table1"] == there["methods"][m]["table1"]
         assert here["methods"][m]["table2"] == there["methods"][m]["table2"]
         assert here["methods"][m]["substeps"] == there["methods"][m]["substeps"]
     assert not list((tmp_path / "ckpt").glob("*.pkl"))  # each method's checkpoint goes when it is done
+    from render import read_video_frame_count
+
+    assert [read_video_frame_count(tmp_path / "videos" / f"{m}.mp4") for m in ("basic", "decoupled")] == [5, 5]
 
 
 def test_ray_executor_reports_a_raising_task_once(ray_cluster):

@@ -76,3 +76,48 @@ def test_full_400_frame_walk_decoupled_beats_basic_on_every_metric_and_the_gap_g
         gaps.append(b["mean_m"] - d["mean_m"])
     assert all(later > earlier for earlier, later in zip(gaps, gaps[1:]))
     assert rows["decoupled"][-1]["mean_m"] <= 0.01 and rows["decoupled"][-1]["pck_2cm"] >= 0.95
+
+
+def test_comparison_video_puts_the_methods_side_by_side_with_the_target_as_a_ghost(tmp_path):
+    from pipeline.evaluate import write_comparison_video
+    from pipeline.gallery import LABEL_PX
+    from pipeline.image_fidelity import GHOST_RGB, ImageFidelity
+    from render import VideoReader, auto_camera, read_video_frame_count, to_uint8
+
+    cfg = load_config("configs/eval_walk.yaml", ["avatar.num_gaussians=1500", "sim.dx_m=0.05", "sim.frames=9",
+                                                 "eval.frames=[8]"])
+    scene = prepare_scene(cfg)
+    options = {"ground_y": float("-inf")}
+    plain = evaluate_methods(scene, ["basic", "decoupled"], [4, 8], progress=False, solver_options=options, image_size=0,
+                             video_dir=tmp_path / "plain", video_size=96)
+    ghost = evaluate_methods(scene, ["decoupled"], [4, 8], progress=False, solver_options=options, image_size=0,
+                             video_dir=tmp_path / "ghost", video_size=96, ghost=True)
+    assert plain["methods"]["decoupled"]["table1"] == ghost["methods"]["decoupled"]["table1"]  # video changes no number
+    for m in ("basic", "decoupled"):
+        assert read_video_frame_count(tmp_path / "plain" / f"{m}.mp4") == 9  # frames 0-8
+    frames, (h, w) = write_comparison_video(tmp_path / "plain", ["basic", "decoupled"], tmp_path / "methods.mp4",
+                                            {"basic": "basic | 1 cm"})
+    assert frames == 9 and h == LABEL_PX + 96 + 8 and w == 2 * (96 + 4) + 4
+    # a panel is the avatar alone through the automatic camera: its frame 8 is the fidelity render (H.264-close)
+    from pipeline.deform import GaussianDeformer
+    from sim import MPMSolver, SolverOptions
+
+    solver = MPMSolver(scene.particles, scene.grid, SolverOptions(method="decoupled", frame_dt=scene.frame_dt, skip_idle=False,
+                                                                  **options), scene.rigs, device="cpu")
+    for _ in range(8):
+        solver.begin_frame()
+        solver.finish_frame()
+    solver.begin_frame()
+    camera = auto_camera(scene.camera_points, width=96, height=96)
+    rgb, _, _, target_alpha = ImageFidelity(scene, 0).render_pair(8, GaussianDeformer(scene, solver)(solver.positions()),
+                                                                  camera)
+    with VideoReader(tmp_path / "plain" / "decoupled.mp4") as r:
+        panel = list(r)[8].astype(float)
+    expected = to_uint8(rgb).astype(float)
+    assert 10 * np.log10(255.0**2 / np.mean((panel - expected) ** 2)) > 30.0
+    with VideoReader(tmp_path / "ghost" / "decoupled.mp4") as r:
+        tinted = list(r)[8].astype(float)
+    inside = target_alpha > 0.5
+    # the ghost tints the target's silhouette towards its colour and leaves the background
+    towards = np.abs(tinted[inside] - 255 * np.array(GHOST_RGB)).mean() < np.abs(panel[inside] - 255 * np.array(GHOST_RGB)).mean()
+    assert towards and np.abs(tinted[~inside] - panel[~inside]).mean() < 2.0
