@@ -231,8 +231,8 @@ def _run_task(task: BatchTask, out_dir: str, cache_dir: str, scene_npz: bytes | 
         attempts = 1
     write_atomic(info_path, json.dumps({"name": task.name, "pid": os.getpid(), "host": socket.gethostname(),
                                         "attempts": attempts, "started": time.time()}))
-    # A backend runs one attempt of a task at a time, so a lock left here is a dead attempt's, maybe on
-    # another host (where RunLock cannot tell whether its owner is alive).
+    # A backend runs one attempt of a task at a time and one batch holds OUT (``run_many``), so a lock left
+    # here is a dead attempt's, maybe on another host (where RunLock cannot tell whether its owner is alive).
     (partial / ".lock").unlink(missing_ok=True)
     row = {"attempts": attempts, "host": socket.gethostname()}
     try:
@@ -278,11 +278,19 @@ def run_many(tasks: Sequence[BatchTask], out_dir: str | os.PathLike, *, backend:
 
     ``cache_dir``: the prepared-scene cache (default ``out_dir/.scene_cache``); ``render``: write each run's
     videos. Returns the rows of ``runs.csv``; a failed task is a row with its error, not an exception.
+    One batch at a time per ``out_dir`` (``OUT/.lock``): a second gets a ``ConfigError`` naming the first's pid.
     """
-    from tqdm import tqdm
+    from .checkpoint import RunLock
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out):  # so a run folder's lock left behind is always a dead attempt's (``_run_task``)
+        return _run_many(tasks, out, backend, render, cache_dir, progress)
+
+
+def _run_many(tasks, out: Path, backend, render: bool, cache_dir, progress: bool) -> BatchResult:
+    from tqdm import tqdm
+
     cache = Path(cache_dir) if cache_dir is not None else out / ".scene_cache"
     rows = [_empty_row(t, out) for t in tasks]
     todo = []

@@ -175,7 +175,8 @@ class RunViewer:
         with gui.add_folder("show"):
             self.show_splats = gui.add_checkbox("Gaussians", initial_value=True)
             kinds = self._kind_names()
-            self.show_kind = {k: gui.add_checkbox(f"particles: {k}", initial_value=False) for k in kinds}
+            self.show_kind = {k: gui.add_checkbox("bones" if k == "bone" else f"particles: {k}", initial_value=False)
+                              for k in kinds}
             self.show_cameras = gui.add_checkbox("cameras", initial_value=bool(run.cameras))
             self.show_ground = gui.add_checkbox("ground", initial_value=run.ground)
         self.ground = scene.add_grid("/ground", width=8.0, height=8.0, plane="xz", cell_size=0.5, section_size=1.0,

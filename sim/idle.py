@@ -6,8 +6,9 @@ kinematic update, ``IdlePlanner.plan`` decides per body (an avatar or an object,
 
 * **Who may meet whom.** Every particle flags the stencil base nodes of its path ``x + t v + t^2 g / 2``
   through the frame; two bodies whose flags come within ``reach`` nodes of each other may meet, and both
-  are simulated: 2 nodes (their stencils share a node) plus the mass gradient of multi-field contact (1)
-  plus ``MARGIN_NODES`` for what a contact elsewhere may change in their paths within the frame.
+  are simulated: 2 nodes (their stencils share a node: the only place where bodies interact, in a shared
+  grid and in multi-field contact alike, which resolves a node where two fields both have mass) plus
+  ``MARGIN_NODES`` for what a contact elsewhere may change in their paths within the frame.
 * **Avatars.** An avatar is skipped only when it is *settled*: its driven particles within
   ``tolerance_m`` of their LBS targets on average and ``SETTLED_MAX`` times that at most, no response
   speed ``|v - v_k|`` above ``SETTLED_MAX * tolerance_m`` per frame; it has no drive weakened by a
@@ -85,7 +86,6 @@ class IdlePlanner:
         driver: The solver's ``KinematicDriver`` (None without avatars).
         rig_sizes: Driven particles per rig, shape (R,).
         grid_origin: Lowest grid node [m], shape (3,); ``grid_shape``: nodes per axis; ``dx``: spacing [m].
-        multi_field: Whether bodies meet through multi-field contact (one node further).
         wall_cells: The grid's wall thickness [cells] (``GridSpec.wall_cells``).
         max_speed_mps: The solver's speed bound: a body with a faster particle is simulated, so that the
             substeps' health check stops the run as it would without skipping.
@@ -96,7 +96,7 @@ class IdlePlanner:
     """
 
     def __init__(self, body: np.ndarray, num_rigs: int, always_live: np.ndarray, driver, rig_sizes, grid_origin,
-                 grid_shape, dx: float, multi_field: bool, frame_dt: float, gravity, ground_y: float,
+                 grid_shape, dx: float, frame_dt: float, gravity, ground_y: float,
                  tolerance_m: float, device, wall_cells: int = 3, max_speed_mps: float = float("inf")) -> None:
         self.num_rigs = int(num_rigs)
         self.num_bodies = int(body.max()) + 1 if len(body) else max(self.num_rigs, 1)
@@ -111,7 +111,7 @@ class IdlePlanner:
         self.ground_y = float(max(ground_y, -3.0e38))
         self.device = device
         self.inv_dx = 1.0 / float(dx)
-        self.reach = 2 + int(multi_field) + MARGIN_NODES
+        self.reach = 2 + MARGIN_NODES
         self.origin = wp.vec3(*(float(v) for v in grid_origin))
         self.occupancy = wp.zeros((self.num_bodies, *(int(n) for n in grid_shape)), dtype=wp.int8, device=device)
         self.pairs = wp.zeros((self.num_bodies, self.num_bodies), dtype=int, device=device)

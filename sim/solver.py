@@ -754,7 +754,7 @@ class MPMSolver:
                 soft = rig.kinematic_scale is not None and bool(np.any(np.asarray(rig.kinematic_scale) < 1.0))
                 always[r] = soft or bool(np.any(particles.gravity_scale[body == r] != 0)) or not options.ground_on_response
             self.idle = IdlePlanner(body, len(rigs), always, self.driver, [len(r.driven_particles) for r in rigs],
-                                    grid.origin, grid.shape, grid.dx, self.num_bodies > 1, options.frame_dt, options.gravity,
+                                    grid.origin, grid.shape, grid.dx, options.frame_dt, options.gravity,
                                     options.ground_y, options.skip_idle_tolerance_m, dev, grid.wall_cells,
                                     options.max_speed_mps)
         elif options.skip_idle:

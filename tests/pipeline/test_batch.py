@@ -255,3 +255,13 @@ def test_backend_ray_without_ray_says_how_to_install_it(monkeypatch, capsys, tmp
     for main, args in ((main_run_many, []), (main_sweep, ["--grid", "alpha=0,0.1"]), (main_evaluate, [DEFAULT])):
         assert main([*args, "--backend", "ray", "--out", str(tmp_path)]) == 2
         assert "pip install -e '.[ray]'" in capsys.readouterr().err
+
+
+def test_one_batch_at_a_time_per_output_folder(tmp_path):
+    from pipeline.checkpoint import RunLock
+
+    tasks = plan_batch([DEFAULT], {}, SMALL)
+    with RunLock(tmp_path):  # another batch (this process stands in for it) holds the folder
+        with pytest.raises(ConfigError, match=r"another run \(pid \d+\) is writing into this folder"):
+            run_many(tasks, tmp_path, render=False, progress=False)
+    assert not (tmp_path / "runs").exists()
