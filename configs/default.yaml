@@ -31,12 +31,13 @@ sim:
   ground_friction: 0.5
   contact: multi_field        # a field per body: foot and ball meet without sticking and separate (shared: one
                               # sticky grid, as the paper; a heavy ball then hangs on the foot)
-  pose_recovery_alpha: 0.4    # pull particles 40% of the way back onto the recovered skeleton per frame, so the
-                              # flesh an impact pressed in springs back within a few frames
+  pose_recovery_alpha: 0.8    # pull particles 80% of the way back onto the recovered skeleton per frame, so the
+                              # flesh an impact pressed in springs back within a frame or two
   settle_time_s: 0.08         # critically damped pose servo (tau, s), stiffer than the sim default 0.15 so the kicking
                               # foot is back on its pose before it lands, even after an 8 kg ball; null = the paper's free response
-  response_time_s: 0.008      # the drive's stiffness within a frame (s): the kicking foot gives way to the ball for
-                              # ~8 ms instead of being carried off in the first frame of contact; null = off (the paper)
+  response_time_s: 0.015      # the drive's stiffness within a frame (s): the kicking foot gives way to the ball for
+                              # ~15 ms instead of being carried off in the first frame of contact (stiffer: the ball
+                              # leaves faster than a foot would send it; 8 ms: 4.9 m/s); null = off (the paper)
   max_bone_deviation_deg: 10.0
   domain_margin_m: 0.8
   domain_upper_m: [null, null, 7.0]   # room along +z for the kicked ball (else the wall 0.8 m on turns it back)

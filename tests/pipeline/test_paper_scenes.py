@@ -60,7 +60,7 @@ def test_walk_with_the_ground_stays_on_its_pose_with_the_servo(tmp_path):
 
 
 def test_the_default_drive_keeps_the_kicking_leg_nearer_its_pose_and_kicks_harder(tmp_path):
-    """``configs/default.yaml``'s within-frame stiffness (``sim.response_time_s`` 8 ms): against the same scene
+    """``configs/default.yaml``'s within-frame stiffness (``sim.response_time_s`` 15 ms): against the same scene
     without it, the kicking leg's peak distance to its target is smaller and the ball leaves faster (the foot
     gives way for milliseconds instead of the whole frame), and the leg still deflects during the contact."""
 
@@ -68,8 +68,9 @@ def test_the_default_drive_keeps_the_kicking_leg_nearer_its_pose_and_kicks_harde
     from pipeline.run import run
 
     peaks, speeds = {}, {}
-    for name, tau in (("stiff", "0.008"), ("yielding", "null")):
-        cfg = load_config(REPO / "configs" / "default.yaml", SMALL + ["sim.skip_idle=false", f"sim.response_time_s={tau}"])
+    for name, tau in (("stiff", None), ("yielding", "null")):  # the config's own, and none
+        cfg = load_config(REPO / "configs" / "default.yaml",
+                          SMALL + ["sim.skip_idle=false"] + ([f"sim.response_time_s={tau}"] if tau else []))
         metrics = run(cfg, tmp_path / name, render=False, progress=False).metrics
         leg = metrics["avatars"][0]["regions"]["right_leg"]["mean_distance_m_per_frame"]
         peaks[name], speeds[name] = max(leg), max(metrics["objects"][0]["speed_mps"])
