@@ -5,10 +5,11 @@
 # and deflects the leg more (tests/pipeline/test_paper_scenes.py checks it at reduced size).
 # The drive is the default scene's before its within-frame stiffness (no sim.response_time_s, a shared grid):
 # the leg then yields to the ball, so its deflection is set by the ball's momentum and grows with mass. With
-# the default scene's stiff drive (response_time_s 8 ms, multi_field) an 8 kg ball of the same soft material
-# (E 1e4 Pa, so a wave speed of 2.6 m/s against 10.5 m/s for 0.5 kg) deflects the leg less than 0.5 kg (6.7 vs
-# 8.4 mm at full size): the foot sinks into it and the force is bounded by the ball's stiffness; an 8 kg
-# ball of the same wave speed (E 1.6e5 Pa) deflects it more (12.5 mm; bench/NOTES.md, 2026-12-21).
+# the default scene's stiff drive (response_time_s 15 ms, multi_field) an 8 kg ball of the same soft material
+# (E 1e4 Pa, so a wave speed of 2.6 m/s against 10.5 m/s for 0.5 kg) deflects the leg less than 0.5 kg (7.3 vs
+# 7.7 mm at full size): the foot sinks into it and the force is bounded by the ball's stiffness; an 8 kg
+# ball of the same wave speed (E 1.6e5 Pa) deflected it more with the 8 ms drive (12.5 mm; bench/NOTES.md,
+# 2026-12-21).
 # World frame: metres, seconds, y up, ground at y = 0; the avatar faces +z.
 avatar:
   type: anny
