@@ -165,4 +165,6 @@ def test_response_time_reaches_the_solver_per_avatar_and_needs_the_decoupled_met
         with pytest.raises(ConfigError, match=message):
             config_from_dict(data)
     # the default scene (which sets it) compares methods unchanged: basic simply runs without it
-    assert SolverOptions(**solver_options(load_config(overrides=["sim.method=basic"]))).response_time_s == 0.008
+    default = load_config().sim.response_time_s
+    assert default is not None
+    assert SolverOptions(**solver_options(load_config(overrides=["sim.method=basic"]))).response_time_s == default
