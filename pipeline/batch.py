@@ -131,15 +131,16 @@ def quiet_worker() -> None:
     wp.config.quiet = True
 
 
-def _prepare_task(config: str, overrides: Sequence[str], cache_dir: str) -> bytes:
-    """Prepare (or find in ``cache_dir``) the scene of one config; its ``.npz`` bytes, to share."""
+def _prepare_task(config: str, overrides: Sequence[str], cache_dir: str, ship: bool) -> bytes | None:
+    """Prepare (or find in ``cache_dir``) the scene of one config; its ``.npz`` bytes to share with other
+    processes when ``ship`` (None in-process: the runs read the cache file itself)."""
     from .cache import prepare_scene_cached, scene_cache_key
     from .config import load_config
 
     quiet_worker()
     cfg = load_config(config, list(overrides))
     prepare_scene_cached(cfg, cache_dir)
-    return (Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz").read_bytes()
+    return (Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz").read_bytes() if ship else None
 
 
 def ensure_cached_scene(cache_dir: str | os.PathLike, key: str, data: bytes | None) -> None:
@@ -169,7 +170,8 @@ def share_scenes(executor, cfgs_by_key: dict[str, tuple[str | None, Sequence[str
     from tqdm import tqdm
 
     bar = tqdm(total=len(keys), desc="prepare scenes", unit="scene", disable=not progress or len(keys) < 2)
-    outcomes = executor.map(_prepare_task, [(c, list(o), str(cache_dir)) for c, o in cfgs_by_key.values()],
+    ship = executor.name != "local"  # locally the runs find the cache file: no bytes to pass around
+    outcomes = executor.map(_prepare_task, [(c, list(o), str(cache_dir), ship) for c, o in cfgs_by_key.values()],
                             on_done=lambda i, o: bar.update(1))
     bar.close()
     shared, errors = {}, {}

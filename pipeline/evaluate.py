@@ -163,12 +163,12 @@ def evaluate_methods(scene, methods: list[str], frames: list[int], device: str =
             for f in iterator:
                 raise_if_stop_requested()
                 solver.begin_frame()
+                x_all = solver.positions() if video_camera is not None or f in frames else None
                 deformed = None
                 if video_camera is not None:
-                    deformed = deformer(solver.positions())
+                    deformed = deformer(x_all)
                     panel.append(_panel_frame(fidelity, f, deformed, video_camera, ghost))
                 if f in frames:
-                    x_all = solver.positions()
                     x = x_all[rig.driven_particles[:n]]
                     row = {"frame": f, **tracking_metrics(x, scene.target_positions(0, f))}
                     if camera is not None:
