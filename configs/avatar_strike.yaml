@@ -1,24 +1,24 @@
 # Avatar-to-avatar contact, the paper's strike: avatar 0 throws a fast straight right punch
-# (procedural `punch`) into the chest of avatar 1, who stands idle 0.56 m in front of it, facing it,
-# shifted 0.23 m so the resting hands stay apart (the fist lands right of its sternum). Each avatar has its
-# own drive: the striker's is stiff (pose servo 0.05 s, avatar.settle_time_s, and a 5 ms response time,
-# avatar.response_time_s, so the fist does not give way), the struck avatar's compliant (servo 0.3 s):
-# it is knocked back, then settles back onto its pose.
+# (procedural `punch`) with its weight behind it (the torso leans 15 deg forward as the fist extends) into the
+# chest of avatar 1, who stands idle 0.56 m in front of it, facing it, shifted 0.23 m so the resting hands stay
+# apart (the fist lands right of its sternum). Each avatar has its own drive: the striker's is stiff (pose servo
+# 0.05 s, avatar.settle_time_s, and a 5 ms response time, avatar.response_time_s, so the fist does not give way),
+# the struck avatar's compliant (servo 0.3 s): it is knocked back, then settles back onto its pose.
 # Claims (tests/pipeline/test_avatar_scenes.py, reduced size: 1500 Gaussians, dx 5 cm, 66 frames): the struck
-# avatar's root moves off its pose (metrics.json avatars[1].root_offset_m; measured 2.1 cm at frame 24) and
-# returns to within a third of its peak (0.4 cm at frame 66); the momentum the two avatars exchange through
-# multi-field contact (the per-field contact impulse summed in the grid update, avatars[i].contact_impulse_Ns
-# / _total_Ns, 8.6 N s) is equal and opposite within 5 %, over the run and in every frame, and points along
-# the punch (+z on avatar 1). The issue's ">= 3 cm" root displacement is not reached: the servo bounds the
-# root to about J tau / (e M) (tau: the struck avatar's settle_time_s, M: its mass, 60 kg). The striker's
-# response time doubles J (4 -> 8.6 N s; 1.0 -> 2.1 cm); 3 cm takes tau = 0.5 s (3.0 cm measured), and then
-# the body is still at 57 % of its peak at frame 66: it no longer settles within the clip.
+# avatar's root moves >= 3 cm off its pose (metrics.json avatars[1].root_offset_m; 3.4 cm at frame 24 at this
+# size, 3.71 cm at full size) and returns to within a third of its peak (0.33 cm at frame 75 at full size); the
+# momentum the two avatars exchange through multi-field contact (the per-field contact impulse summed in the grid
+# update, avatars[i].contact_impulse_Ns / _total_Ns; 15.8 N s at full size) is equal and opposite within 5 %, over
+# the run and in every frame, and points along the punch (+z on avatar 1). The lean is what reaches 3 cm: the
+# servo bounds the root to about J tau / (e M) (tau: the struck avatar's settle_time_s, M: its mass, 60 kg), and
+# the lean carries the fist 8 cm deeper while it strikes (J 8.9 -> 15.8 N s, 2.1 -> 3.7 cm), where a nearer target
+# would already be touched by the chambered fist; bench/NOTES.md has the variants.
 #   python scripts/simulate_and_render.py configs/avatar_strike.yaml --out outputs/avatar_strike
 # World frame: metres, seconds, y up, ground at y = 0; avatar 0 faces +z.
 avatars:
   - avatar: {type: anny, rig: cmu_mb, num_gaussians: 15000, settle_time_s: 0.05,
               response_time_s: 0.005}   # a stiff drive: the punch goes through
-    motion: {type: procedural, name: punch, params: {side: right, duration_s: 1.2, speed: 2.0}}
+    motion: {type: procedural, name: punch, params: {side: right, duration_s: 1.2, speed: 2.0, lean_deg: 15.0}}
   - avatar: {type: anny, rig: cmu_mb, num_gaussians: 15000, position_m: [-0.23, 0.0, 0.56], yaw_deg: 180.0,
               settle_time_s: 0.3, response_time_s: null}   # a compliant drive: it gives way, then settles
     motion: {type: procedural, name: idle, params: {duration_s: 1.2}}

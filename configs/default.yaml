@@ -15,7 +15,9 @@ objects:
     name: ball
     radius_m: 0.11
     mass_kg: 0.5
-    youngs_modulus_pa: 1.0e4
+    wave_speed_mps: 10.57     # its stiffness as a wave speed: E = rho c^2 = 1.0e4 Pa at 0.5 kg; a heavier ball of this
+                              # size is as much stiffer (--set objects.0.mass_kg=8: 1.6e5 Pa), so it is as hard for its
+                              # weight; youngs_modulus_pa instead fixes the modulus (an 8 kg ball of 1e4 Pa is a cushion)
     poisson_ratio: 0.3
     position_m: null          # null: on the ground, in the kicking foot's path
     velocity_mps: [0.0, 0.0, 0.0]

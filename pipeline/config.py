@@ -200,6 +200,8 @@ class MotionConfig:
 
 @dataclass
 class ObjectConfig:
+    DEFAULT_YOUNGS_MODULUS_PA = 1.0e4
+
     type: Literal["sphere", "box", "capsule", "ply"] = "sphere"
     """Object shape: ``sphere``, ``box``, ``capsule`` (made of Gaussians, ``gaussians.make_*``) or ``ply``
     (any 3DGS PLY at ``path``, filled from its Gaussians, ``gaussians.load_ply_object``)."""
@@ -232,8 +234,13 @@ class ObjectConfig:
     yield_stress_pa: float = _option(0.0, ge=0)
     """``von_mises`` only: yield stress [Pa], the bound on the norm of the deviatoric Kirchhoff stress
     (``sqrt(2/3)`` times a uniaxial yield stress); strain beyond it is permanent. 0 = elastic."""
-    youngs_modulus_pa: float = _option(1.0e4, ge=0)
-    """Young's modulus [Pa]."""
+    youngs_modulus_pa: Optional[float] = _option(None, ge=0)
+    """Young's modulus [Pa]; None: from ``wave_speed_mps`` if given, else 1e4 Pa."""
+    wave_speed_mps: Optional[float] = _option(None, gt=0)
+    """Instead of ``youngs_modulus_pa``: the object's bar wave speed ``sqrt(E / rho)`` [m/s], which sets
+    ``E = rho c^2`` from its density (``rho = mass_kg / volume``). The modulus then follows the mass: a
+    heavier object of the same size is as much stiffer, so it is as hard for its weight (the same contact
+    time) instead of a denser, softer cushion. Give one of the two."""
     poisson_ratio: float = _option(0.3, ge=0, lt=0.5)
     """Poisson's ratio, in [0, 0.5)."""
     position_m: Optional[Vec3] = None
@@ -245,6 +252,14 @@ class ObjectConfig:
     """Base colour (linear RGB in [0, 1]); not for ``ply`` (the file's colours)."""
     num_gaussians: int = _option(1500, gt=0)
     """Surface Gaussians of the object (about, for boxes and capsules); not for ``ply`` (the file's)."""
+
+    def youngs_modulus(self, density_kgpm3: float) -> float:
+        """The object's Young's modulus [Pa] at its density [kg/m^3] (see ``wave_speed_mps``)."""
+        if self.youngs_modulus_pa is not None:
+            return float(self.youngs_modulus_pa)
+        if self.wave_speed_mps is not None:
+            return float(density_kgpm3) * float(self.wave_speed_mps) ** 2
+        return self.DEFAULT_YOUNGS_MODULUS_PA
 
 
 def _auto_none(value):
@@ -754,6 +769,9 @@ def _validate(cfg: Config, errors: list[str]) -> None:
         _validate_avatar(avatar, prefix + "avatar", errors)
         _validate_servo(avatar, s, prefix + "avatar", errors)
     for i, o in enumerate(cfg.objects):
+        if o.youngs_modulus_pa is not None and o.wave_speed_mps is not None:
+            errors.append(f"objects[{i}].wave_speed_mps: give either youngs_modulus_pa or wave_speed_mps (it sets the "
+                          f"modulus from the density), got both ({o.youngs_modulus_pa} Pa, {o.wave_speed_mps} m/s)")
         if any(v <= 0 for v in o.size_m):
             errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")
         if all(v == 0 for v in o.axis):

@@ -297,12 +297,12 @@ def prepare_scene(cfg: "Config", cache_dir=None) -> Scene:
         else:
             center = np.asarray(o.position_m, np.float64)
         ocloud, pos, vol, is_surface = _object_particles(o, i, center, spacing, ply_cloud)
-        mass_volume = float(vol.sum())
+        density = o.mass_kg / float(vol.sum())
         k = len(pos)
         parts.append(ParticleSet(
             positions=pos.astype(np.float32), velocities=np.tile(np.asarray(o.velocity_mps, np.float32), (k, 1)),
-            volumes=vol.astype(np.float32), densities=np.full(k, o.mass_kg / mass_volume, np.float32),
-            youngs_modulus=np.full(k, o.youngs_modulus_pa, np.float32),
+            volumes=vol.astype(np.float32), densities=np.full(k, density, np.float32),
+            youngs_modulus=np.full(k, o.youngs_modulus(density), np.float32),
             poisson_ratio=np.full(k, o.poisson_ratio, np.float32), gravity_scale=np.ones(k, np.float32),
             kinematic_field=np.full(k, -1, np.int32),
             contact_field=np.full(k, n_fields + i if s.contact == "multi_field" else 0, np.int32),

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gaussians.core.atomic import atomic_open
 from gaussians.core.geometry import matrix_from_quat, quat_from_matrix, quat_slerp
 
 __all__ = [
@@ -49,6 +50,8 @@ __all__ = [
     "scale_clip",
     "slice_frames",
     "resample",
+    "write_bvh",
+    "clip_from_transforms",
     "CMU_UNIT_M",
     "CHANNEL_NAMES",
 ]
@@ -660,3 +663,101 @@ def resample(clip: BvhClip, fps: float) -> BvhClip:
         out[:, cols] = ang
     logger.debug("resampled %s from %d frames at %.4g fps to %d at %.4g fps", clip.source, n_old, clip.fps, n_new, fps)
     return replace(clip, frames=out, frame_time_s=1.0 / fps, end_sites=dict(clip.end_sites))
+
+
+# ------------------------------------------------------------------------------------------------
+# Writing
+# ------------------------------------------------------------------------------------------------
+
+
+def write_bvh(clip: BvhClip, path: str | os.PathLike, decimals: int = 6) -> None:
+    """Write ``clip`` as a BVH file (atomically: a temporary file in the same folder, then renamed).
+
+    ``read_bvh`` of the file gives the clip back (values rounded to ``decimals`` places).
+    """
+    fmt = f"{{:.{int(decimals)}f}}"
+    num = lambda v: " ".join(fmt.format(float(x)) for x in v)  # noqa: E731
+    lines = ["HIERARCHY"]
+    kids = [clip.children(j) for j in range(clip.num_joints)]
+
+    def block(j: int, depth: int) -> None:
+        pad = "  " * depth
+        lines.append(f"{pad}{'ROOT' if clip.parents[j] < 0 else 'JOINT'} {clip.joint_names[j]}")
+        lines.append(pad + "{")
+        lines.append(f"{pad}  OFFSET {num(clip.offsets[j])}")
+        lines.append(f"{pad}  CHANNELS {len(clip.channels[j])}" + "".join(f" {c}" for c in clip.channels[j]))
+        for c in kids[j]:
+            block(c, depth + 1)
+        if j in clip.end_sites:
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {num(clip.end_sites[j])}", f"{pad}  }}"])
+        lines.append(pad + "}")
+
+    for root in np.flatnonzero(clip.parents < 0):
+        block(int(root), 0)
+    lines += ["MOTION", f"Frames: {clip.num_frames}", f"Frame Time: {clip.frame_time_s:.8f}"]
+    lines += [num(row) for row in clip.frames]
+    with atomic_open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def clip_from_transforms(
+    joint_names: list[str],
+    parents: np.ndarray,
+    heads_m: np.ndarray,
+    transforms: np.ndarray,
+    fps: float,
+    *,
+    tails_m: np.ndarray | None = None,
+    unit_m: float = 1.0,
+    order: str = "ZYX",
+    rest_frame: bool = True,
+    source: str = "",
+) -> BvhClip:
+    """A BVH clip of a skinned motion: the rig's rest pose as the zero-rotation pose (offsets: rest head
+    minus parent head; the root's 0), each joint's rotation relative to its parent, the root's posed head
+    as its position channels.
+
+    Args:
+        joint_names, parents: The rig's joints (parents first) and parent indices (-1: root), length J.
+        heads_m: Rest joint heads [m], shape (J, 3).
+        transforms: Rigid skinning transforms per frame [m], shape (T, J, 4, 4) (``Motion.sample``).
+        fps: Frames per second of ``transforms``.
+        tails_m: Rest bone tails [m], shape (J, 3), for the leaf joints' End Sites; None: no End Sites.
+        unit_m: Metres per file unit (``CMU_UNIT_M`` for a file in CMU's units).
+        order: Euler order of every joint's rotation channels (CMU: ``ZYX``).
+        rest_frame: Put the rest pose first, as the CMU conversions do (``retarget_bvh``'s
+            ``rest_frame=0, start_frame=1``).
+
+    Returns:
+        A clip with six channels at the root and three rotation channels at every other joint.
+    """
+    heads = np.asarray(heads_m, np.float64)
+    s = np.asarray(transforms, np.float64)
+    parents = np.asarray(parents, np.int32)
+    if s.ndim != 4 or s.shape[1:] != (len(joint_names), 4, 4) or heads.shape != (len(joint_names), 3):
+        raise ValueError(f"transforms must have shape (T, {len(joint_names)}, 4, 4) and heads_m ({len(joint_names)}, 3), "
+                         f"got {s.shape} and {heads.shape}")
+    if rest_frame:
+        s = np.concatenate([np.broadcast_to(np.eye(4), (1,) + s.shape[1:]), s])
+    offsets = np.where(parents[:, None] >= 0, heads - heads[np.maximum(parents, 0)], 0.0)  # the root: 0, as CMU's
+    g = s[..., :3, :3]
+    rot_channels = tuple(f"{a}rotation" for a in order)
+    cols, channels = [], []
+    for j, p in enumerate(parents):
+        local = g[:, j] if p < 0 else np.swapaxes(g[:, p], -1, -2) @ g[:, j]
+        ang = np.empty((len(s), 3))
+        for t in range(len(s)):  # each frame's angles continuous with the last one's (no 360-degree jumps)
+            ang[t] = euler_from_matrices(local[t], order, reference_deg=None if t == 0 else ang[t - 1])
+        if p < 0:
+            root = (g[:, j] @ heads[j] + s[:, j, :3, 3]) / unit_m
+            channels.append(("Xposition", "Yposition", "Zposition") + rot_channels)
+            cols.append(np.concatenate([root, ang], axis=1))
+        else:
+            channels.append(rot_channels)
+            cols.append(ang)
+    end_sites = {}
+    if tails_m is not None:
+        tails = np.asarray(tails_m, np.float64)
+        end_sites = {j: (tails[j] - heads[j]) / unit_m for j in range(len(parents)) if not np.any(parents == j)}
+    return BvhClip(list(joint_names), parents, offsets / unit_m, channels, end_sites, np.concatenate(cols, axis=1),
+                   1.0 / float(fps), source or "clip_from_transforms")

@@ -372,12 +372,13 @@ def _extend_hold_retract_keys(pose: Callable[[float], dict], t_ready: float, t_s
 
 
 def punch_motion(
-    rig: Rig, side: str = "right", duration_s: float = 1.5, speed: float = 1.0, reach: float | None = None
+    rig: Rig, side: str = "right", duration_s: float = 1.5, speed: float = 1.0, reach: float | None = None,
+    lean_deg: float = 0.0,
 ) -> KeyframedMotion:
     """A straight punch: raise the fist to a chamber in front of the shoulder (fingers curled),
-    extend it straight forward (+z) at shoulder height while the chest twists (12 deg) and the
-    shoulder girdle protracts (10 deg) to bring the punching shoulder forward, hold, retract to
-    the chamber, then return to rest. The fist is horizontal (knuckles forward, palm down) when
+    extend it straight forward (+z) at shoulder height while the chest twists (12 deg), the
+    shoulder girdle protracts (10 deg) and the torso leans forward by ``lean_deg`` (the body's
+    weight behind the fist), hold, retract to the chamber, then return to rest. The fist is horizontal (knuckles forward, palm down) when
     the rig has the finger and thumb joints. The other arm counter-rotates against the twist, so
     its hand stays near its rest position; the legs stay at rest.
 
@@ -392,8 +393,12 @@ def punch_motion(
         duration_s: Total duration [s], >= 1.067 / ``speed``.
         speed: Strike speed factor in [0.25, 4] (scales the extension / hold / retraction times).
         reach: How far forward [m] the wrist (``*Hand`` head) is at the strike than at rest, in
-            [0.05, max], max being 97 % arm extension (0.359 m on the default Anny); None: the
-            arm 95 % extended (0.349 m on Anny, elbow at ~144 deg).
+            [0.05, max], max being 97 % arm extension (0.359 m on the default Anny without a lean);
+            None: the arm 95 % extended (0.349 m on Anny, elbow at ~144 deg). The lean adds its
+            forward shift of the shoulder.
+        lean_deg: Forward lean of the torso at the strike [deg], in [0, 20], at ``LowerBack``; it
+            grows with the extension, so the chamber is where it is without it and the fist
+            reaches deeper only while it strikes (~1 cm per degree on Anny).
 
     Returns:
         A Catmull-Rom ``KeyframedMotion`` with ``meta = {"kind": "punch", "side", "hand_joint",
@@ -403,8 +408,11 @@ def punch_motion(
     if side_l not in ("right", "left"):
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
     _check_speed_duration(duration_s, speed, 0.48)
+    if not (np.isfinite(lean_deg) and 0.0 <= lean_deg <= 20.0):
+        raise ValueError(f"lean_deg must be in [0, 20], got {lean_deg}")
     s, o = ("Left", "Right") if side_l == "left" else ("Right", "Left")
-    _require_joints(rig, [f"{s}Shoulder", f"{s}Arm", f"{s}ForeArm", f"{s}Hand", f"{o}Arm", "Spine", "Spine1"], "punch")
+    need = [f"{s}Shoulder", f"{s}Arm", f"{s}ForeArm", f"{s}Hand", f"{o}Arm", "Spine", "Spine1"]
+    _require_joints(rig, need + (["LowerBack"] if lean_deg > 0.0 else []), "punch")
     arm = _Arm(rig, s)
     i_other_parent = int(rig.parents[rig.index(f"{o}Arm")])
     sgn = arm.sgn
@@ -412,7 +420,10 @@ def punch_motion(
 
     def torso(w: float) -> dict:  # w: 0 chamber (slight wind-up), 1 strike; > 0 twists the punching shoulder forward
         tw, pr = -3.0 + 15.0 * w, 10.0 * w
-        return {"Spine": (Y, -sgn * 0.4 * tw), "Spine1": (Y, -sgn * 0.6 * tw), f"{s}Shoulder": (Y, -sgn * pr)}
+        spec = {"Spine": (Y, -sgn * 0.4 * tw), "Spine1": (Y, -sgn * 0.6 * tw), f"{s}Shoulder": (Y, -sgn * pr)}
+        if lean_deg > 0.0:
+            spec["LowerBack"] = (X, lean_deg * max(w, 0.0))
+        return spec
 
     # Strike point: shoulder height, a little inside the shoulder, ``reach`` ahead of the rest wrist.
     s_hit = _posed(rig, torso(1.0))
@@ -744,8 +755,9 @@ def procedural_motion(name: str, rig: Rig, **params) -> KeyframedMotion:
 
     * ``"idle"`` (``duration_s``): hold the rest pose.
     * ``"kick"`` (``side``, ``duration_s``, ``height``, ``reach``): a standing kick, >= 2 s by default.
-    * ``"punch"`` (``side``, ``duration_s``, ``speed``, ``reach``): a straight punch, the fist
-      extended ``reach`` [m] forward (+z) at shoulder height with a torso twist, then retracted.
+    * ``"punch"`` (``side``, ``duration_s``, ``speed``, ``reach``, ``lean_deg``): a straight punch, the
+      fist extended ``reach`` [m] forward (+z) at shoulder height with a torso twist (and a forward
+      lean), then retracted.
     * ``"push"`` (``duration_s``, ``speed``, ``lean_deg``): a two-handed push, palms out, torso
       leaning forward.
     * ``"high_five"`` (``side``, ``duration_s``, ``speed``, ``reach``): one open hand raised and swung

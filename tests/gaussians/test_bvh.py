@@ -12,6 +12,7 @@ from gaussians.motion.bvh import (
     CMU_UNIT_M,
     BvhClip,
     bvh_forward_kinematics,
+    clip_from_transforms,
     end_site_positions,
     estimate_scale,
     euler_from_matrices,
@@ -24,6 +25,7 @@ from gaussians.motion.bvh import (
     scale_clip,
     skeleton_height,
     slice_frames,
+    write_bvh,
 )
 
 # Three joints, channels in unusual orders (6 on the root, 2 on a middle joint), "JOINT x {" on
@@ -246,3 +248,56 @@ def test_real_clip_scale_and_resampling(clips):
     b = local_rotations(slice_frames(body, 0, None))[::4][: len(a)]
     assert np.abs(a - b).max() < 2e-3
     assert np.abs(root_translation(r30) - root_translation(body)[::4][: len(a)]).max() < 2e-3
+
+
+# ------------------------------------------------------------------------------------------------
+# Writing: a clip and a skinned motion as BVH files
+# ------------------------------------------------------------------------------------------------
+
+
+def test_written_clips_read_back(tmp_path, clips):
+    """The tiny file (unusual channel orders, an End Site) and a real CMU clip: written, read back equal."""
+    tiny = read_bvh(write(tmp_path, TINY))
+    for clip in (tiny, slice_frames(clips["02_01_walk"], 0, 40)):
+        write_bvh(clip, tmp_path / "out.bvh")
+        back = read_bvh(tmp_path / "out.bvh")
+        assert back.joint_names == clip.joint_names and back.channels == clip.channels
+        assert np.array_equal(back.parents, clip.parents) and back.end_sites.keys() == clip.end_sites.keys()
+        np.testing.assert_allclose(back.offsets, clip.offsets, atol=1e-6)
+        np.testing.assert_allclose(back.frames, clip.frames, atol=1e-6)
+        assert back.frame_time_s == pytest.approx(clip.frame_time_s, abs=1e-8)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bvh", "tiny.bvh"]  # no temporary file left
+
+
+def test_a_skinned_motion_as_a_bvh_clip_has_the_motion_s_joints(tmp_path):
+    """Rest pose first (zero rotations), the root at offset 0 with its posed head as position channels;
+    the written file's forward kinematics gives the motion's joint positions and rotations back, in file units."""
+    from gaussians.core.geometry import matrix_from_quat, quat_from_axis_angle
+    from gaussians.core.skinning import posed_heads
+    from gaussians.motion.base import forward_kinematics
+
+    heads = np.float32([[0, 1, 0], [0.2, 1, 0], [0.2, 0.6, 0.1], [-0.2, 1.0, 0]])
+    tails = np.float32([[0, 1.2, 0], [0.2, 0.6, 0.1], [0.2, 0.2, 0.1], [-0.2, 0.5, 0]])
+    parents = np.int32([-1, 0, 1, 0])
+    rest = np.tile(np.eye(4, dtype=np.float32), (4, 1, 1))
+    rest[:, :3, 3] = heads
+    from gaussians.core.types import Rig
+
+    rig = Rig(["root", "a", "b", "c"], parents, rest, tails)
+    rng = np.random.default_rng(3)
+    t = 50
+    angles = np.cumsum(rng.normal(0.0, 0.15, (t, 4)), axis=0) + np.linspace(0.0, 4.0, t)[:, None]  # rad: past +-180 deg
+    axes = rng.normal(size=(4, 3))
+    rot = matrix_from_quat(quat_from_axis_angle(axes / np.linalg.norm(axes, axis=1, keepdims=True), angles))
+    s = forward_kinematics(rig, rot, root_offset=np.cumsum(rng.normal(0.0, 0.02, (t, 3)), axis=0))
+    clip = clip_from_transforms(rig.joint_names, parents, heads, s, fps=30, tails_m=tails, unit_m=0.01)
+    write_bvh(clip, tmp_path / "m.bvh")
+    back = read_bvh(tmp_path / "m.bvh")
+    assert back.num_frames == t + 1 and back.fps == pytest.approx(30.0) and list(back.end_sites) == [2, 3]
+    assert back.channels[0][:3] == ("Xposition", "Yposition", "Zposition") and np.array_equal(back.offsets[0], [0, 0, 0])
+    assert np.abs(np.diff(back.frames[1:, 3:], axis=0)).max() < 120.0  # angles continuous: no 360-degree jumps
+    g, p = bvh_forward_kinematics(back)
+    np.testing.assert_allclose(p[0] * 0.01, heads, atol=1e-6)  # frame 0: the rest pose
+    np.testing.assert_allclose(g[0], np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-6)
+    np.testing.assert_allclose(p[1:] * 0.01, posed_heads(heads, s), atol=2e-5)
+    np.testing.assert_allclose(g[1:], s[..., :3, :3], atol=2e-5)

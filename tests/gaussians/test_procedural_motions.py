@@ -46,7 +46,7 @@ def _tiny_rig() -> Rig:
 def test_registry_and_parameter_errors(rig):
     with pytest.raises(ValueError, match=r"motion name must be one of \['high_five', 'idle', 'jump', 'kick', 'punch', 'push', 'walk_in_place'\], got 'dance'"):
         procedural_motion("dance", rig)
-    with pytest.raises(ValueError, match=r"motion 'punch' parameters must be among \['side', 'duration_s', 'speed', 'reach'\], got unknown \['height'\]"):
+    with pytest.raises(ValueError, match=r"motion 'punch' parameters must be among \['side', 'duration_s', 'speed', 'reach', 'lean_deg'\], got unknown \['height'\]"):
         procedural_motion("punch", rig, height=0.1)
     with pytest.raises(ValueError, match=r"motion 'push' parameters must be among \['duration_s', 'speed', 'lean_deg'\], got unknown \['side'\]"):
         procedural_motion("push", rig, side="left")
@@ -62,6 +62,8 @@ def test_registry_and_parameter_errors(rig):
         procedural_motion("punch", rig, speed=0.5)
     with pytest.raises(ValueError, match=r"lean_deg must be in \[0, 30\], got 45"):
         procedural_motion("push", rig, lean_deg=45)
+    with pytest.raises(ValueError, match=r"lean_deg must be in \[0, 20\], got -5"):
+        procedural_motion("punch", rig, lean_deg=-5)
     with pytest.raises(ValueError, match=r"duration_s must be >= 1.822 s at speed 1.0, got 1.0"):
         procedural_motion("push", rig, duration_s=1.0)
     with pytest.raises(ValueError, match=r"height must be in \[0.02, 0.8\] m, got 1.5"):
@@ -138,6 +140,25 @@ def test_punch_extends_the_fist_forward(rig, motions, side):
     assert np.linalg.norm(h[:, other] - rig.heads[other], axis=1).max() < 0.04
     # The strike is the furthest-forward instant of the fist (within one sample).
     assert h[:, hand, 2].max() - p[hand, 2] < 2e-3
+
+
+def test_a_leaning_punch_reaches_deeper_only_while_it_strikes(rig, motions):
+    """``lean_deg``: the torso leans forward with the extension, so the fist reaches further at the strike by
+    the shoulder's forward shift, while the chamber (and so a target's first touch) is where it is without it."""
+    plain, lean = motions["punch_right"], procedural_motion("punch", rig, lean_deg=15.0)
+    hand, shoulder, foot = rig.index("RightHand"), rig.index("RightArm"), rig.index("RightFoot")
+    p0, p1 = (_heads(rig, m, [m.meta["strike_time_s"]])[0] for m in (plain, lean))
+    shift = (p1[shoulder] - p0[shoulder])[2]
+    assert 0.07 < shift < 0.1  # 15 deg at the lower back: ~8.5 cm on Anny
+    assert lean.meta["reach_m"] == pytest.approx(plain.meta["reach_m"] + shift, abs=0.01)
+    assert p1[hand, 2] - p0[hand, 2] == pytest.approx(lean.meta["reach_m"] - plain.meta["reach_m"], abs=1e-4)
+    assert abs(p1[hand, 1] - p0[hand, 1]) < 0.01  # still at shoulder height
+    t_chamber = 0.25 * plain.duration_s
+    c0, c1 = (_heads(rig, m, [t_chamber])[0] for m in (plain, lean))
+    np.testing.assert_allclose(c1, c0, atol=1e-6)  # the chamber: no lean yet
+    h = _heads(rig, lean, np.linspace(0.0, lean.duration_s, 121))
+    assert np.abs(h[:, foot] - rig.heads[foot]).max() < 1e-6  # the legs stay at rest
+    np.testing.assert_allclose(h[-1], rig.heads, atol=1e-5)  # back to rest at the end
     # Legs untouched.
     for leg in ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase"):
         assert np.allclose(h[:, rig.index(leg)], rig.heads[rig.index(leg)], atol=1e-6)

@@ -55,12 +55,53 @@ def test_avatar_push_moves_the_other_who_settles_and_momentum_is_exchanged_both_
 
 
 def test_avatar_strike_moves_the_other_who_settles_and_momentum_is_exchanged_both_ways(tmp_path):
-    # a stiff fist (response_time_s 5 ms) brings 8.6 N s (4 N s without): the compliant target's servo (0.3 s)
-    # bounds its root to ~J tau / (e M); measured 2.1 cm at frame 24 (1.0 cm without), 0.4 cm at 66
+    # a stiff fist (response_time_s 5 ms) with the torso's weight behind it (lean_deg 15: the fist 8.6 cm deeper at
+    # the strike) brings ~14 N s; the compliant target's servo (0.3 s) bounds its root to ~J tau / (e M): measured
+    # 3.4 cm at frame 24 (2.1 cm without the lean, 1.0 cm without the response time either), 0.6 cm at 66
     avatars = _run("avatar_strike", tmp_path, "sim.frames=66")
-    _assert_exchanged_both_ways(avatars, min_impulse_ns=6.0)
-    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.017)
+    _assert_exchanged_both_ways(avatars, min_impulse_ns=10.0)
+    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.03)
     assert max(avatars[1]["root_offset_m"][:12]) < 0.002  # untouched before the fist arrives (frame ~14)
+
+
+def _cmu_style_punch(path: Path, noisy_fingers: bool = True) -> Path:
+    """The strike's punch as a CMU-style BVH clip, as a mocap user would bring one: CMU joint names (the index
+    fingers ``*HandIndex1``), CMU units, 120 fps, a rest T-pose as frame 0, and finger / thumb channels full of
+    noise (uniform in +-180 deg every frame, like broken finger markers)."""
+    from gaussians.avatars.anny import cached_anny_avatar
+    from gaussians.motion.bvh import CMU_UNIT_M, clip_from_transforms, write_bvh
+    from gaussians.motion.procedural import procedural_motion
+
+    cfg = load_config(REPO / "configs" / "avatar_strike.yaml")
+    rig = cached_anny_avatar().rig
+    motion = procedural_motion("punch", rig, **cfg.avatars[0].motion.params)
+    names = [{"LeftHandFinger1": "LeftHandIndex1", "RightHandFinger1": "RightHandIndex1"}.get(n, n) for n in rig.joint_names]
+    times = np.arange(0.0, motion.duration_s + 1e-9, 1.0 / 120.0)
+    clip = clip_from_transforms(names, rig.parents, rig.heads, motion.sample(times), 120.0, tails_m=rig.tails,
+                                unit_m=CMU_UNIT_M)
+    if noisy_fingers:
+        rng = np.random.default_rng(0)
+        for name in ("LeftFingerBase", "LeftHandIndex1", "LThumb", "RightFingerBase", "RightHandIndex1", "RThumb"):
+            c0 = clip.channel_start[clip.index(name)]
+            clip.frames[1:, c0 : c0 + 3] = rng.uniform(-180.0, 180.0, (clip.num_frames - 1, 3))
+    write_bvh(clip, path)
+    return path
+
+
+def test_a_cmu_style_strike_clip_drives_the_striker(tmp_path, caplog):
+    """``avatar_strike`` with its striker driven by a CMU-style mocap clip of the punch (noisy fingers) instead of
+    the procedural motion: the fingers are taken as noise and ignored (a warning names them), the hand stays a
+    hand, and the strike lands as with the procedural punch (3.4 cm at this size, test above; the clip's hand is
+    open, its fingers at their reference pose)."""
+    clip = _cmu_style_punch(tmp_path / "punch.bvh")
+    with caplog.at_level("WARNING"):
+        avatars = _run("avatar_strike", tmp_path, "sim.frames=66", "avatars.0.motion.type=bvh",
+                       f"avatars.0.motion.path={clip}", "avatars.0.motion.params={}")
+    assert "taken as noise and ignored" in caplog.text and "RightFingerBase" in caplog.text
+    _assert_exchanged_both_ways(avatars, min_impulse_ns=10.0)
+    _assert_moved_and_settled(avatars[1]["root_offset_m"], min_peak_m=0.028)
+    assert max(avatars[1]["root_offset_m"][:12]) < 0.002
+    assert max(avatars[0]["mean_m"]) < 0.01, max(avatars[0]["mean_m"])  # the striker's hand follows its clip
 
 
 def test_high_five_hands_meet_and_neither_passes_through_the_other(tmp_path):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.config import ConfigError, apply_overrides, config_from_dict, config_to_dict, load_config
+from pipeline.config import ConfigError, ObjectConfig, apply_overrides, config_from_dict, config_to_dict, load_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -45,6 +45,24 @@ def test_unknown_key_and_wrong_types_are_all_reported():
     assert "sim.bogus: unknown key" in msg
     assert "render.width: must be an integer" in msg
     assert "objects[0].type: must be one of 'sphere', 'box', 'capsule', 'ply', got 'cone'" in msg
+
+
+def test_an_object_s_stiffness_as_a_wave_speed_follows_its_mass():
+    """``objects[i].wave_speed_mps``: E = rho c^2, so the default ball (10.57 m/s) is 1e4 Pa at 0.5 kg and 16 times
+    stiffer at 8 kg; ``youngs_modulus_pa`` fixes the modulus instead; both at once are refused."""
+    ball = load_config().objects[0]
+    assert ball.youngs_modulus_pa is None and ball.wave_speed_mps == 10.57
+    rho = 0.5 / 0.0055873  # the ball's particle volume at the default fill spacing [m^3]
+    assert ball.youngs_modulus(rho) == pytest.approx(1.0e4, rel=1e-3)
+    assert ball.youngs_modulus(16 * rho) == pytest.approx(1.6e5, rel=1e-3)
+    fixed = load_config(overrides=["objects.0.wave_speed_mps=null", "objects.0.youngs_modulus_pa=2.0e4"]).objects[0]
+    assert fixed.youngs_modulus(16 * rho) == 2.0e4
+    plain = load_config(overrides=["objects.0.wave_speed_mps=null"]).objects[0]
+    assert plain.youngs_modulus(rho) == ObjectConfig.DEFAULT_YOUNGS_MODULUS_PA
+    with pytest.raises(ConfigError, match=r"objects\[0\].wave_speed_mps: give either youngs_modulus_pa or wave_speed_mps"):
+        load_config(overrides=["objects.0.youngs_modulus_pa=1.0e4"])
+    with pytest.raises(ConfigError, match=r"objects\[0\].wave_speed_mps: must be > 0, got 0"):
+        load_config(overrides=["objects.0.wave_speed_mps=0"])
 
 
 def test_value_ranges_are_checked():
