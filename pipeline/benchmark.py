@@ -22,6 +22,9 @@ import json
 import logging
 import math
 import os
+import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -32,7 +35,8 @@ from ._io import write_atomic
 __all__ = [
     "benchmark_simulation", "benchmark_table3", "prepare_copies", "copies_config", "load_bench_scene",
     "save_bench_settings", "bench_settings", "compress_npz", "settings_path", "scene_paths", "parse_counts",
-    "auto_gap", "table3_markdown", "write_table3", "TABLE3_COLUMNS", "TABLE3_NOTES",
+    "auto_gap", "table3_markdown", "write_table3", "TABLE3_COLUMNS", "TABLE3_NOTES", "PLAIN_REFERENCE",
+    "plain_reference", "compare_with_plain",
 ]
 
 log = logging.getLogger(__name__)
@@ -167,6 +171,73 @@ def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu
     if regions:
         out["regions_ms"] = _time_regions(solver, scene.frame_dt / max(counts[-1], 1), repeats=10)
     return out
+
+
+# ------------------------------------------------------------------------------------ the plain reference
+
+#: The unoptimised dense-grid MLS-MPM (with a kinematic grid) that speed goals are measured against, beside
+#: the project's checkout (``../shared/bench``). It is run, never imported.
+PLAIN_REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "bench" / "plain_dense_mpm.py"
+_PLAIN_LINE = re.compile(r"N=\s*(\d+) grid=(\d+)\^3 decoupled=(\d) graph=(True|False): ([0-9.]+) ms/step finite=(True|False)")
+
+
+def plain_reference(particles: int, grid_nodes: int, device: str, reference: str | os.PathLike = PLAIN_REFERENCE,
+                    timeout_s: float = 900.0) -> dict:
+    """Time the plain reference (``python REFERENCE DEVICE N GRID``, a subprocess) on ``particles`` in a box
+    on a ``grid_nodes``^3 dense grid.
+
+    Returns:
+        ``{"ms_per_substep": decoupled (CUDA graph where available), "basic_ms_per_substep", "particles",
+        "grid_nodes", "finite", "reference"}``.
+
+    Raises:
+        FileNotFoundError: no reference file; RuntimeError: it failed or printed no timing.
+    """
+    path = Path(reference)
+    if not path.is_file():
+        raise FileNotFoundError(f"plain reference {path} not found (pass --plain-reference PATH)")
+    cmd = [sys.executable, str(path), str(device), str(int(particles)), str(int(grid_nodes))]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    rows = [m.groups() for m in _PLAIN_LINE.finditer(proc.stdout)]
+    if proc.returncode != 0 or not rows:
+        raise RuntimeError(f"plain reference {path} failed (exit {proc.returncode}): {(proc.stderr or proc.stdout)[-2000:]}")
+    best = {}
+    for _, _, dec, graph, ms, finite in rows:  # the graph-replayed row where there is one
+        key = int(dec)
+        if key not in best or graph == "True":
+            best[key] = (float(ms), finite == "True")
+    return {"ms_per_substep": best[1][0], "basic_ms_per_substep": best.get(0, (float("nan"),))[0],
+            "finite": all(f for _, f in best.values()), "particles": int(particles), "grid_nodes": int(grid_nodes),
+            "reference": str(path)}
+
+
+def compare_with_plain(scene, *, device: str = "cpu", rounds: int = 2, reference: str | os.PathLike = PLAIN_REFERENCE,
+                       **bench_kwargs) -> dict:
+    """``benchmark_simulation`` and the plain reference on the same particle count and node count (a cube of
+    ``ceil(cbrt(nodes))``), alternately for ``rounds`` rounds (so a machine's drift hits both alike).
+
+    Returns:
+        The first round's ``benchmark_simulation`` result plus ``plain``: per round ours and the reference's
+        ms per substep, their ratio (reference / ours), the median ratio (``speedup``) and the ratio of the
+        fastest rounds (``speedup_of_best``: on a machine whose speed drifts, the least disturbed of each).
+    """
+    if not Path(reference).is_file():  # before minutes of timing ours
+        raise FileNotFoundError(f"plain reference {reference} not found (pass --plain-reference PATH)")
+    nodes = int(np.prod(scene.grid.shape))
+    cube = int(math.ceil(round(nodes ** (1.0 / 3.0), 6)))
+    first, pairs = None, []
+    for r in range(max(1, int(rounds))):
+        ours = benchmark_simulation(scene, device=device, regions=(r == 0), **bench_kwargs)
+        first = first or ours
+        ref = plain_reference(len(scene.particles), cube, device, reference)
+        pairs.append({"ours_ms": ours["ms_per_substep"], "plain_ms": ref["ms_per_substep"],
+                      "plain_basic_ms": ref["basic_ms_per_substep"], "speedup": ref["ms_per_substep"] / ours["ms_per_substep"]})
+        log.info("round %d: ours %.3f ms, plain %.3f ms per substep (%.2fx)", r, ours["ms_per_substep"],
+                 ref["ms_per_substep"], pairs[-1]["speedup"])
+    best = min(p["plain_ms"] for p in pairs) / min(p["ours_ms"] for p in pairs)
+    return {**first, "plain": {"grid_nodes": cube, "particles": len(scene.particles), "rounds": pairs,
+                               "speedup": float(np.median([p["speedup"] for p in pairs])), "speedup_of_best": best,
+                               "reference": str(reference)}}
 
 
 # ------------------------------------------------------------------------------------ Kabsch, render, memory

@@ -166,6 +166,12 @@ def main_benchmark(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=None, help="--avatars: render width [px] (default: the config's)")
     parser.add_argument("--height", type=int, default=None, help="--avatars: render height [px] (default: the config's)")
     parser.add_argument("--no-render", action="store_true", help="--avatars: skip the rendering column")
+    parser.add_argument("--compare-plain", action="store_true",
+                        help="also time the plain dense reference (../shared/bench/plain_dense_mpm.py, run as a subprocess) "
+                             "on the same particle and node counts, alternately with ours (--rounds), and print the ratio")
+    parser.add_argument("--rounds", type=int, default=2, help="--compare-plain: rounds of ours then the reference")
+    parser.add_argument("--plain-reference", default=None, help="--compare-plain: the reference script (default: "
+                                                                "../shared/bench/plain_dense_mpm.py beside the checkout)")
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
@@ -222,11 +228,25 @@ def main_benchmark(argv: list[str] | None = None) -> int:
     else:
         scene, settings = bench.load_bench_scene(args.scene)
         method = args.method or "decoupled"
-    result = bench.benchmark_simulation(scene, method=method, device=device, frames=args.frames,
-                                        warmup_frames=args.warmup, substeps=args.substeps,
-                                        options=settings.get("solver_options"))
+    kwargs = dict(method=method, frames=args.frames, warmup_frames=args.warmup, substeps=args.substeps,
+                  options=settings.get("solver_options"))
+    if args.compare_plain:
+        try:
+            result = bench.compare_with_plain(scene, device=device, rounds=args.rounds,
+                                              reference=args.plain_reference or bench.PLAIN_REFERENCE, **kwargs)
+        except (FileNotFoundError, RuntimeError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    else:
+        result = bench.benchmark_simulation(scene, device=device, **kwargs)
     text = json.dumps(result, indent=2)
     print(text)
+    if args.compare_plain:
+        p = result["plain"]
+        plain_ms = sorted(r["plain_ms"] for r in p["rounds"])[len(p["rounds"]) // 2]
+        print(f"ours {result['ms_per_substep']:.3f} ms/substep vs plain reference {plain_ms:.3f} ms ({p['particles']} particles, "
+              f"{p['grid_nodes']}^3 nodes): {p['speedup']:.2f}x (median of {len(p['rounds'])} rounds; fastest against "
+              f"fastest {p['speedup_of_best']:.2f}x)", file=sys.stderr)
     if args.out:
         from ._io import write_atomic
 

@@ -363,6 +363,11 @@ class SimConfig:
     skip_idle_tolerance_m: float = _option(1.0e-3, solver="skip_idle_tolerance_m", gt=0)
     """Largest deviation [m] from its pose of an avatar that is skipped (what it jumps when skipping
     starts), and the most an object may move over 10 frames and still sleep."""
+    cpu_threads: Optional[int] = _option(None, solver="cpu_threads", ge=1, le=64, noun="an integer")
+    """CPU only: threads of the simulation's kernels (Warp's CPU kernels use one core each): G2P runs as this
+    many chunks of the particles, the grid clear and update as 4 slabs of the active box, each on a thread;
+    results do not depend on it. null: the usable cores (``$PIAVATAR_SIM_WORKERS`` if set); 1: no threads.
+    Ignored on CUDA."""
     checkpoint_every_frames: Optional[int] = _option(None, ge=0)
     """Write a checkpoint (``OUT/.checkpoint/``: solver state, tracks, video so far) every this many frames,
     so that ``--resume`` continues a killed or interrupted run; null (default): about every 60 s of wall

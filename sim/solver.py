@@ -25,7 +25,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +49,54 @@ KINEMATIC_INTERPOLATIONS = ("frame", "substep")
 #: The keys of a ``SolverOptions.rig_servo`` entry.
 SERVO_KEYS = ("settle_time_s", "pose_tracking_gain", "response_damping", "response_time_s")
 _INT_MAX = 2**31 - 1
+#: On the CPU the grid kernels (clear, update) run as this many slabs of the active box along x, one thread
+#: each; fixed, so the contact impulses (summed per slab, then in slab order) do not depend on the cores.
+GRID_SLABS = 4
+_pools: dict[int, ThreadPoolExecutor] = {}
+_pools_lock = threading.Lock()
+
+
+def _cpu_workers() -> int:
+    """Threads for the CPU chunks: ``$PIAVATAR_SIM_WORKERS`` if set (>= 1), else the usable cores."""
+    env = os.environ.get("PIAVATAR_SIM_WORKERS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"PIAVATAR_SIM_WORKERS must be a positive integer, got {env!r}") from None
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _cpu_pool(workers: int) -> ThreadPoolExecutor:
+    """A shared pool of ``workers`` threads."""
+    workers = max(1, int(workers))
+    with _pools_lock:
+        if workers not in _pools:
+            _pools[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mpm-chunk")
+        return _pools[workers]
+
+
+def _run_chunks(launches: list, device, workers: int = 1) -> None:
+    """Launch ``(kernel, dim, inputs)`` per chunk, each from one of ``workers`` pool threads (Warp releases the
+    GIL while a CPU kernel runs), and wait for all; the first error is raised. With one launch or one
+    worker they run in this thread, in order (CUDA launches and captures stay on the caller's stream)."""
+    if len(launches) == 1 or workers <= 1:
+        for kernel, dim, inputs in launches:
+            wp.launch(kernel, dim, inputs=inputs, device=device)
+        return
+    pool = _cpu_pool(min(workers, len(launches)))
+    futures = [pool.submit(wp.launch, kernel, dim, inputs=inputs, device=device) for kernel, dim, inputs in launches]
+    for f in futures:
+        f.result()
+
+
+def _health_view(record, speed, escaped, first_particle: int):
+    view = K.structs.Health()
+    view.record, view.speed, view.escaped, view.first_particle = record, speed, escaped, int(first_particle)
+    return view
 _HEALTH_WHAT = {K.transfer.HEALTH_POSITION: "a non-finite position", K.transfer.HEALTH_VELOCITY: "a non-finite velocity",
                 K.transfer.HEALTH_DEFORMATION: "a non-finite deformation gradient F"}
 
@@ -358,6 +409,12 @@ class SolverOptions:
         skip_idle_tolerance_m: Largest deviation [m] from its LBS target of an avatar that is skipped
             (its seam when skipping starts), and the motion over ``sim.idle.SLEEP_FRAMES`` frames of an
             object allowed to sleep.
+        cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): G2P (a gather:
+            each particle reads the grid and writes only itself) runs as this many chunks of the
+            particles, the grid clear and update as ``GRID_SLABS`` slabs of the active box, each chunk or
+            slab launched from a thread of its own. Results do not depend on it. None (default): the usable
+            cores (``$PIAVATAR_SIM_WORKERS`` if set); 1: every launch in the calling thread. P2G stays one
+            launch (a scatter split over threads needs a grid per thread and their sum). Ignored on CUDA.
     """
 
     method: str = "decoupled"
@@ -387,6 +444,7 @@ class SolverOptions:
     active_region: bool | None = None
     skip_idle: bool = False
     skip_idle_tolerance_m: float = 1.0e-3
+    cpu_threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -404,6 +462,8 @@ class SolverOptions:
             raise ValueError(f"substeps must be >= 1 or None (auto), got {self.substeps}")
         if not self.skip_idle_tolerance_m > 0:
             raise ValueError(f"skip_idle_tolerance_m must be > 0, got {self.skip_idle_tolerance_m}")
+        if self.cpu_threads is not None and not (isinstance(self.cpu_threads, (int, np.integer)) and 1 <= self.cpu_threads <= 64):
+            raise ValueError(f"cpu_threads must be None or an integer in [1, 64], got {self.cpu_threads!r}")
         if not 0.0 <= self.pose_recovery_alpha <= 1.0:
             raise ValueError(f"pose_recovery_alpha must lie in [0, 1], got {self.pose_recovery_alpha}")
         if self.settle_time_s is not None and not self.settle_time_s > 0:
@@ -462,11 +522,29 @@ class _DeviceView:
 
     _view_struct = None
     _view_fields: tuple[str, ...] = ()
+    _per_body_fields: tuple[str, ...] = ()  # view fields indexed by body, not by particle (not sliced)
 
     def __setattr__(self, name, value) -> None:
         object.__setattr__(self, name, value)
-        if name != "_view":
+        if name not in ("_view", "_chunk_views"):
             object.__setattr__(self, "_view", None)
+            object.__setattr__(self, "_chunk_views", None)
+
+    def chunk_views(self, chunks: tuple[tuple[int, int], ...]) -> list:
+        """``device_view()`` of each particle range ``[lo, hi)`` of ``chunks``: its per-particle arrays
+        sliced (views, no copies), cached like ``device_view``."""
+        cached = getattr(self, "_chunk_views", None)
+        if cached is None or cached[0] != chunks:
+            views = []
+            for lo, hi in chunks:
+                view = self._view_struct()
+                for name in self._view_fields:
+                    array = getattr(self, name)
+                    setattr(view, name, array if name in self._per_body_fields else array[lo:hi])
+                views.append(view)
+            cached = (chunks, views)
+            object.__setattr__(self, "_chunk_views", cached)
+        return cached[1]
 
     def device_view(self):
         if getattr(self, "_view", None) is None:
@@ -551,6 +629,7 @@ class State(_DeviceView):
 
     _view_struct = K.structs.ParticleState
     _view_fields = ("x", "v", "C", "F", "kinematic_velocity", "kinematic_C", "body_live")
+    _per_body_fields = ("body_live",)
 
 
 
@@ -713,7 +792,13 @@ class MPMSolver:
             label_names=particles.label_names,
         )
         kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
-        self.kinematic_mass = wp.zeros(kshape, dtype=float, device=dev)
+        # Where kinematic field g holds exactly the particles of contact field g (multi-field contact: an
+        # avatar's field is the avatar), its mass is that field's physics mass, scattered by the same
+        # particles in the same order: the kinematic mass is then a view of the physics grid's, summed once.
+        self.kinematic_mass_shared = self._kinematic_mass_is_physics_mass(grid_field, particles.contact_field,
+                                                                          self.num_fields)
+        self.kinematic_mass = (self.grid_mass[: self.num_fields] if self.kinematic_mass_shared
+                               else wp.zeros(kshape, dtype=float, device=dev))
         self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
 
         # Active grid region (K.region.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
@@ -788,11 +873,11 @@ class MPMSolver:
                             ("ground_mode", K.grid.BOUNDARY_STICKY if o.ground_sticky else K.grid.BOUNDARY_SLIP),
                             ("ground_on_response", int(o.ground_on_response)), ("wall_cells", int(grid.wall_cells)),
                             ("contact_friction", float(o.contact_friction)),
-                            ("max_speed", float(min(o.max_speed_mps, 3.0e38)))):
+                            ("max_speed", float(min(o.max_speed_mps, 3.0e38))),
+                            ("kinematic_mass_shared", int(self.kinematic_mass_shared))):
             setattr(self._params, name, value)
-        self._health_view = K.structs.Health()
-        self._health_view.record, self._health_view.speed, self._health_view.escaped = (
-            self._health, self._health_speed, self.escaped)
+        self._health_view = _health_view(self._health, self._health_speed, self.escaped, 0)
+        self._setup_cpu_chunks(options.cpu_threads)
         log.info("MPM: %d particles, grid %s at dx=%.4f m, %d contact field(s), %d kinematic field(s), method %s, "
                  "wave speed %.2f m/s", n, shape, grid.dx, self.num_bodies, self.num_fields, options.method,
                  self.wave_speed)
@@ -826,20 +911,54 @@ class MPMSolver:
                 self.kinematic_momentum.zero_()
             return
         rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self.num_fields else (K.region.REGION_PHYSICS,)
-        dim, offset = self._region_launch(rows)
-        wp.launch(K.region.clear_region, dim, device=self.device, inputs=[
-            self.region, offset, self.num_fields, self.grid_mass, self.grid_momentum, self.kinematic_mass,
-            self.kinematic_momentum])
+        grids = (self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum)
+        _run_chunks([(K.region.clear_region, dim, [self.region, offset, self.num_fields, *grids])
+                     for dim, offset in self._grid_slabs(rows)], self.device, self._workers)
         wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
+
+    @staticmethod
+    def _kinematic_mass_is_physics_mass(kinematic_field: np.ndarray, contact_field: np.ndarray, num_fields: int) -> bool:
+        """Whether every kinematic field g holds exactly the particles of contact field g (then its mass is
+        that field's physics mass, node for node and bit for bit)."""
+        return num_fields > 0 and all(np.array_equal(kinematic_field == g, contact_field == g) for g in range(num_fields))
+
+    def _setup_cpu_chunks(self, threads: int | None) -> None:
+        """The particle ranges of the CPU gathers (``SolverOptions.cpu_threads``), each with its own
+        health record (folded into the solver's after every G2P)."""
+        n, dev = self.num_particles, self.device
+        self._workers = (_cpu_workers() if threads is None else int(threads)) if dev.is_cpu else 1
+        count = max(1, min(self._workers, n))
+        edges = np.linspace(0, n, count + 1).round().astype(np.int64)
+        self._chunks = tuple((int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
+        self._chunk_health = [_health_view(wp.full(2, _INT_MAX, dtype=int, device=dev), wp.zeros(1, dtype=float, device=dev),
+                                           wp.zeros(1, dtype=int, device=dev), lo) for lo, _ in self._chunks[1:]]
+        if count > 1:
+            log.info("CPU G2P: %d chunks of ~%d particles, one thread each", count, n // count)
+        self._slab_grids = []  # per grid slab after the first: the grids with a contact-impulse sum of its own
+        if dev.is_cpu and self._active_region:
+            for _ in range(GRID_SLABS - 1):
+                g = K.structs.Grids()
+                for name in ("origin", "dx", "inv_dx", "lower", "upper", "mass", "momentum", "kinematic_mass",
+                             "kinematic_momentum", "kinematic_body"):
+                    setattr(g, name, getattr(self._grids, name))
+                g.contact_impulse = wp.zeros(self.num_bodies, dtype=wp.vec3, device=dev)
+                self._slab_grids.append(g)
 
     def particles_to_grid(self, dt: float, state: State | None = None) -> None:
         """P2G of ``state`` (None = ``self.state``): mass, momentum and stress into the physics grid;
         kinematic velocity into the kinematic grids; with ``active_region`` the box of the nodes
-        written (``grid_region``)."""
+        written (``grid_region``). On the CPU with threads (``cpu_threads``) the physics and the kinematic
+        scatter are two launches on two threads: different arrays, each summed in particle order, so the
+        result is the one launch's bit for bit. (A scatter split by particles would need a grid per thread
+        and their sum, which cost what the threads saved: ``bench/NOTES.md``.)"""
         s = self.state if state is None else state
-        wp.launch(K.transfer.p2g, self.num_particles, device=self.device, inputs=[
-            self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(self._active_region),
-            self._region_slots])
+        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(self._active_region),
+                  self._region_slots]
+        if self._workers > 1 and self.num_fields and not self.device.is_capturing:
+            parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
+        else:
+            parts = (K.transfer.P2G_BOTH,)
+        _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device, self._workers)
         if self._active_region:
             wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
                       device=self.device)
@@ -847,9 +966,24 @@ class MPMSolver:
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
         the physics box only (the whole grid without ``active_region``)."""
-        dim, offset = self._region_launch((K.region.REGION_PHYSICS,))
-        wp.launch(K.grid.grid_update, dim, device=self.device, inputs=[
-            self._grids, self._params, self.num_fields, offset, int(self._active_region), self.region])
+        slabs = self._grid_slabs((K.region.REGION_PHYSICS,))
+        grids = [self._grids, *self._slab_grids]  # slab 0 sums its contact impulses into the solver's, the rest their own
+        _run_chunks([(K.grid.grid_update, dim, [grids[i], self._params, self.num_fields, offset, int(self._active_region),
+                                                self.region]) for i, (dim, offset) in enumerate(slabs)], self.device,
+                    self._workers)
+        for g in self._slab_grids[: len(slabs) - 1]:
+            wp.launch(K.grid.fold_contact_impulse, self.num_bodies, inputs=[g.contact_impulse, self.contact_impulse],
+                      device=self.device)
+
+    def _grid_slabs(self, rows) -> list[tuple[tuple[int, int, int], wp.vec3i]]:
+        """``_region_launch(rows)`` split along x into up to ``GRID_SLABS`` slabs where the box is known on the
+        host (the CPU with ``active_region``, not capturing); else the one launch."""
+        dim, offset = self._region_launch(rows)
+        if not self._slab_grids or self.device.is_capturing or self._region_host is None or dim[0] < 2:
+            return [(dim, offset)]
+        edges = np.linspace(0, dim[0], min(GRID_SLABS, dim[0]) + 1).round().astype(int)
+        return [((int(b - a), dim[1], dim[2]), wp.vec3i(offset[0] + int(a), offset[1], offset[2]))
+                for a, b in zip(edges[:-1], edges[1:])]
 
     def _region_launch(self, rows) -> tuple[tuple[int, int, int], wp.vec3i]:
         """Launch dimensions and node offset of a grid kernel that works inside the boxes ``rows``
@@ -885,8 +1019,16 @@ class MPMSolver:
         or basic), plastic return mapping, advection, wall stop, health check (recorded as substep
         ``index``)."""
         s = self.state if state is None else state
-        wp.launch(K.transfer.g2p, self.num_particles, device=self.device, inputs=[
-            self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(index), self._health_view])
+        if len(self._chunks) == 1 or self.device.is_capturing:  # a capture records this thread's launches only
+            wp.launch(K.transfer.g2p, self.num_particles, device=self.device, inputs=[
+                self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(index), self._health_view])
+            return
+        health = [self._health_view, *self._chunk_health]
+        models, states = self.model.chunk_views(self._chunks), s.chunk_views(self._chunks)
+        _run_chunks([(K.transfer.g2p, hi - lo, [models[c], states[c], self._grids, self._params, dt, int(index), health[c]])
+                     for c, (lo, hi) in enumerate(self._chunks)], self.device, self._workers)
+        for h in self._chunk_health:
+            wp.launch(K.transfer.fold_health, 1, inputs=[h, self._health_view], device=self.device)
 
     # ---------------------------------------------------------------- one frame
     def choose_substeps(self) -> int:

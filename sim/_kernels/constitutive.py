@@ -18,15 +18,47 @@ MATERIAL_VON_MISES = 3  # StVK-Hencky elasticity + von Mises plasticity (return 
 NUM_MATERIALS = 4
 
 
+# Polar decomposition by Newton's iteration (``polar_rotation``): taken for F whose right Cauchy-Green
+# tensor is within this Frobenius distance of I (principal stretches in ~[0.7, 1.22], det F > 0), where
+# POLAR_ITERATIONS steps converge to float precision (a stretch s goes to (s + 1/s) / 2 per step:
+# 0.7 -> 1.06 -> 1.002 -> 1 + 2e-6 -> 1 + 2e-12); any other F takes the SVD.
+POLAR_NEAR = 0.5
+POLAR_ITERATIONS = 4
+
+
+@wp.func
+def polar_rotation(F: wp.mat33) -> wp.mat33:
+    """The rotation ``R`` of ``F = R S`` by Newton's iteration ``X <- (X + X^-T) / 2`` from ``X = F``,
+    for the near-rigid ``F`` of ``near_rotation`` (no SVD: a few 3x3 inverses)."""
+    X = F
+    for _ in range(POLAR_ITERATIONS):
+        X = 0.5 * (X + wp.transpose(wp.inverse(X)))
+    return X
+
+
+@wp.func
+def near_rotation(F: wp.mat33) -> bool:
+    """Whether ``F`` is close enough to a rotation for ``polar_rotation`` (see ``POLAR_NEAR``)."""
+    E = wp.transpose(F) * F - wp.identity(n=3, dtype=float)
+    return wp.determinant(F) > 0.0 and wp.ddot(E, E) < POLAR_NEAR * POLAR_NEAR
+
+
 @wp.func
 def fixed_corotated_kirchhoff(F: wp.mat33, mu: float, lam: float) -> wp.mat33:
     """Kirchhoff stress ``tau = P F^T`` of the fixed-corotated model [Pa].
 
-    ``tau = 2 mu (F - R) F^T + lam (J - 1) J I``, computed from the SVD as
-    ``2 mu U (S^2 - S) U^T + lam (J - 1) J I`` so it is exactly symmetric. Warp's ``svd3`` keeps
-    ``det U = det V = +1`` and lets the smallest singular value go negative for inverted ``F``;
-    the formula stays finite there (it pushes the element back out of inversion).
+    ``tau = 2 mu (F - R) F^T + lam (J - 1) J I``. Near a rotation (``near_rotation``: most of a driven
+    body, whose commanded motion leaves F near I) ``R`` comes from ``polar_rotation`` and the first
+    term is symmetrised (it is symmetric at convergence); otherwise from the SVD, as
+    ``2 mu U (S^2 - S) U^T + lam (J - 1) J I``. Warp's ``svd3`` keeps ``det U = det V = +1`` and lets
+    the smallest singular value go negative for inverted ``F``; the formula stays finite there (it
+    pushes the element back out of inversion).
     """
+    if near_rotation(F):
+        R = polar_rotation(F)
+        A = (F - R) * wp.transpose(F)
+        Jn = wp.determinant(F)
+        return mu * (A + wp.transpose(A)) + wp.identity(n=3, dtype=float) * (lam * (Jn - 1.0) * Jn)
     U = wp.mat33()
     s = wp.vec3()
     V = wp.mat33()

@@ -160,3 +160,12 @@ def grid_update(
         mk = kinematic_mass[f, i, j, k]
         if mk > 0.0:
             kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk
+
+
+@wp.kernel
+def fold_contact_impulse(part: wp.array(dtype=wp.vec3), total: wp.array(dtype=wp.vec3)):
+    """Add a CPU slab's contact impulses (``grid_update`` on part of the box) into the solver's, and zero the
+    slab's; one thread per physics field."""
+    f = wp.tid()
+    total[f] = total[f] + part[f]
+    part[f] = wp.vec3()

@@ -72,7 +72,8 @@ class StepParams:
     """The solver options the kernels read (``sim.SolverOptions``), as device scalars: transfer (``apic``
     0/1), F update (``decoupled`` 0/1, ``exact_kinematics`` 0/1), gravity [m/s^2], ground height [m],
     friction and mode, whether the ground acts on the response only, wall thickness [cells], contact
-    friction between bodies, the speed bound of the health check [m/s]."""
+    friction between bodies, the speed bound of the health check [m/s], whether the kinematic grids'
+    mass is the physics grid's (``kinematic_mass_shared`` 0/1: P2G then scatters it once)."""
 
     apic: int
     decoupled: int
@@ -85,14 +86,17 @@ class StepParams:
     wall_cells: int
     contact_friction: float
     max_speed: float
+    kinematic_mass_shared: int
 
 
 @wp.struct
 class Health:
     """The first bad particle of a frame (``transfer.report_bad``): ``record`` = [substep, particle *
     codes + code], ``speed`` = its largest offending speed [m/s]; ``escaped``: particle updates stopped at
-    the domain's walls."""
+    the domain's walls; ``first_particle``: the index of the launch's particle 0 (a CPU chunk's start,
+    so the record names the particle of the whole set)."""
 
     record: wp.array(dtype=int)
     speed: wp.array(dtype=float)
     escaped: wp.array(dtype=int)
+    first_particle: int

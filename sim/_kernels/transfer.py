@@ -19,6 +19,7 @@ HEALTH_VELOCITY = 2  # non-finite v
 HEALTH_DEFORMATION = 3  # non-finite F
 HEALTH_SPEED = 4  # |v| above the speed bound
 HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
+P2G_BOTH, P2G_PHYSICS, P2G_KINEMATIC = 0, 1, 2  # ``p2g``'s ``part``
 
 
 @wp.func
@@ -57,14 +58,22 @@ def p2g(
     dt: float,
     track_region: int,
     region_slots: wp.array2d(dtype=int),
+    part: int,
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
+
+    ``part`` selects the grids: ``P2G_BOTH``, or ``P2G_PHYSICS`` / ``P2G_KINEMATIC`` alone (the CPU runs the
+    two as launches on two threads: they write different arrays, each in particle order, so the sums are
+    those of ``P2G_BOTH`` bit for bit).
 
     ``material[p]`` picks the stress model; ``apic = 0`` drops the affine momentum term (PIC).
     ``contact_field[p]`` is the physics-grid field particle ``p`` belongs to (one field for the
     shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
     of the kinematic grid particle ``p`` feeds, or -1.
-    Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off).
+    Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off). With
+    ``params.kinematic_mass_shared`` the kinematic grids' mass is the physics grid's own (the solver made
+    ``grids.kinematic_mass`` a view of it, every kinematic field holding exactly one contact field's
+    particles), so it is not scattered twice.
     A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
     reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
     is not evaluated (nor its F read).
@@ -83,43 +92,90 @@ def p2g(
     kinematic_mass, kinematic_momentum = grids.kinematic_mass, grids.kinematic_momentum
     dx = 1.0 / inv_dx
     base, fx, w = stencil(x[p], origin, inv_dx)
-    if track_region != 0:
-        slot = p % region_slots.shape[0]
-        for d in range(3):
-            top = grid_mass.shape[d + 1] - 1
-            wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
-            wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
-
-    m = mass[p]
-    tau = wp.mat33()
-    if mu[p] != 0.0 or lam[p] != 0.0:
-        tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
-    affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
-    if params.apic != 0:
-        affine = affine + m * C[p]
-    mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
-
-    body = model.contact_field[p]
     field = model.kinematic_field[p]
-    vk = wp.vec3()
-    Ck = wp.mat33()
-    if field >= 0:
-        vk = state.kinematic_velocity[p]
-        Ck = state.kinematic_C[p]
-
-    for a in range(3):
-        for b in range(3):
-            for c in range(3):
-                weight = w[a, 0] * w[b, 1] * w[c, 2]
-                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
-                i = base[0] + a
-                j = base[1] + b
-                k = base[2] + c
-                wp.atomic_add(grid_momentum, body, i, j, k, weight * (mv + affine * dpos))
-                wp.atomic_add(grid_mass, body, i, j, k, weight * m)
-                if field >= 0:
-                    wp.atomic_add(kinematic_momentum, field, i, j, k, (weight * m) * (vk + Ck * dpos))
-                    wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+    physics = part != P2G_KINEMATIC
+    kinematic = part != P2G_PHYSICS and field >= 0
+    if not physics and not kinematic:
+        return
+    m = mass[p]
+    # Momentum at stencil node (a, b, c) of an affine field q0 + A (node - x) is q0' + a qx + b qy + c qz
+    # (qx, qy, qz: dx times A's columns): built up along the loops instead of a matrix-vector product per node.
+    q0, qx, qy, qz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    body = model.contact_field[p]
+    if physics:
+        if track_region != 0:
+            slot = p % region_slots.shape[0]
+            for d in range(3):
+                top = grid_mass.shape[d + 1] - 1
+                wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
+                wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
+        tau = wp.mat33()
+        if mu[p] != 0.0 or lam[p] != 0.0:
+            tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
+        affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
+        if params.apic != 0:
+            affine = affine + m * C[p]
+        mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
+        q0 = mv - affine * (fx * dx)
+        qx = dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0])
+        qy = dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1])
+        qz = dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2])
+    # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way; its
+    # mass only where that grid is not the physics field's own mass (``kinematic_mass_shared``).
+    k0, kx, ky, kz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    if kinematic:
+        Ck = m * state.kinematic_C[p]
+        k0 = m * state.kinematic_velocity[p] - Ck * (fx * dx)
+        kx = dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0])
+        ky = dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1])
+        kz = dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2])
+    kinematic_mass_too = params.kinematic_mass_shared == 0
+    if physics and not kinematic:
+        for a in range(3):
+            qa = q0 + float(a) * qx
+            for b in range(3):
+                qb = qa + float(b) * qy
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
+                    wp.atomic_add(grid_mass, body, i, j, k, weight * m)
+    elif kinematic and not physics:
+        for a in range(3):
+            ka = k0 + float(a) * kx
+            for b in range(3):
+                kb = ka + float(b) * ky
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
+                    if kinematic_mass_too:
+                        wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+    else:
+        for a in range(3):
+            qa = q0 + float(a) * qx
+            ka = k0 + float(a) * kx
+            for b in range(3):
+                qb = qa + float(b) * qy
+                kb = ka + float(b) * ky
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wm = weight * m
+                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
+                    wp.atomic_add(grid_mass, body, i, j, k, wm)
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
+                    if kinematic_mass_too:
+                        wp.atomic_add(kinematic_mass, field, i, j, k, wm)
 
 
 @wp.func
@@ -168,7 +224,7 @@ def g2p(
         return
     x, v, C, F = state.x, state.v, state.C, state.F
     if not wp.isfinite(x[p]):
-        report_bad(health.record, health.speed, substep, p, HEALTH_POSITION, 0.0)
+        report_bad(health.record, health.speed, substep, p + health.first_particle, HEALTH_POSITION, 0.0)
         return
     origin, inv_dx, lower, upper, ground_y = grids.origin, grids.inv_dx, grids.lower, grids.upper, params.ground_y
     grid_velocity, kinematic_grid_velocity = grids.momentum, grids.kinematic_momentum  # velocities after the grid update
@@ -178,25 +234,37 @@ def g2p(
     field = model.kinematic_field[p]
     use_kinematic = field >= 0 and params.decoupled != 0
 
-    new_v = wp.vec3()
-    B = wp.mat33()
-    Bk = wp.mat33()
-    vk_grid = wp.vec3()
+    # B = sum_i w_i v_i (node_i - x)^T = dx ([S_a S_b S_c] - v fx^T) with S_a = sum_i w_i v_i a_i (a_i: the
+    # node's stencil offset along x, ...): partial sums along the loops instead of an outer product per node.
+    new_v, Sa, Sb, Sc = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    vk_grid, Ka, Kb, Kc = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
     for a in range(3):
+        va, ka = wp.vec3(), wp.vec3()
         for b in range(3):
+            vb, kb = wp.vec3(), wp.vec3()
+            wab = w[a, 0] * w[b, 1]
+            i = base[0] + a
+            j = base[1] + b
             for c in range(3):
-                weight = w[a, 0] * w[b, 1] * w[c, 2]
-                dpos = (wp.vec3(float(a), float(b), float(c)) - fx) * dx
-                i = base[0] + a
-                j = base[1] + b
+                weight = wab * w[c, 2]
                 k = base[2] + c
-                gv = grid_velocity[body, i, j, k]
-                new_v += weight * gv
-                B += weight * wp.outer(gv, dpos)
+                g = weight * grid_velocity[body, i, j, k]
+                vb += g
+                Sc += float(c) * g
                 if use_kinematic:
-                    gvk = kinematic_grid_velocity[field, i, j, k]
-                    vk_grid += weight * gvk
-                    Bk += weight * wp.outer(gvk, dpos)
+                    gk = weight * kinematic_grid_velocity[field, i, j, k]
+                    kb += gk
+                    Kc += float(c) * gk
+            va += vb
+            Sb += float(b) * vb
+            ka += kb
+            Kb += float(b) * kb
+        new_v += va
+        Sa += float(a) * va
+        vk_grid += ka
+        Ka += float(a) * ka
+    B = dx * (wp.matrix_from_cols(Sa, Sb, Sc) - wp.outer(new_v, fx))
+    Bk = dx * (wp.matrix_from_cols(Ka, Kb, Kc) - wp.outer(vk_grid, fx))
 
     new_C = (4.0 * inv_dx * inv_dx) * B
     identity = wp.identity(n=3, dtype=float)
@@ -249,7 +317,25 @@ def g2p(
     elif speed > params.max_speed:
         code = HEALTH_SPEED
     if code != 0:
-        report_bad(health.record, health.speed, substep, p, code, speed)
+        report_bad(health.record, health.speed, substep, p + health.first_particle, code, speed)
+
+
+@wp.kernel
+def fold_health(chunk: Health, health: Health):
+    """Fold a CPU chunk's health record into the solver's (the earlier substep wins; at the same substep
+    the smaller key and the larger speed) and its escape count, then reset the chunk's. One thread."""
+    if chunk.record[0] < health.record[0]:
+        health.record[0] = chunk.record[0]
+        health.record[1] = chunk.record[1]
+        health.speed[0] = chunk.speed[0]
+    elif chunk.record[0] == health.record[0] and chunk.record[0] != 2147483647:
+        health.record[1] = wp.min(health.record[1], chunk.record[1])
+        health.speed[0] = wp.max(health.speed[0], chunk.speed[0])
+    health.escaped[0] = health.escaped[0] + chunk.escaped[0]
+    chunk.record[0] = 2147483647
+    chunk.record[1] = 2147483647
+    chunk.speed[0] = 0.0
+    chunk.escaped[0] = 0
 
 
 @wp.kernel

@@ -206,3 +206,50 @@ def test_gsplat_camera_projects_like_ours():
     np.testing.assert_allclose(g_means2d[0].numpy(), means2d, rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(g_depths[0].numpy(), depth, rtol=1e-5)
     np.testing.assert_allclose(g_conics[0].numpy(), conics, rtol=1e-3, atol=1e-5)
+
+
+# ------------------------------------------------------------------------------------ the plain reference
+
+FAKE_REFERENCE = """import sys
+dev, n, grid = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+print("device", dev)
+for dec, ms in ((0, 0.5), (1, 0.75)):
+    for graph in ((False, True) if dev.startswith("cuda") else (False,)):
+        print(f"N={n:8d} grid={grid}^3 decoupled={dec} graph={graph}: {ms / (2 if graph else 1) * n / 1000:.3f} ms/step finite=True")
+"""
+
+
+def test_compare_plain_runs_the_reference_on_our_particle_and_node_counts(table3, tmp_path, capsys):
+    ref = tmp_path / "plain.py"
+    ref.write_text(FAKE_REFERENCE)
+    scene, settings = bench.load_bench_scene(table3 / "scene_n1.npz")
+    n, nodes = len(scene.particles), int(np.prod(scene.grid.shape))
+    plain = bench.plain_reference(n, 10, "cpu", ref)
+    assert plain["ms_per_substep"] == pytest.approx(0.75 * n / 1000, abs=1e-3) and plain["finite"]
+    assert plain["basic_ms_per_substep"] == pytest.approx(0.5 * n / 1000, abs=1e-3)
+    assert bench.plain_reference(n, 10, "cuda:0", ref)["ms_per_substep"] == pytest.approx(0.375 * n / 1000, abs=1e-3)
+    out = tmp_path / "cmp.json"
+    assert main_benchmark([str(table3 / "scene_n1.npz"), "--device", "cpu", "--frames", "1", "--warmup", "1",
+                           "--compare-plain", "--rounds", "2", "--plain-reference", str(ref), "--out", str(out)]) == 0
+    p = json.loads(out.read_text())["plain"]
+    cube = p["grid_nodes"]
+    assert cube**3 >= nodes > (cube - 1) ** 3 and p["particles"] == n and len(p["rounds"]) == 2
+    for r in p["rounds"]:
+        assert r["speedup"] == pytest.approx(r["plain_ms"] / r["ours_ms"])
+    assert "x (median of 2 rounds" in capsys.readouterr().err
+    (tmp_path / "broken.py").write_text("import sys; sys.exit('no GPU here')")
+    with pytest.raises(RuntimeError, match="no GPU here"):
+        bench.plain_reference(n, 10, "cpu", tmp_path / "broken.py")
+    assert main_benchmark([str(table3 / "scene_n1.npz"), "--device", "cpu", "--frames", "1", "--compare-plain",
+                           "--plain-reference", str(tmp_path / "missing.py")]) == 2
+    err = capsys.readouterr().err
+    assert "plain reference" in err and "missing.py not found" in err
+
+
+def test_the_shared_plain_reference_runs_on_the_cpu():
+    """The real ``../shared/bench/plain_dense_mpm.py`` (skipped where the shared folder is absent): our parser
+    reads its output for a small case."""
+    if not bench.PLAIN_REFERENCE.is_file():
+        pytest.skip(f"{bench.PLAIN_REFERENCE} not found")
+    plain = bench.plain_reference(2000, 24, "cpu")
+    assert plain["finite"] and plain["ms_per_substep"] > 0 and plain["basic_ms_per_substep"] > 0
