@@ -52,6 +52,12 @@ _INT_MAX = 2**31 - 1
 #: On the CPU the grid kernels (clear, update) run as this many slabs of the active box along x, one thread
 #: each; fixed, so the contact impulses (summed per slab, then in slab order) do not depend on the cores.
 GRID_SLABS = 4
+#: Work below which a CPU kernel runs as one launch in the calling thread (a thread's start costs ~0.1 ms):
+#: particles per G2P chunk, particles for the two P2G scatters, nodes of the active box for the grid slabs.
+#: Sizes only decide where the work runs; the result is the same either way.
+MIN_CHUNK_PARTICLES = 8192
+MIN_SPLIT_P2G_PARTICLES = 16384
+MIN_SLAB_NODES = 65536
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
 
@@ -927,7 +933,7 @@ class MPMSolver:
         health record (folded into the solver's after every G2P)."""
         n, dev = self.num_particles, self.device
         self._workers = (_cpu_workers() if threads is None else int(threads)) if dev.is_cpu else 1
-        count = max(1, min(self._workers, n))
+        count = max(1, min(self._workers, n // max(MIN_CHUNK_PARTICLES, 1)))
         edges = np.linspace(0, n, count + 1).round().astype(np.int64)
         self._chunks = tuple((int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
         self._chunk_health = [_health_view(wp.full(2, _INT_MAX, dtype=int, device=dev), wp.zeros(1, dtype=float, device=dev),
@@ -954,7 +960,8 @@ class MPMSolver:
         s = self.state if state is None else state
         common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(self._active_region),
                   self._region_slots]
-        if self._workers > 1 and self.num_fields and not self.device.is_capturing:
+        if (self._workers > 1 and self.num_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
+                and not self.device.is_capturing):
             parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
         else:
             parts = (K.transfer.P2G_BOTH,)
@@ -979,7 +986,8 @@ class MPMSolver:
         """``_region_launch(rows)`` split along x into up to ``GRID_SLABS`` slabs where the box is known on the
         host (the CPU with ``active_region``, not capturing); else the one launch."""
         dim, offset = self._region_launch(rows)
-        if not self._slab_grids or self.device.is_capturing or self._region_host is None or dim[0] < 2:
+        if (not self._slab_grids or self.device.is_capturing or self._region_host is None or dim[0] < 2
+                or int(np.prod(dim)) < MIN_SLAB_NODES):
             return [(dim, offset)]
         edges = np.linspace(0, dim[0], min(GRID_SLABS, dim[0]) + 1).round().astype(int)
         return [((int(b - a), dim[1], dim[2]), wp.vec3i(offset[0] + int(a), offset[1], offset[2]))

@@ -10,9 +10,12 @@ import pytest
 from test_active_region import contact_scene, record
 
 from sim import MPMSolver
+from sim import solver as solver_module
 
 
 def _run(monkeypatch, threads: int | None, workers: str | None = None, frames: int = 6, share: bool = True):
+    for name in ("MIN_CHUNK_PARTICLES", "MIN_SPLIT_P2G_PARTICLES", "MIN_SLAB_NODES"):  # threads even for this small scene
+        monkeypatch.setattr(solver_module, name, 0)
     if workers is not None:
         monkeypatch.setenv("PIAVATAR_SIM_WORKERS", workers)
     if not share:
@@ -24,6 +27,11 @@ def _run(monkeypatch, threads: int | None, workers: str | None = None, frames: i
     impulses = solver.take_contact_impulses()
     monkeypatch.undo()
     return solver, states, impulses
+
+
+def test_small_scenes_run_in_one_thread():
+    solver = contact_scene(True)
+    assert len(solver._chunks) == 1 and solver.num_particles < solver_module.MIN_CHUNK_PARTICLES
 
 
 def test_any_thread_count_gives_the_same_state_bit_for_bit(monkeypatch):
