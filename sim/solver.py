@@ -99,7 +99,7 @@ def _run_chunks(launches: list, device, workers: int = 1) -> None:
         f.result()
 
 
-def _health_view(record, speed, escaped, first_particle: int):
+def _make_health_view(record, speed, escaped, first_particle: int):
     view = K.structs.Health()
     view.record, view.speed, view.escaped, view.first_particle = record, speed, escaped, int(first_particle)
     return view
@@ -415,12 +415,13 @@ class SolverOptions:
         skip_idle_tolerance_m: Largest deviation [m] from its LBS target of an avatar that is skipped
             (its seam when skipping starts), and the motion over ``sim.idle.SLEEP_FRAMES`` frames of an
             object allowed to sleep.
-        cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): G2P (a gather:
-            each particle reads the grid and writes only itself) runs as this many chunks of the
-            particles, the grid clear and update as ``GRID_SLABS`` slabs of the active box, each chunk or
-            slab launched from a thread of its own. Results do not depend on it. None (default): the usable
-            cores (``$PIAVATAR_SIM_WORKERS`` if set); 1: every launch in the calling thread. P2G stays one
-            launch (a scatter split over threads needs a grid per thread and their sum). Ignored on CUDA.
+        cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): P2G's physics
+            and kinematic scatters run as two launches, G2P (a gather: each particle reads the grid and
+            writes only itself) as this many chunks of the particles, the grid clear and update as
+            ``GRID_SLABS`` slabs of the active box, each launched from a thread of its own. Results do not
+            depend on it. None (default): the usable cores (``$PIAVATAR_SIM_WORKERS`` if set); 1: every
+            launch in the calling thread. Work too small to pay for a thread (``MIN_CHUNK_PARTICLES``,
+            ``MIN_SPLIT_P2G_PARTICLES``, ``MIN_SLAB_NODES``) runs as one launch. Ignored on CUDA.
     """
 
     method: str = "decoupled"
@@ -882,7 +883,7 @@ class MPMSolver:
                             ("max_speed", float(min(o.max_speed_mps, 3.0e38))),
                             ("kinematic_mass_shared", int(self.kinematic_mass_shared))):
             setattr(self._params, name, value)
-        self._health_view = _health_view(self._health, self._health_speed, self.escaped, 0)
+        self._health_view = _make_health_view(self._health, self._health_speed, self.escaped, 0)
         self._setup_cpu_chunks(options.cpu_threads)
         log.info("MPM: %d particles, grid %s at dx=%.4f m, %d contact field(s), %d kinematic field(s), method %s, "
                  "wave speed %.2f m/s", n, shape, grid.dx, self.num_bodies, self.num_fields, options.method,
@@ -929,14 +930,14 @@ class MPMSolver:
         return num_fields > 0 and all(np.array_equal(kinematic_field == g, contact_field == g) for g in range(num_fields))
 
     def _setup_cpu_chunks(self, threads: int | None) -> None:
-        """The particle ranges of the CPU gathers (``SolverOptions.cpu_threads``), each with its own
-        health record (folded into the solver's after every G2P)."""
+        """The CPU threads (``SolverOptions.cpu_threads``): G2P's particle ranges, each with its own health
+        record (folded into the solver's after every G2P), and the grid slabs' contact-impulse sums."""
         n, dev = self.num_particles, self.device
         self._workers = (_cpu_workers() if threads is None else int(threads)) if dev.is_cpu else 1
         count = max(1, min(self._workers, n // max(MIN_CHUNK_PARTICLES, 1)))
         edges = np.linspace(0, n, count + 1).round().astype(np.int64)
         self._chunks = tuple((int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
-        self._chunk_health = [_health_view(wp.full(2, _INT_MAX, dtype=int, device=dev), wp.zeros(1, dtype=float, device=dev),
+        self._chunk_health = [_make_health_view(wp.full(2, _INT_MAX, dtype=int, device=dev), wp.zeros(1, dtype=float, device=dev),
                                            wp.zeros(1, dtype=int, device=dev), lo) for lo, _ in self._chunks[1:]]
         if count > 1:
             log.info("CPU G2P: %d chunks of ~%d particles, one thread each", count, n // count)
