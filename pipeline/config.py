@@ -363,7 +363,7 @@ class SimConfig:
     skip_idle_tolerance_m: float = _option(1.0e-3, solver="skip_idle_tolerance_m", gt=0)
     """Largest deviation [m] from its pose of an avatar that is skipped (what it jumps when skipping
     starts), and the most an object may move over 10 frames and still sleep."""
-    cpu_threads: Optional[int] = _option(None, solver="cpu_threads", ge=1, le=64, noun="an integer")
+    cpu_threads: Optional[int] = _option(None, solver="cpu_threads", ge=1, le=64)
     """CPU only: threads of the simulation's kernels (Warp's CPU kernels use one core each): G2P runs as this
     many chunks of the particles, the grid clear and update as 4 slabs of the active box, each on a thread;
     results do not depend on it. null: the usable cores (``$PIAVATAR_SIM_WORKERS`` if set); 1: no threads.
@@ -776,7 +776,8 @@ def _validate(cfg: Config, errors: list[str]) -> None:
     for i, o in enumerate(cfg.objects):
         if o.youngs_modulus_pa is not None and o.wave_speed_mps is not None:
             errors.append(f"objects[{i}].wave_speed_mps: give either youngs_modulus_pa or wave_speed_mps (it sets the "
-                          f"modulus from the density), got both ({o.youngs_modulus_pa} Pa, {o.wave_speed_mps} m/s)")
+                          f"modulus from the density), got both ({o.youngs_modulus_pa} Pa, {o.wave_speed_mps} m/s); "
+                          f"set objects.{i}.wave_speed_mps=null to fix the modulus")
         if any(v <= 0 for v in o.size_m):
             errors.append(f"objects[{i}].size_m: must be > 0 on every axis, got {o.size_m}")
         if all(v == 0 for v in o.axis):
