@@ -513,15 +513,27 @@ def main_stress(argv: list[str] | None = None) -> int:
                         help="a handful of cases; exit 1 unless every case inside the stable envelope is stable")
     parser.add_argument("--out", default=None, help="output folder (default: outputs/stress[_quick]/)")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="overrides sim.device")
+    parser.add_argument("--cache-dir", default=None, metavar="DIR",
+                        help="prepared-scene cache to read and fill (default: a temporary one, removed at the end)")
+    parser.add_argument("--prepare-only", action="store_true",
+                        help="with --cache-dir: prepare every case's scene there and simulate nothing (then run the "
+                             "stress map from that cache elsewhere, e.g. on a GPU machine without the body model)")
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
     _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
 
-    from .stress import envelope_failures, full_cases, quick_cases, run_stress
+    from .stress import envelope_failures, full_cases, prepare_stress_scenes, quick_cases, run_stress
 
+    cases = quick_cases() if args.quick else full_cases()
+    if args.prepare_only:
+        if args.cache_dir is None:
+            parser.error("--prepare-only needs --cache-dir DIR (where the prepared scenes go)")
+        entries = prepare_stress_scenes(cases, args.cache_dir, progress=not args.quiet)
+        print(f"prepared {len(entries)} scene(s) for {len(cases)} case(s) in {args.cache_dir}")
+        return 0
     out = Path(args.out) if args.out else REPO / "outputs" / ("stress_quick" if args.quick else "stress")
-    rows = run_stress(quick_cases() if args.quick else full_cases(), out, device=args.device, progress=not args.quiet)
+    rows = run_stress(cases, out, device=args.device, cache_dir=args.cache_dir, progress=not args.quiet)
     for r in rows:
         print(f"{r['case']:32s} {r['status']:9s} {'in ' if r['in_envelope'] else 'out'} envelope  "
               f"substeps/frame {r['max_substeps_per_frame'] or '-'}  sim {r['sim_s']:.1f} s  {r['detail'][:120]}")

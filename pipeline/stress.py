@@ -39,7 +39,8 @@ from typing import Any, Sequence
 from ._io import atomic_open, write_atomic
 
 __all__ = ["STATUSES", "BASELINE", "ENVELOPE", "STRESS_SCENE", "StressCase", "speed_bound", "classify",
-           "case_overrides", "quick_cases", "full_cases", "in_envelope", "run_case", "run_stress",
+           "case_overrides", "quick_cases", "full_cases", "in_envelope", "case_config", "prepare_stress_scenes",
+           "run_case", "run_stress",
            "envelope_failures", "write_stress"]
 
 log = logging.getLogger(__name__)
@@ -207,6 +208,41 @@ def full_cases() -> list[StressCase]:
     return out
 
 
+def case_config(case: StressCase, *, config: str | os.PathLike | None = None, extra_overrides: Sequence[str] = (),
+                device: str | None = None):
+    """The ``Config`` of one case: ``config`` (default ``configs/default.yaml``) with ``STRESS_SCENE``, the
+    case's overrides, ``extra_overrides`` and ``sim.device=device`` (when given) applied in that order."""
+    from .config import load_config
+
+    overrides = list(STRESS_SCENE) + case_overrides(case) + list(extra_overrides)
+    if device is not None:
+        overrides.append(f"sim.device={device}")
+    return load_config(config, overrides)
+
+
+def prepare_stress_scenes(cases: Sequence[StressCase], cache_dir: str | os.PathLike, *,
+                          config: str | os.PathLike | None = None, extra_overrides: Sequence[str] = (),
+                          progress: bool = True) -> list[Path]:
+    """Prepare every case's scene into the scene cache ``cache_dir`` and simulate nothing; returns the
+    distinct cache entries (cases that differ only in solver settings share one).
+
+    A later ``run_stress`` with the same ``cache_dir`` then loads the scenes instead of building them, so
+    the stress map can run on a machine without the avatar's body model (e.g. a GPU machine).
+    """
+    from tqdm import tqdm
+
+    from .cache import prepare_scene_cached, scene_cache_key
+
+    entries: list[Path] = []
+    for case in tqdm(list(cases), desc="prepare", unit="case", disable=not progress):
+        cfg = case_config(case, config=config, extra_overrides=extra_overrides)
+        path = Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz"
+        if path not in entries:
+            prepare_scene_cached(cfg, cache_dir)
+            entries.append(path)
+    return entries
+
+
 def run_case(case: StressCase, run_dir: str | os.PathLike, *, config: str | os.PathLike | None = None,
              extra_overrides: Sequence[str] = (), device: str | None = None,
              cache_dir: str | os.PathLike | None = None) -> dict:
@@ -215,14 +251,10 @@ def run_case(case: StressCase, run_dir: str | os.PathLike, *, config: str | os.P
     tracking error at the last frame and the particle count."""
     from sim import SimulationError
 
-    from .config import load_config
     from .run import run
 
     values = case.values()
-    overrides = list(STRESS_SCENE) + case_overrides(case) + list(extra_overrides)
-    if device is not None:
-        overrides.append(f"sim.device={device}")
-    cfg = load_config(config, overrides)
+    cfg = case_config(case, config=config, extra_overrides=extra_overrides, device=device)
     bound = speed_bound(values["speed_mps"])
     row: dict[str, Any] = {"case": case.name, "group": case.group, **values, "in_envelope": in_envelope(values),
                            "speed_bound_mps": bound, "status": "", "detail": "", "substeps_run": None,

@@ -7,12 +7,10 @@
 #   call 2: carry .warp-b .fitgpu/anny_fit_body.pt.xz; bash bench/gpu/fit.sh
 # The GPU machine has no anny: the fit loads Anny's exported body (gaussians.avatars.anny_body).
 set -u
-[ -d /tmp/site/warp ] || { cp .warp-b/part.* /tmp/warp-parts/ && mkdir -p /tmp/site && cat /tmp/warp-parts/part.* | xz -d | tar x -C /tmp/site; }
-export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.cache/warp PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-xz -d -c .fitgpu/anny_fit_body.pt.xz > /tmp/anny_fit_body.pt
-step() { local limit=$1; shift; echo "=== $* (limit ${limit}s)"; local t0=$(date +%s); timeout "$limit" "$@"; echo "=== rc=$? in $(( $(date +%s) - t0 )) s"; }
-step 150 bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body /tmp/anny_fit_body.pt --device cuda --repeat-first 2>&1 | grep -v '^Warp\|^   \|Module .* load on device'"
-step 120 bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body /tmp/anny_fit_body.pt --device cuda --gaussians 100000 --cases star:z_up_cm,t:y_down_m 2>&1 | grep -v '^Warp\|^   \|Module .* load on device'"
-step 90 bash -c "PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/check_cuda.py 2>&1 | grep -v '^ '"
-step 150 bash -c "PIAVATAR_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests/render/test_sh_device.py tests/pipeline/test_sh_follows_limb.py 2>&1 | tail -15"
+source bench/gpu/lib.sh
+B=/tmp/stage/anny_fit_body.pt
+quiet="grep -v '^Warp\|^   \|Module .* load on device'"
+step fit_6000 150 "$B /tmp/fitcases" bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body $B --device cuda --repeat-first 2>&1 | $quiet"
+step fit_100000 120 "$B /tmp/fitcases" bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body $B --device cuda --gaussians 100000 --cases star:z_up_cm,t:y_down_m 2>&1 | $quiet"
+step check_cuda 90 - bash -c "PYTHONPATH=$PYTHONPATH:$PWD/bench/gpu/shim python3 bench/gpu/check_cuda.py 2>&1 | grep -v '^ '"
+step sh_device_tests 150 - bash -c "PIAVATAR_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests/render/test_sh_device.py tests/pipeline/test_sh_follows_limb.py 2>&1 | tail -15"

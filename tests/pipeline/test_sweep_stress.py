@@ -217,13 +217,26 @@ def test_heatmap_without_matplotlib_draws_numpy_cells(tmp_path, monkeypatch):
 
 
 def test_stress_quick_command(tmp_path):
-    """``stress_test.py --quick`` as CI runs it (~35 s on the 2-core CPU): every case inside the envelope
+    """``stress_test.py --quick`` as CI runs it (~40 s on the 2-core CPU): every case inside the envelope
     is stable, and the forced case outside it (E = 1e7 Pa, one substep per frame: dt = 84 dx / c, c the
-    elastic wave speed) is caught as unstable."""
-    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "stress_test.py"), "--quick", "--device", "cpu",
-                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    elastic wave speed) is caught as unstable. The scenes are prepared first (``--prepare-only``) and the
+    map then runs from that cache with the body model unimportable, as on a GPU machine without Anny."""
+    script, cache = str(REPO / "scripts" / "stress_test.py"), tmp_path / "cache"
+    proc = subprocess.run([sys.executable, script, "--quick", "--prepare-only"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "--prepare-only needs --cache-dir" in proc.stderr, proc.stderr[-2000:]
+    proc = subprocess.run([sys.executable, script, "--quick", "--prepare-only", "--cache-dir", str(cache), "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    # five cases, five scenes: each differs from the others in the avatar's material or the ball's speed
+    assert f"prepared 5 scene(s) for 5 case(s) in {cache}" in proc.stdout and len(list(cache.glob("*.npz"))) == 5
+    without_anny = ("import sys; sys.modules['anny'] = None; from pipeline.cli import main_stress; "
+                    "sys.exit(main_stress(sys.argv[1:]))")
+    proc = subprocess.run([sys.executable, "-c", without_anny, "--quick", "--device", "cpu", "--cache-dir", str(cache),
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=900, cwd=REPO)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "every case inside the stable envelope is stable" in proc.stdout
+    hits = [json.loads(p.read_text())["timing"]["scene_cache_hit"] for p in sorted(tmp_path.glob("runs/*/metrics.json"))]
+    assert hits == [True] * len(quick_cases()), hits
     rows = {r["case"]: r for r in csv.DictReader((tmp_path / "stress.csv").open())}
     assert list(rows) == [c.name for c in quick_cases()]
     inside = [r for r in rows.values() if r["in_envelope"] == "True"]
