@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Every GPU step of the open issues, in issue order, as one command that can be repeated: each call runs the
 # steps that fit its time budget and whose files are there (bench/gpu/lib.sh), the next call goes on.
-#   call 1: carry .warp-a, .fitgpu/fitcase_*.npz and bench/scene_ag_n1.npz (62 MiB with the tree);
-#           mkdir -p /tmp/warp-parts /tmp/fitcases /tmp/stage && cp .warp-a/part.* /tmp/warp-parts/
-#           && cp .fitgpu/*.npz /tmp/fitcases/ && cp bench/scene_ag_n1.npz /tmp/stage/
-#   call 2: carry .warp-b .fitgpu/anny_fit_body.pt.xz; bash bench/gpu/run_all.sh
-#   call 3: carry bench/scene_{default,smplx,kick75}_n1.npz .plainref .survivegpu; bash bench/gpu/run_all.sh
-#   call 4+: (nothing new to carry) bash bench/gpu/run_all.sh, until every step says done
+#   call 1: carry .warp-a and .fitgpu/anny_fit_body.pt.xz (62 MiB with the tree);
+#           mkdir -p /tmp/warp-parts /tmp/stage && cp .warp-a/part.* /tmp/warp-parts/
+#           && xz -d -c .fitgpu/anny_fit_body.pt.xz > /tmp/stage/anny_fit_body.pt
+#   call 2: carry .warp-b, .fitgpu/fitcase_*.npz, bench/scene_{default,smplx,kick75}_n1.npz, .plainref, .survivegpu
+#           (59 MiB); bash bench/gpu/run_all.sh
+#   call 3: carry bench/scene_ag_n1.npz; bash bench/gpu/run_all.sh      (then again, carrying nothing, until every
+#           step says done)
 set -u
 export GPU_DEADLINE=$(( $(date +%s) + ${GPU_BUDGET_S:-560} ))
 bash bench/gpu/fit.sh
