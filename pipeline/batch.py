@@ -134,13 +134,13 @@ def quiet_worker() -> None:
 def _prepare_task(config: str, overrides: Sequence[str], cache_dir: str, ship: bool) -> bytes | None:
     """Prepare (or find in ``cache_dir``) the scene of one config; its ``.npz`` bytes to share with other
     processes when ``ship`` (None in-process: the runs read the cache file itself)."""
-    from .cache import prepare_scene_cached, scene_cache_key
+    from .cache import prepare_scene_cached, scene_cache_key, scene_cache_path
     from .config import load_config
 
     quiet_worker()
     cfg = load_config(config, list(overrides))
     prepare_scene_cached(cfg, cache_dir)
-    return (Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz").read_bytes() if ship else None
+    return scene_cache_path(cache_dir, scene_cache_key(cfg)).read_bytes() if ship else None
 
 
 def ensure_cached_scene(cache_dir: str | os.PathLike, key: str, data: bytes | None) -> None:
@@ -148,7 +148,9 @@ def ensure_cached_scene(cache_dir: str | os.PathLike, key: str, data: bytes | No
     node without the shared folder, or a fresh cache), atomically."""
     if data is None:
         return
-    path = Path(cache_dir) / f"scene-{key}.npz"
+    from .cache import scene_cache_path
+
+    path = scene_cache_path(cache_dir, key)
     if path.is_file() and path.stat().st_size == len(data):
         return
     path.parent.mkdir(parents=True, exist_ok=True)

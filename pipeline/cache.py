@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .config import AVATAR_SERVO_KEYS, SCENE_KEYS, Config
 
-__all__ = ["SCENE_KEYS", "scene_cache_key", "prepare_scene_cached"]
+__all__ = ["SCENE_KEYS", "scene_cache_key", "scene_cache_path", "prepare_scene_cached"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +65,11 @@ def scene_cache_key(cfg: Config) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def scene_cache_path(cache_dir: str | Path, key: str) -> Path:
+    """The cache entry of the scene with key ``key`` (``scene_cache_key``): ``cache_dir/scene-<key>.npz``."""
+    return Path(cache_dir) / f"scene-{key}.npz"
+
+
 def prepare_scene_cached(cfg: Config, cache_dir: str | Path | None):
     """``(scene, hit)``: the scene from ``cache_dir/scene-<key>.npz`` when present, else prepared and saved.
 
@@ -75,7 +80,7 @@ def prepare_scene_cached(cfg: Config, cache_dir: str | Path | None):
 
     if cache_dir is None:
         return prepare_scene(cfg), False
-    path = Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz"
+    path = scene_cache_path(cache_dir, scene_cache_key(cfg))
     if path.is_file():
         try:
             scene = load_scene(path)

@@ -526,9 +526,16 @@ def main_stress(argv: list[str] | None = None) -> int:
     from .stress import envelope_failures, full_cases, prepare_stress_scenes, quick_cases, run_stress
 
     cases = quick_cases() if args.quick else full_cases()
+    if args.prepare_only and args.cache_dir is None:
+        parser.error("--prepare-only needs --cache-dir DIR (where the prepared scenes go)")
+    if args.cache_dir is not None:
+        try:
+            Path(args.cache_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            print(f"error: --cache-dir {args.cache_dir}: cannot create it ({e.strerror}); give a writable folder",
+                  file=sys.stderr)
+            return 2
     if args.prepare_only:
-        if args.cache_dir is None:
-            parser.error("--prepare-only needs --cache-dir DIR (where the prepared scenes go)")
         entries = prepare_stress_scenes(cases, args.cache_dir, progress=not args.quiet)
         print(f"prepared {len(entries)} scene(s) for {len(cases)} case(s) in {args.cache_dir}")
         return 0

@@ -231,15 +231,17 @@ def prepare_stress_scenes(cases: Sequence[StressCase], cache_dir: str | os.PathL
     """
     from tqdm import tqdm
 
-    from .cache import prepare_scene_cached, scene_cache_key
+    from .cache import prepare_scene_cached, scene_cache_key, scene_cache_path
 
     entries: list[Path] = []
     for case in tqdm(list(cases), desc="prepare", unit="case", disable=not progress):
         cfg = case_config(case, config=config, extra_overrides=extra_overrides)
-        path = Path(cache_dir) / f"scene-{scene_cache_key(cfg)}.npz"
-        if path not in entries:
+        path = scene_cache_path(cache_dir, scene_cache_key(cfg))
+        if path in entries:
+            continue
+        if not path.is_file():  # an entry already there is kept, not loaded
             prepare_scene_cached(cfg, cache_dir)
-            entries.append(path)
+        entries.append(path)
     return entries
 
 

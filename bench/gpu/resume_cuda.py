@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -129,10 +130,9 @@ def main() -> int:
     cmd = [sys.executable, str(REPO / "scripts" / "simulate_and_render.py"), args.config, "--no-render",
            "--out", str(out / "killed"), *sets]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    kill_cache = REPO / "outputs" / "cache"
+    kill_cache = REPO / "outputs" / "cache"  # the command's own cache
     if Path(args.cache_dir).resolve() != kill_cache.resolve():
-        kill_cache.parent.mkdir(parents=True, exist_ok=True)
-        os.system(f"mkdir -p {kill_cache} && cp -n {args.cache_dir}/*.npz {kill_cache}/")
+        shutil.copytree(args.cache_dir, kill_cache, dirs_exist_ok=True)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     ckpt = out / "killed" / CHECKPOINT_DIR / "checkpoint.pkl"
     seen, last, deadline = 0, None, time.time() + 300

@@ -224,6 +224,12 @@ def test_stress_quick_command(tmp_path):
     script, cache = str(REPO / "scripts" / "stress_test.py"), tmp_path / "cache"
     proc = subprocess.run([sys.executable, script, "--quick", "--prepare-only"], capture_output=True, text=True)
     assert proc.returncode == 2 and "--prepare-only needs --cache-dir" in proc.stderr, proc.stderr[-2000:]
+    blocked = tmp_path / "a_file"
+    blocked.write_text("")
+    proc = subprocess.run([sys.executable, script, "--quick", "--prepare-only", "--cache-dir", str(blocked / "cache")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and f"--cache-dir {blocked / 'cache'}: cannot create it" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
     proc = subprocess.run([sys.executable, script, "--quick", "--prepare-only", "--cache-dir", str(cache), "--quiet"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
