@@ -36,7 +36,7 @@ __all__ = [
     "benchmark_simulation", "benchmark_table3", "prepare_copies", "copies_config", "load_bench_scene",
     "save_bench_settings", "bench_settings", "compress_npz", "settings_path", "scene_paths", "parse_counts",
     "auto_gap", "table3_markdown", "write_table3", "TABLE3_COLUMNS", "TABLE3_NOTES", "PLAIN_REFERENCE",
-    "plain_reference", "compare_with_plain",
+    "plain_reference", "compare_with_plain", "cell_ordered",
 ]
 
 log = logging.getLogger(__name__)
@@ -573,6 +573,15 @@ def compress_npz(path: str | os.PathLike) -> Path:
     with atomic_open(path, "wb") as f:
         np.savez_compressed(f, **arrays)
     return path
+
+
+def cell_ordered(scene):
+    """``scene`` with its particles stored in grid order (``sim.cell_order`` within each body), the same simulation."""
+    from sim import cell_order
+
+    from .scene import reorder_particles
+
+    return reorder_particles(scene, cell_order(scene.particles.positions, scene.grid, scene.particles.body))
 
 
 def load_bench_scene(path: str | os.PathLike):

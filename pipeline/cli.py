@@ -170,6 +170,9 @@ def main_benchmark(argv: list[str] | None = None) -> int:
                         help="also time the plain dense reference (../shared/bench/plain_dense_mpm.py, run as a subprocess) "
                              "on the same particle and node counts, alternately with ours (--rounds), and print the ratio")
     parser.add_argument("--rounds", type=int, default=2, help="--compare-plain: rounds of ours then the reference")
+    parser.add_argument("--particle-order", choices=["input", "cell"], default="input",
+                        help="cell: time the scene with its particles stored in grid order (sim.cell_order within each "
+                             "body; pipeline.scene.reorder_particles), the same simulation; input: as prepared")
     parser.add_argument("--plain-reference", default=None, help="--compare-plain: the reference script (default: "
                                                                 "../shared/bench/plain_dense_mpm.py beside the checkout)")
     _add_logging_flags(parser)
@@ -206,6 +209,8 @@ def main_benchmark(argv: list[str] | None = None) -> int:
             return 2
         if args.prepare_only:
             return 0
+        if args.particle_order == "cell":
+            scenes = {n: (bench.cell_ordered(scene), settings) for n, (scene, settings) in scenes.items()}
         method = args.method or (cfg.sim.method if cfg is not None else "decoupled")
         result = bench.benchmark_table3(scenes, device=device, frames=args.frames, warmup_frames=args.warmup,
                                         method=method, repeats=args.repeats, render=not args.no_render,
@@ -228,6 +233,8 @@ def main_benchmark(argv: list[str] | None = None) -> int:
     else:
         scene, settings = bench.load_bench_scene(args.scene)
         method = args.method or "decoupled"
+    if args.particle_order == "cell":
+        scene = bench.cell_ordered(scene)
     kwargs = dict(method=method, frames=args.frames, warmup_frames=args.warmup, substeps=args.substeps,
                   options=settings.get("solver_options"))
     if args.compare_plain:
@@ -239,6 +246,7 @@ def main_benchmark(argv: list[str] | None = None) -> int:
             return 2
     else:
         result = bench.benchmark_simulation(scene, device=device, **kwargs)
+    result["particle_order"] = args.particle_order
     text = json.dumps(result, indent=2)
     print(text)
     if args.compare_plain:

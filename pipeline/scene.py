@@ -7,6 +7,7 @@ config by ``pipeline.scene_build.prepare_scene``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -19,7 +20,7 @@ from sim import GridSpec, KinematicRig, ParticleSet
 
 from ._io import atomic_open
 
-__all__ = ["RenderGroup", "AvatarTrack", "ObjectTrack", "Scene", "save_scene", "load_scene"]
+__all__ = ["RenderGroup", "AvatarTrack", "ObjectTrack", "Scene", "reorder_particles", "save_scene", "load_scene"]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +100,27 @@ class Scene:
         n = a.num_surface
         return lbs_numpy(r.canonical[:n], r.skin_indices[:n], r.skin_weights[:n], r.targets[frame])
 
+
+
+def reorder_particles(scene: Scene, order: np.ndarray) -> Scene:
+    """The same scene with its particles stored in ``order`` (shape (P,): new row ``i`` holds old particle
+    ``order[i]``, e.g. ``sim.solver.cell_order``). Everything that names particles by global index
+    follows: the rigs' ``driven_particles`` and the render groups' ``particle_index``; rig rows (so an
+    avatar's surface Gaussians, rows ``0..num_surface-1`` in their file's order), group rows and
+    object ranges stay as they are. The order must keep each object's particles in its own range."""
+    order = np.asarray(order, np.int64)
+    n = len(scene.particles)
+    if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
+        raise ValueError(f"order must be a permutation of 0..{n - 1}")
+    new_row = np.empty(n, np.int64)
+    new_row[order] = np.arange(n)
+    for o in scene.objects:
+        rows = new_row[o.start:o.start + o.count]
+        if o.count and (rows.min() != o.start or rows.max() != o.start + o.count - 1):
+            raise ValueError(f"order moves object {o.name!r}'s particles out of rows {o.start}..{o.start + o.count - 1}")
+    rigs = [dataclasses.replace(r, driven_particles=new_row[r.driven_particles].astype(np.int32)) for r in scene.rigs]
+    groups = [dataclasses.replace(g, particle_index=new_row[g.particle_index].astype(np.int32)) for g in scene.render_groups]
+    return dataclasses.replace(scene, particles=scene.particles.take(order), rigs=rigs, render_groups=groups)
 
 
 # ------------------------------------------------------------------------------------ file

@@ -5,10 +5,21 @@ Importing this package compiles nothing; kernels (``sim._kernels``) compile on f
 
 from ._kernels.kinematics import rotation_part
 from .kinematics import KinematicDriver, KinematicRig, kabsch_numpy, lbs_numpy
-from .solver import Control, GridSpec, Model, MPMSolver, ParticleSet, SimulationError, SolverOptions, State, lame_parameters
+from .solver import (
+    Control,
+    GridSpec,
+    Model,
+    MPMSolver,
+    ParticleSet,
+    SimulationError,
+    SolverOptions,
+    State,
+    cell_order,
+    lame_parameters,
+)
 
 __all__ = [
-    "GridSpec", "MPMSolver", "ParticleSet", "SolverOptions", "SimulationError", "lame_parameters", "Model", "State",
+    "GridSpec", "MPMSolver", "ParticleSet", "cell_order", "SolverOptions", "SimulationError", "lame_parameters", "Model", "State",
     "Control",
     "KinematicRig", "KinematicDriver", "kabsch_numpy", "lbs_numpy", "rotation_part",
 ]

@@ -39,7 +39,7 @@ from .idle import FramePlan, IdlePlanner
 from .kinematics import KinematicDriver, KinematicRig, rig_root_position
 from .materials import MATERIALS
 
-__all__ = ["GridSpec", "ParticleSet", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
+__all__ = ["GridSpec", "ParticleSet", "cell_order", "SolverOptions", "Model", "State", "Control", "MPMSolver", "SimulationError",
            "lame_parameters", "servo_conflict", "solver_memory_bytes"]
 
 log = logging.getLogger(__name__)
@@ -149,6 +149,29 @@ def response_rates(num_particles: int, rigs: "list[KinematicRig] | tuple", optio
         full = np.ones(len(rig.driven_particles), bool) if rig.kinematic_scale is None else np.asarray(rig.kinematic_scale) >= 1.0
         rates[rig.driven_particles[full]] = 1.0 / tau
     return rates
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Each of the low 16 bits of ``v`` moved to every third bit (the Morton interleave)."""
+    v = v.astype(np.uint64) & np.uint64(0xFFFF)
+    for shift, mask in ((16, 0x0000FF0000FF), (8, 0x00F00F00F00F), (4, 0x0C30C30C30C3), (2, 0x249249249249)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def cell_order(positions: np.ndarray, grid: "GridSpec", body: np.ndarray | None = None) -> np.ndarray:
+    """A storage order of particles that follows the grid: by ``body`` (shape (P,), int; each body's rows
+    stay one block, in body order), then by the Morton (Z-order) code of the grid cell holding the
+    particle, so that consecutive particles touch the same or neighbouring nodes (P2G and G2P then reuse
+    cached nodes; on CUDA a warp's atomics land together). Stable: particles of one cell keep their
+    relative order. Returns ``order`` (P,), int64: new row ``i`` holds old particle ``order[i]``."""
+    x = np.asarray(positions, np.float64)
+    cell = np.floor((x - np.asarray(grid.origin, np.float64)) / grid.dx).astype(np.int64)
+    cell = np.clip(cell, 0, np.asarray(grid.shape, np.int64) - 1)
+    key = _spread_bits(cell[:, 0]) | (_spread_bits(cell[:, 1]) << np.uint64(1)) | (_spread_bits(cell[:, 2]) << np.uint64(2))
+    if body is not None:
+        key = key | (np.asarray(body, np.uint64) << np.uint64(48))
+    return np.argsort(key, kind="stable")
 
 
 class SimulationError(RuntimeError):
@@ -297,6 +320,13 @@ class ParticleSet:
 
     def __len__(self) -> int:
         return len(self.positions)
+
+    def take(self, rows: np.ndarray) -> "ParticleSet":
+        """The particles ``rows`` (indices into this set, shape (Q,)), in that order."""
+        rows = np.asarray(rows)
+        per_particle = {f: getattr(self, f) for f in ParticleSet.__dataclass_fields__ if f != "label_names"}
+        return ParticleSet(**{f: None if a is None else a[rows] for f, a in per_particle.items()},
+                           label_names=self.label_names)
 
     def bodies(self, num_rigs: int) -> np.ndarray:
         """``body``, or where it is None its fallback: a driven particle's ``kinematic_field``, and body

@@ -219,7 +219,7 @@ def test_a_ply_avatar_config_prepares_a_scene_with_its_interior_rendered(anny, t
     assert len(inner.particle_index) > 1000
     np.testing.assert_allclose(inner.rest_covariances[:, 0, 0], (0.5 * 0.02) ** 2, rtol=1e-6)
     assert np.all((inner.opacities > 0) & (inner.opacities < 1))
-    x0 = scene.particles.positions[: len(anny.cloud)]
+    x0 = scene.particles.positions[scene.rigs[0].driven_particles[: len(anny.cloud)]]
     np.testing.assert_allclose(x0, anny.cloud.means, atol=1e-4)  # idle: the rest pose
 
     # no template (or "auto"): the template is fitted (tests/gaussians/test_template_fit.py); a missing file is an error

@@ -97,6 +97,12 @@ def test_single_scene_benchmark_keeps_its_json(table3, tmp_path):
     result = json.loads(out.read_text())
     assert result["method"] == "decoupled" and result["kinematic_fields"] == 1
     assert result["ms_per_substep"] > 0 and set(result["regions_ms"]) == {"clear", "p2g", "grid_update", "g2p"}
+    assert result["particle_order"] == "input"
+    # the same scene stored in grid order: the same simulation (the same substeps), timed
+    assert main_benchmark([str(table3 / "scene_n1.npz"), "--device", "cpu", "--frames", "1", "--warmup", "1",
+                           "--particle-order", "cell", "--out", str(out)]) == 0
+    cell = json.loads(out.read_text())
+    assert cell["particle_order"] == "cell" and cell["substeps_per_frame"] == result["substeps_per_frame"]
 
 
 def test_copies_config_shifts_avatars_and_objects_along_x():

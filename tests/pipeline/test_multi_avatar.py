@@ -30,7 +30,8 @@ def test_each_avatar_gets_its_particles_rig_field_and_render_group():
     assert [a.name for a in scene.avatars] == ["anny0", "anny1"]
     assert [a.rig for a in scene.avatars] == [0, 1]
     r0, r1 = scene.rigs
-    assert r0.driven_particles[0] == 0 and r1.driven_particles[0] == len(r0.driven_particles)
+    n0, n1 = len(r0.driven_particles), len(r1.driven_particles)  # each avatar one block of rows, in any order within it
+    assert np.array_equal(np.sort(r0.driven_particles), np.arange(n0)) and np.array_equal(np.sort(r1.driven_particles), n0 + np.arange(n1))
     p = scene.particles
     np.testing.assert_array_equal(p.kinematic_field[r1.driven_particles], 1)
     np.testing.assert_array_equal(p.contact_field[r0.driven_particles], 0)

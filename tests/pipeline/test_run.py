@@ -34,7 +34,7 @@ def test_scene_npz_round_trip(tmp_path):
     np.testing.assert_array_equal(again.rigs[0].targets, scene.rigs[0].targets)
     np.testing.assert_array_equal(again.render_groups[1].sh, scene.render_groups[1].sh)
     # the avatar starts exactly at its target pose
-    x0 = scene.particles.positions[: scene.avatars[0].num_surface]
+    x0 = scene.particles.positions[scene.rigs[0].driven_particles[: scene.avatars[0].num_surface]]
     np.testing.assert_allclose(x0, scene.target_positions(0, 0), atol=1e-6)
 
 
@@ -140,3 +140,39 @@ def test_a_broken_avatar_file_is_one_error_line_from_the_command(tmp_path, capsy
                         "--no-cache", "--out", str(tmp_path / "out"), "--device", "cpu"])
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
     assert rc == 2 and len(err) == 1 and "broken.ply: not a readable PLY" in err[0]
+
+
+def test_particle_storage_order_does_not_change_the_run(tmp_path):
+    """Scenes are stored in grid order (``sim.cell_order``); another order within each body is the same
+    simulation: a shuffled copy of the cached scene gives the same metrics, avatar and ball."""
+    from pipeline.cache import scene_cache_key, scene_cache_path
+    from pipeline.scene import reorder_particles
+
+    cfg = load_config(overrides=SMALL + ["sim.frames=6", "eval.frames=[6]", "render.enabled=false", "objects.0.position_m=[0.1, 0.3, 0.3]",
+                                         "objects.0.velocity_mps=[0.0, 0.0, -1.0]"])
+    cache = tmp_path / "cache"
+    first = run(cfg, tmp_path / "a", render=False, progress=False, cache_dir=cache).metrics
+    entry = scene_cache_path(cache, scene_cache_key(cfg))
+    scene = load_scene(entry)
+    body = scene.particles.body
+    order = np.lexsort((np.random.default_rng(1).random(len(body)), body))  # random within each body
+    shuffled = reorder_particles(scene, order)
+    assert np.mean(np.all(shuffled.particles.positions == scene.particles.positions, axis=1)) < 0.01
+    for r0, r1 in zip(scene.rigs, shuffled.rigs):  # every index follows the rows
+        np.testing.assert_array_equal(shuffled.particles.positions[r1.driven_particles], scene.particles.positions[r0.driven_particles])
+    for g0, g1 in zip(scene.render_groups, shuffled.render_groups):
+        np.testing.assert_array_equal(shuffled.particles.positions[g1.particle_index], scene.particles.positions[g0.particle_index])
+    save_scene(entry, shuffled)
+    second = run(cfg, tmp_path / "b", render=False, progress=False, cache_dir=cache).metrics
+    means = [[f["mean_m"] for f in m["per_frame"]] for m in (first, second)]
+    assert means[0][-1] > 1e-4  # the avatar moved off its pose (the ball falls onto it), so there is something to compare
+    np.testing.assert_allclose(means[1], means[0], rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(second["objects"][0]["com_m"], first["objects"][0]["com_m"], atol=1e-5)
+    with pytest.raises(ValueError, match="permutation"):
+        reorder_particles(scene, order[:-1])
+    if scene.objects:
+        o = scene.objects[0]
+        swap = np.arange(len(body))
+        swap[[0, o.start]] = swap[[o.start, 0]]
+        with pytest.raises(ValueError, match="out of rows"):
+            reorder_particles(scene, swap)

@@ -520,3 +520,29 @@ def test_a_driven_body_landing_as_commanded_is_not_stopped_early_by_the_ground()
     assert on_response.max() < 1e-3
     assert plain[-1] > 5 * max(on_response[-1], 1e-4)
     assert x[:, 1].min() >= 0.0  # and nothing goes below the ground
+
+
+def test_cell_order_follows_the_grid_within_each_body():
+    from sim import cell_order
+
+    grid = GridSpec.from_bounds([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], 0.05)
+    rng = np.random.default_rng(0)
+    x = rng.random((20000, 3))
+    body = rng.integers(0, 3, len(x))
+    body.sort()  # bodies are blocks of rows, as a scene stores them
+    order = cell_order(x, grid, body)
+    assert np.array_equal(np.sort(order), np.arange(len(x)))
+    np.testing.assert_array_equal(body[order], body)  # every body keeps its block of rows
+
+    def neighbours(rows):  # consecutive particles in the same or an adjacent cell
+        cell = np.floor((x[rows] - np.asarray(grid.origin)) / grid.dx).astype(int)
+        return float(np.mean(np.all(np.abs(np.diff(cell, axis=0)) <= 1, axis=1)))
+
+    assert neighbours(np.arange(len(x))) < 0.01 and neighbours(order) > 0.8
+    same = np.floor((x - np.asarray(grid.origin)) / grid.dx).astype(int)
+    key = [tuple(c) + (b,) for c, b in zip(same[order], body[order])]
+    firsts = {}
+    for i, k in enumerate(key):  # one cell's particles are one run of rows, in their old order
+        firsts.setdefault(k, []).append(order[i])
+    assert all(np.all(np.diff(v) > 0) for v in firsts.values())
+    assert len({k for i, k in enumerate(key) if i == 0 or key[i - 1] != k}) == len(firsts)
