@@ -29,6 +29,12 @@ material:
   youngs_modulus_pa: 1.0e5
   poisson_ratio: 0.35
   density_kgpm3: 1000.0
+  # Arms and hands 3x stiffer than the paper's uniform 1e5 Pa body: the palms meet at 2.8 m/s, and at 1e5 Pa
+  # (wave speed 10 m/s) they squash into each other at full size (hand gap -4.6 mm; +4.8 mm with these).
+  # The paper's uniform body is one switch away: --set 'material.regions={}'.
+  regions:
+    left_arm: {youngs_modulus_pa: 3.0e5}
+    right_arm: {youngs_modulus_pa: 3.0e5}
 render:
   width: 512
   height: 512

@@ -2,6 +2,7 @@
 # a step once per machine within the call's time budget, so a batch cut short by a call's limit goes on
 # where it stopped when the same command runs again (on the same, still warm machine).
 #   GPU_BUDGET_S: seconds this call may spend on steps (default 560; the call's limit is 600)
+#   GPU_ONLY: space-separated step names: this call runs only those (the rest wait; for a short device budget)
 #   step NAME LIMIT_S NEEDS CMD...: NEEDS is a space-separated list of files the step reads ('-': none); a
 #     step whose files are not there yet waits for a later call, one done (any exit status) is not re-run.
 [ -d /tmp/site/warp ] || { [ -f .warp-b/part.01 ] && cp .warp-b/part.* /tmp/warp-parts/ && mkdir -p /tmp/site \
@@ -21,6 +22,7 @@ step() {
   local name=$1 limit=$2 needs=$3 now f
   shift 3
   if grep -qxF "$name" "$GPU_DONE" 2>/dev/null; then echo "=== $name: done in an earlier call"; return 0; fi
+  if [ -n "${GPU_ONLY:-}" ] && [[ " $GPU_ONLY " != *" $name "* ]]; then echo "=== $name: not in GPU_ONLY, waits"; return 0; fi
   for f in $needs; do [ "$f" = - ] || [ -e "$f" ] || { echo "=== $name: waits for $f (carry it)"; return 0; }; done
   now=$(date +%s)
   if [ $(( now + limit )) -gt "$GPU_DEADLINE" ]; then

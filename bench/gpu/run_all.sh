@@ -8,6 +8,9 @@
 #           (59 MiB); bash bench/gpu/run_all.sh
 #   call 3: carry bench/scene_ag_n1.npz; bash bench/gpu/run_all.sh      (then again, carrying nothing, until every
 #           step says done)
+#   with little device time left, call 2 can carry only what resolves issues first: .warp-b,
+#   .fitgpu/fitcase_*_100000.npz, bench/scene_kick75_n1.npz and run
+#   GPU_ONLY="fit_100000 check_cuda sh_device_tests kick75" GPU_BUDGET_S=... bash bench/gpu/run_all.sh
 set -u
 export GPU_DEADLINE=$(( $(date +%s) + ${GPU_BUDGET_S:-560} ))
 bash bench/gpu/fit.sh
