@@ -162,8 +162,9 @@ def _spread_bits(v: np.ndarray) -> np.ndarray:
 def cell_order(positions: np.ndarray, grid: "GridSpec", body: np.ndarray | None = None) -> np.ndarray:
     """A storage order of particles that follows the grid: by ``body`` (shape (P,), int; each body's rows
     stay one block, in body order), then by the Morton (Z-order) code of the grid cell holding the
-    particle, so that consecutive particles touch the same or neighbouring nodes (P2G and G2P then reuse
-    cached nodes; on CUDA a warp's atomics land together). Stable: particles of one cell keep their
+    particle, so that consecutive particles touch the same or neighbouring nodes (meant for cache reuse in
+    P2G and G2P and for a CUDA warp's atomics to land together; what it pays: ``bench/NOTES.md``, session 12:
+    nothing on the CPU). Stable: particles of one cell keep their
     relative order. Returns ``order`` (P,), int64: new row ``i`` holds old particle ``order[i]``."""
     x = np.asarray(positions, np.float64)
     cell = np.floor((x - np.asarray(grid.origin, np.float64)) / grid.dx).astype(np.int64)
