@@ -231,7 +231,11 @@ def main_benchmark(argv: list[str] | None = None) -> int:
             bench.save_bench_settings(args.save_scene, settings)
         method = args.method or cfg.sim.method
     else:
-        scene, settings = bench.load_bench_scene(args.scene)
+        try:
+            scene, settings = bench.load_bench_scene(args.scene)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         method = args.method or "decoupled"
     if args.particle_order == "cell":
         scene = bench.cell_ordered(scene)

@@ -104,7 +104,7 @@ class Scene:
 
 def reorder_particles(scene: Scene, order: np.ndarray) -> Scene:
     """The same scene with its particles stored in ``order`` (shape (P,): new row ``i`` holds old particle
-    ``order[i]``, e.g. ``sim.solver.cell_order``). Everything that names particles by global index
+    ``order[i]``, e.g. ``sim.cell_order``). Everything that names particles by global index
     follows: the rigs' ``driven_particles`` and the render groups' ``particle_index``; rig rows (so an
     avatar's surface Gaussians, rows ``0..num_surface-1`` in their file's order), group rows and
     object ranges stay as they are. The order must keep each object's particles in its own range."""
@@ -160,9 +160,16 @@ def save_scene(path: str | os.PathLike, scene: Scene) -> Path:
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read a scene written by ``save_scene`` (NumPy only: no asset libraries needed)."""
+    import zipfile
+
     path = Path(path)
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, EOFError) as e:  # truncated or not an .npz: a ValueError, as the cache expects
+        raise ValueError(f"{path}: not a readable scene .npz ({e}); prepare it again") from None
+    if "meta" not in data:
+        raise ValueError(f"{path}: not a scene .npz (no 'meta' entry); prepare it with save_scene")
     meta = json.loads(str(data["meta"]))
     if meta.get("format") != _SCENE_FORMAT:
         raise ValueError(f"{path}: scene format must be {_SCENE_FORMAT}, got {meta.get('format')}")

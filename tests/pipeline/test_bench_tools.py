@@ -105,6 +105,14 @@ def test_single_scene_benchmark_keeps_its_json(table3, tmp_path):
     assert cell["particle_order"] == "cell" and cell["substeps_per_frame"] == result["substeps_per_frame"]
 
 
+def test_a_truncated_scene_is_one_error_line(table3, tmp_path, capsys):
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes((table3 / "scene_n1.npz").read_bytes()[:4000])
+    assert main_benchmark([str(cut), "--device", "cpu", "--frames", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{cut}: not a readable scene .npz" in err and "Traceback" not in err
+
+
 def test_copies_config_shifts_avatars_and_objects_along_x():
     from pipeline.config import config_from_dict
 

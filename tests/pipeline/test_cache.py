@@ -24,3 +24,16 @@ def test_second_preparation_is_a_cache_hit_with_identical_arrays(tmp_path):
     assert len(list(tmp_path.glob("scene-*.npz"))) == 1
     np.testing.assert_array_equal(first.particles.positions, second.particles.positions)
     np.testing.assert_array_equal(first.rigs[0].targets, second.rigs[0].targets)
+
+
+def test_a_truncated_entry_is_prepared_again(tmp_path):
+    from pipeline.cache import scene_cache_path
+
+    cfg = load_config(overrides=SMALL)
+    first, _ = prepare_scene_cached(cfg, tmp_path)
+    path = scene_cache_path(tmp_path, scene_cache_key(cfg))
+    path.write_bytes(path.read_bytes()[:5000])  # a run killed while writing it elsewhere, or a copy cut short
+    again, hit = prepare_scene_cached(cfg, tmp_path)
+    assert not hit
+    np.testing.assert_array_equal(again.particles.positions, first.particles.positions)
+    assert prepare_scene_cached(cfg, tmp_path)[1]  # the entry was rewritten whole
