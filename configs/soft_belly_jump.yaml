@@ -30,6 +30,8 @@ sim:
   pose_tracking_gain: 0.1
   response_damping: 0.2
   domain_margin_m: 0.4
+  skip_idle: false            # both runs simulated: alone, settled and fully driven, the run without
+                              # attenuation would otherwise move by LBS, its jiggle 0 by construction
 material:
   youngs_modulus_pa: 1.0e5
   poisson_ratio: 0.35
