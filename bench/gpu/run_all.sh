@@ -11,9 +11,13 @@
 #   with little device time left, call 2 can carry only what resolves issues first: .warp-b,
 #   .fitgpu/fitcase_*_100000.npz, bench/scene_kick75_n1.npz and run
 #   GPU_ONLY="fit_100000 check_cuda sh_device_tests kick75" GPU_BUDGET_S=... bash bench/gpu/run_all.sh
+#   GPU_DRY=1 bash bench/gpu/run_all.sh: the same steps on this CPU first (bench/gpu/lib.sh), to find what would
+#   fail there before a GPU call is spent on it
 set -u
+[ "${GPU_DRY:-0}" = 1 ] && : "${GPU_BUDGET_S:=36000}"
 export GPU_DEADLINE=$(( $(date +%s) + ${GPU_BUDGET_S:-560} ))
 bash bench/gpu/fit.sh
 bash bench/gpu/speed.sh
 bash bench/gpu/survive.sh
-echo "=== steps done on this machine: $(tr '\n' ' ' < /tmp/gpu_steps_done 2>/dev/null)"
+done_file=/tmp/gpu_steps_done; [ "${GPU_DRY:-0}" = 1 ] && done_file=/tmp/gpu_dry_steps_done
+echo "=== steps done on this machine: $(tr '\n' ' ' < $done_file 2>/dev/null)"

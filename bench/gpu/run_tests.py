@@ -1,4 +1,4 @@
-"""Run test functions of the given test modules on the GPU machine (no pytest there: bench/gpu/shim).
+"""Run test functions of the given test modules with bench/gpu/shim as pytest (a GPU machine without one).
 
     PYTHONPATH=...:bench/gpu/shim python3 bench/gpu/run_tests.py tests/render/test_gsplat_reference.py
 

@@ -14,13 +14,13 @@ set -u
 source bench/gpu/lib.sh
 S=/tmp/stage R=/tmp/stage/plain_dense_mpm.py ROUNDS=${ROUNDS:-3}
 for s in default smplx; do
-  step "plain_$s" 150 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device cuda --frames 8 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --out $OUT/${s}.json 2>&1 | tail -3"
+  step "plain_$s" 150 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 8 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --out $OUT/${s}.json 2>&1 | tail -3"
 done
-step plain_ag 240 "$S/scene_ag_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_ag_n1.npz --device cuda --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --out $OUT/ag1.json 2>&1 | tail -3"
-step table3_ag 120 "$S/scene_ag_n1.npz" bash -c "python3 scripts/benchmark.py '$S/scene_ag_n{n}.npz' --avatars 1 --device cuda --frames 4 --warmup 2 --repeats 3 --no-render --out $OUT/ag1_table3 2>&1 | tail -8"
+step plain_ag 240 "$S/scene_ag_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_ag_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --out $OUT/ag1.json 2>&1 | tail -3"
+step table3_ag 120 "$S/scene_ag_n1.npz" bash -c "python3 scripts/benchmark.py '$S/scene_ag_n{n}.npz' --avatars 1 --device $DEV --frames 4 --warmup 2 --repeats 3 --no-render --out $OUT/ag1_table3 2>&1 | tail -8"
 # issue 16: one default kick's simulation on this GPU (75 frames, every body every frame), for the N-GPU projection
-step kick75 120 "$S/scene_kick75_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_kick75_n1.npz --device cuda --frames 74 --warmup 1 --out $OUT/kick75.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('$OUT/kick75.json')); print('kick75', d['ms_per_substep'], sum(d['substeps_per_frame']), d['kinematic_ms_per_frame'])\""
+step kick75 120 "$S/scene_kick75_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_kick75_n1.npz --device $DEV --frames 74 --warmup 1 --out $OUT/kick75.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('$OUT/kick75.json')); print('kick75', d['ms_per_substep'], sum(d['substeps_per_frame']), d['kinematic_ms_per_frame'])\""
 # issue 14's particle-order lever: the same scene as prepared (input) and stored in grid order (cell), alternately
 for s in default ag; do
-  step "order_$s" 150 "$S/scene_${s}_n1.npz" bash -c "for o in input cell input cell; do python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device cuda --frames 4 --warmup 2 --particle-order \$o --out /tmp/order_${s}.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/order_${s}.json')); print('order_$s', '\$o', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done"
+  step "order_$s" 150 "$S/scene_${s}_n1.npz" bash -c "for o in input cell input cell; do python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --particle-order \$o --out /tmp/order_${s}.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/order_${s}.json')); print('order_$s', '\$o', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done"
 done

@@ -172,7 +172,12 @@ class AnnyBody:
         self.vw = m.vertex_bone_weights.to(**on)  # (V, k)
         self.to_world = torch.tensor(ANNY_TO_WORLD, **on)
         self.hips = self.names.index("Hips")
+        # The same weights dense, (V, J): LBS as one matmul whose backward is one too. Gathering transforms[vidx]
+        # instead makes the backward an index-accumulate of V k entries onto J = 31 bones, serialised on a GPU.
+        self.weights = torch.zeros((len(self.vidx), len(self.names)), **on).scatter_add_(1, self.vidx, self.vw)
+        self._bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], **on)  # the homogeneous row, made once (no copy per call)
         self._slice_key = None
+        self._weights_key = None
 
     def phenotype_tensor(self, values: "dict[str, object]"):
         """(1, P) phenotype in Anny's label order on the device; missing labels 0.5."""
@@ -212,21 +217,27 @@ class AnnyBody:
         return v + offset, h + offset
 
     def skinning(self, heads, local_rotations):
-        """FK (J, 4, 4): ``S_j = S_parent (T(h_j) R_j T(-h_j))``."""
+        """FK (J, 4, 4): ``S_j = S_parent (T(h_j) R_j T(-h_j))``; the local transforms in one batch, then one
+        product per joint down the chain (every op here is a kernel launch on a GPU)."""
         t = self.torch
+        offsets = heads - (local_rotations @ heads[:, :, None])[:, :, 0]
+        local = t.cat([t.cat([local_rotations, offsets[:, :, None]], dim=2), self._bottom.expand(len(heads), 1, 4)], dim=1)
         s = [None] * len(self.names)
-        bottom = t.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=self.dtype, device=self.device)
         for j, p in enumerate(self.parents):
-            r = local_rotations[j]
-            local = t.cat([t.cat([r, (heads[j] - r @ heads[j])[:, None]], dim=1), bottom], dim=0)
-            s[j] = local if p < 0 else s[p] @ local
+            s[j] = local[j] if p < 0 else s[p] @ local[j]
         return t.stack(s)
 
     def posed(self, verts, transforms, rows=None, normals=None):
         """LBS of vertices (V, 3) (the ``rows`` of the mesh, all when None) by transforms (J, 4, 4),
         with Anny's weights; with rest ``normals`` (V, 3) also their blended rotation (not renormalised)."""
-        vidx, vw = (self.vidx, self.vw) if rows is None else (self.vidx[rows], self.vw[rows])
-        blended = self.torch.einsum("vk,vkab->vab", vw, transforms[vidx])  # (V, 4, 4)
+        if rows is None:
+            weights = self.weights
+        else:
+            key = (rows.data_ptr(), len(rows))
+            if self._weights_key != key:  # the rows are reused across iterations
+                self._weights_key, self._rows_weights = key, self.weights[rows]
+            weights = self._rows_weights
+        blended = (weights @ transforms.reshape(len(transforms), 16)).reshape(-1, 4, 4)  # (V, 4, 4)
         out = (blended[:, :3, :3] @ verts[:, :, None])[:, :, 0] + blended[:, :3, 3]
         if normals is None:
             return out

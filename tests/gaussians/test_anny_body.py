@@ -51,6 +51,40 @@ def test_exported_body_gradients_equal_anny(bodies):
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-12, atol=1e-14)
 
 
+def test_lbs_and_fk_equal_the_per_bone_reference_values_and_gradients(bodies):
+    """``posed`` (a dense (V, J) weight matmul) and ``skinning`` (batched local transforms) against Anny's
+    sparse weights gathered per vertex and FK built joint by joint: the same values and gradients."""
+    from gaussians.avatars.template_fit import _rotvec_to_matrix
+
+    body = bodies[0]
+    g = torch.Generator().manual_seed(0)
+    J = len(body.names)
+    rot = _rotvec_to_matrix(torch, 0.4 * torch.randn(J, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    heads = torch.randn(J, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    rows = torch.as_tensor(body.visible[::7])
+    v, n = (torch.randn(len(rows), 3, generator=g, dtype=torch.float64) for _ in range(2))
+
+    def reference():
+        s = []
+        for j, p in enumerate(body.parents):
+            local = torch.eye(4, dtype=torch.float64).index_put((torch.arange(3)[:, None], torch.arange(3)), rot[j])
+            local = local.index_put((torch.arange(3), torch.tensor(3)), heads[j] - rot[j] @ heads[j])
+            s.append(local if p < 0 else s[p] @ local)
+        s = torch.stack(s)
+        blended = torch.einsum("vk,vkab->vab", body.vw[rows], s[body.vidx[rows]])
+        return s, (blended[:, :3, :3] @ v[:, :, None])[:, :, 0] + blended[:, :3, 3], (blended[:, :3, :3] @ n[:, :, None])[:, :, 0]
+
+    s = body.skinning(heads, rot)
+    ours = (s, *body.posed(v, s, rows, n))
+    ref = reference()
+    for a, b in zip(ours, ref):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-13)
+    grads = [torch.autograd.grad(sum(x.square().sum() for x in out), (rot, heads)) for out in (ours, ref)]
+    for a, b in zip(*grads):
+        assert a.abs().max() > 0
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_broken_body_files_are_one_error(bodies, tmp_path):
     _, _, path = bodies
     cut = tmp_path / "cut.pt"

@@ -1,4 +1,4 @@
-"""Minimal stand-in for pytest on the GPU machine (no registry there): raises and mark.parametrize only."""
+"""Minimal stand-in for pytest on the GPU machine, used only where it has none: raises, approx, mark.parametrize, skip."""
 import contextlib, re
 
 
@@ -50,3 +50,18 @@ def importorskip(name, reason=None):
 
 
 mark = _Mark()
+
+
+class approx:
+    """``x == approx(expected, rel=1e-6, abs=1e-12)`` for numbers and array-likes, as pytest's default tolerances."""
+
+    def __init__(self, expected, rel=None, abs=None):
+        self.expected, self.rel, self.abs = expected, 1e-6 if rel is None else rel, 1e-12 if abs is None else abs
+
+    def __eq__(self, actual):
+        import numpy as np
+        a, e = np.asarray(actual, dtype=float), np.asarray(self.expected, dtype=float)
+        return bool(np.all(np.abs(a - e) <= np.maximum(self.rel * np.abs(e), self.abs)))
+
+    def __repr__(self):
+        return f"approx({self.expected!r}, rel={self.rel}, abs={self.abs})"
