@@ -31,7 +31,7 @@ for f in bench/scene_*_n1.npz .plainref/plain_dense_mpm.py .survivegpu/*.tar.xz;
   [ -f "$f" ] && [ ! -f "/tmp/stage/$(basename "$f")" ] && cp "$f" /tmp/stage/
 done
 [ -f .fitgpu/anny_fit_body.pt.xz ] && [ ! -f /tmp/stage/anny_fit_body.pt ] && xz -d -c .fitgpu/anny_fit_body.pt.xz > /tmp/stage/anny_fit_body.pt
-for f in .fitgpu/fitcase_*.npz; do [ -f "$f" ] && mkdir -p /tmp/fitcases && cp -n "$f" /tmp/fitcases/; done
+for f in .fitgpu/cases/fitcase_*.npz; do [ -f "$f" ] && mkdir -p /tmp/fitcases && cp -n "$f" /tmp/fitcases/; done
 step() {
   local name=$1 limit=$2 needs=$3 now f
   shift 3
