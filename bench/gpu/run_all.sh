@@ -14,12 +14,10 @@
 #   GPU_DRY=1 bash bench/gpu/run_all.sh: the same steps on this CPU first (bench/gpu/lib.sh), to find what would
 #   fail there before a GPU call is spent on it
 set -u
-[ "${GPU_DRY:-0}" = 1 ] && : "${GPU_BUDGET_S:=36000}"
-export GPU_DEADLINE=$(( $(date +%s) + ${GPU_BUDGET_S:-560} ))
+source bench/gpu/lib.sh  # the deadline of this call (the batches below keep it), $OUT, $GPU_DONE
 # everything also into $OUT/run_all.log: a call's reply keeps only the tail of its output
-exec > >(tee -a "${OUT:-/tmp}/run_all.log") 2>&1
+exec > >(tee -a "$OUT/run_all.log") 2>&1
 bash bench/gpu/fit.sh
 bash bench/gpu/speed.sh
 bash bench/gpu/survive.sh
-done_file=/tmp/gpu_steps_done; [ "${GPU_DRY:-0}" = 1 ] && done_file=/tmp/gpu_dry_steps_done
-echo "=== steps done on this machine: $(tr '\n' ' ' < $done_file 2>/dev/null)"
+echo "=== steps done on this machine: $(tr '\n' ' ' < "$GPU_DONE" 2>/dev/null)"

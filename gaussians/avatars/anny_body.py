@@ -176,8 +176,7 @@ class AnnyBody:
         # instead makes the backward an index-accumulate of V k entries onto J = 31 bones, serialised on a GPU.
         self.weights = torch.zeros((len(self.vidx), len(self.names)), **on).scatter_add_(1, self.vidx, self.vw)
         self._bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], **on)  # the homogeneous row, made once (no copy per call)
-        self._slice_key = None
-        self._weights_key = None
+        self._rows_key = None
 
     def phenotype_tensor(self, values: "dict[str, object]"):
         """(1, P) phenotype in Anny's label order on the device; missing labels 0.5."""
@@ -207,11 +206,9 @@ class AnnyBody:
         """Rest vertices of ``rows`` (R, 3) and heads (J, 3) in our world, as ``rest`` but only those rows
         (the feet offset from the rows' lowest point)."""
         t = self.torch
-        key = (rows.data_ptr(), len(rows))
-        if self._slice_key != key:  # the slices are reused across iterations
-            self._slice_key, self._slice = key, (self.template_vertices[rows], self.blendshapes[:, rows])
+        template, blendshapes, _ = self._rows(rows)
         c = self.coefficients(phenotype)[0]
-        v = (self._slice[0] + t.einsum("k,kvd->vd", c, self._slice[1])) @ self.to_world.T
+        v = (template + t.einsum("k,kvd->vd", c, blendshapes)) @ self.to_world.T
         h = (self.template_heads + t.einsum("k,kjd->jd", c, self.head_blendshapes)) @ self.to_world.T
         offset = self._offset(v, h)
         return v + offset, h + offset
@@ -227,16 +224,19 @@ class AnnyBody:
             s[j] = local[j] if p < 0 else s[p] @ local[j]
         return t.stack(s)
 
+    def _rows(self, rows):
+        """``rows``' template vertices (R, 3), blendshapes (K, R, 3) and dense weights (R, J), sliced once
+        for the ``rows`` a fit reuses every iteration."""
+        key = (rows.data_ptr(), len(rows))
+        if self._rows_key != key:
+            self._rows_key = key
+            self._rows_slices = (self.template_vertices[rows], self.blendshapes[:, rows], self.weights[rows])
+        return self._rows_slices
+
     def posed(self, verts, transforms, rows=None, normals=None):
         """LBS of vertices (V, 3) (the ``rows`` of the mesh, all when None) by transforms (J, 4, 4),
         with Anny's weights; with rest ``normals`` (V, 3) also their blended rotation (not renormalised)."""
-        if rows is None:
-            weights = self.weights
-        else:
-            key = (rows.data_ptr(), len(rows))
-            if self._weights_key != key:  # the rows are reused across iterations
-                self._weights_key, self._rows_weights = key, self.weights[rows]
-            weights = self._rows_weights
+        weights = self.weights if rows is None else self._rows(rows)[2]
         blended = (weights @ transforms.reshape(len(transforms), 16)).reshape(-1, 4, 4)  # (V, 4, 4)
         out = (blended[:, :3, :3] @ verts[:, :, None])[:, :, 0] + blended[:, :3, 3]
         if normals is None:

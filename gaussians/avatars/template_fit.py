@@ -362,7 +362,7 @@ def fit_template(
     import torch
 
     from gaussians.avatars.ply_template import Template, transfer_weights, transform_cloud
-    from gaussians.core.skinning import dense_weights, topk_weights
+    from gaussians.core.skinning import topk_weights
 
     opt = options or FitOptions()
     t0 = time.perf_counter()
@@ -434,7 +434,7 @@ def fit_template(
     from gaussians.motion.base import forward_kinematics
 
     canonical_pose = forward_kinematics(rig, local).astype(np.float32)
-    dense = dense_weights(body.vidx.cpu().numpy(), body.vw.cpu().numpy().astype(np.float64), len(rig))
+    dense = body.weights.cpu().numpy()  # (V, J) float64, J = len(rig): the rig is Anny's skeleton
     vidx, vw = topk_weights(dense, body.vidx.shape[1])  # all of Anny's influences; Gaussians keep their top 4
     verts = lbs_numpy((scale * v_rest.cpu().numpy()).astype(np.float32), vidx, vw, canonical_pose)
     template = Template(rig, verts.astype(np.float32), body.faces.astype(np.int32), vidx, vw,
