@@ -33,6 +33,7 @@ p.add_argument("--save-cases", type=Path, default=None)
 p.add_argument("--load-cases", type=Path, default=None)
 p.add_argument("--body", default=None)
 p.add_argument("--repeat-first", action="store_true")
+p.add_argument("--no-cuda-graph", action="store_true", help="launch the fit's steps one by one on CUDA (A/B)")
 args = p.parse_args()
 
 CLOUD = [f.name for f in dataclasses.fields(GaussianCloud)]
@@ -69,17 +70,18 @@ if args.save_cases:
     raise SystemExit(0)
 if args.repeat_first:
     t = time.perf_counter()
-    fit_template(syns[0].cloud, FitOptions(device=args.device, seed=1), body_file=args.body)
+    fit_template(syns[0].cloud, FitOptions(device=args.device, seed=1), body_file=args.body, cuda_graph=not args.no_cuda_graph)
     print(f"warm-up fit: {time.perf_counter() - t:.1f} s", flush=True)
 print("| case | Gaussians (all) | pose found | body Gaussian->surface mean | joints mean / max | weights within L1 0.1 | fit s |")
 print("|---|---|---|---|---|---|---|")
 for seed, (case, syn) in enumerate(zip(cases, syns), start=1):
     pose, frame = case.split(":")
     t = time.perf_counter()
-    fit = fit_template(syn.cloud, FitOptions(device=args.device, seed=seed), body_file=args.body)
+    fit = fit_template(syn.cloud, FitOptions(device=args.device, seed=seed), body_file=args.body, cuda_graph=not args.no_cuda_graph)
     seconds = time.perf_counter() - t
     e = fit_errors(syn, fit)
     print(f"| {pose}, {frame} | {len(syn.cloud)} | {fit.pose} | {1e3 * e['surface_mean_m']:.2f} mm | "
           f"{1e3 * e['joint_mean_m']:.1f} / {1e3 * e['joint_max_m']:.1f} mm | {e['weights_within_0.1']:.3f} | {seconds:.1f} |"
-          f" starts {fit.report['seconds_to_starts_end']:.1f} s, refine {fit.report['seconds_refine']:.1f} s",
+          f" starts {fit.report['seconds_to_starts_end']:.1f} s, refine {fit.report['seconds_refine']:.1f} s,"
+          f" graph steps {fit.report['cuda_graph_steps']}",
           flush=True)

@@ -137,6 +137,27 @@ def main_simulate(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _solver_overrides(items: list[str]) -> dict:
+    """``--solver-option NAME=VALUE`` items as a dict; a name that is no ``SolverOptions`` field, or an item
+    without ``=``, is one error naming it and the allowed names."""
+    import dataclasses
+
+    from sim import SolverOptions
+
+    if not items:
+        return {}
+    import yaml  # only here: a benchmark without overrides runs where PyYAML is not installed
+
+    known = sorted(f.name for f in dataclasses.fields(SolverOptions))
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name.strip() not in known:
+            raise ValueError(f"--solver-option {item!r}: expected NAME=VALUE with NAME one of {known}")
+        out[name.strip()] = yaml.safe_load(value)
+    return out
+
+
 def main_benchmark(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="benchmark.py",
@@ -175,8 +196,16 @@ def main_benchmark(argv: list[str] | None = None) -> int:
                              "body; pipeline.scene.reorder_particles), the same simulation; input: as prepared")
     parser.add_argument("--plain-reference", default=None, help="--compare-plain: the reference script (default: "
                                                                 "../shared/bench/plain_dense_mpm.py beside the checkout)")
+    parser.add_argument("--solver-option", dest="solver_options", action="append", default=[], metavar="NAME=VALUE",
+                        help="a sim.SolverOptions field over the scene's (A/B of one option, e.g. active_region=true); "
+                             "VALUE in YAML")
     _add_logging_flags(parser)
     args = parser.parse_args(argv)
+    try:
+        solver_overrides = _solver_overrides(args.solver_options)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     _setup_logging(args.verbose, args.quiet, args.log_file, default_level=logging.WARNING)
     _setup_warp()
     import warp as wp
@@ -240,7 +269,7 @@ def main_benchmark(argv: list[str] | None = None) -> int:
     if args.particle_order == "cell":
         scene = bench.cell_ordered(scene)
     kwargs = dict(method=method, frames=args.frames, warmup_frames=args.warmup, substeps=args.substeps,
-                  options=settings.get("solver_options"))
+                  options={**(settings.get("solver_options") or {}), **solver_overrides})
     if args.compare_plain:
         try:
             result = bench.compare_with_plain(scene, device=device, rounds=args.rounds,

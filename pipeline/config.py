@@ -353,7 +353,8 @@ class SimConfig:
     active_region: Optional[bool] = _option(None, solver="active_region")
     """Limit the grid work (clearing, grid update) to the bounding box of the nodes particles occupy,
     found on the device every substep; the results equal the whole-grid version (false). null
-    (default): on for the CPU (1.56x faster per substep), off for CUDA (4-8% faster without)."""
+    (default): on (1.56x faster per substep on the CPU; on an H200 1.36x at AG scale, 1.26x for the default
+    scene)."""
     skip_idle: bool = _option(True, solver="skip_idle")
     """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
     its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped

@@ -58,6 +58,8 @@ GRID_SLABS = 4
 MIN_CHUNK_PARTICLES = 8192
 MIN_SPLIT_P2G_PARTICLES = 16384
 MIN_SLAB_NODES = 65536
+#: Threads of the grid launches that stride over the active box sized on the device (CUDA; ``MPMSolver._box_on_device``).
+BOX_THREADS = 1 << 18
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
 
@@ -431,13 +433,16 @@ class SolverOptions:
             v or F) stops the run with ``SimulationError`` naming the frame, substep, particle and
             its label. Checked on the device in every substep's G2P and read once per frame.
             ``math.inf`` disables the speed bound.
-        active_region: Limit the grid work to the nodes particles occupy: P2G records the bounding
-            box of its particles' stencils (base node + 0..2 per axis) on the device, the grid
-            update (contact, ground, walls) visits only that box and the next clearing zeroes only
-            the nodes written (``MPMSolver.grid_region``). Results equal the whole-grid version
-            (False: every node is cleared and updated every substep). None (default): on for the
-            CPU, off for CUDA, as measured (``bench/NOTES.md``): 1.56x faster per substep on the CPU,
-            4-8% slower on an H100, where the box reduction costs P2G more than the box saves.
+        active_region: Limit the grid work to the nodes particles occupy: the bounding box of the particles'
+            stencils (base node + 0..2 per axis) is found on the device every substep, the grid update
+            (contact, ground, walls) visits only that box and the next clearing zeroes only the nodes
+            written (``MPMSolver.grid_region``). Results equal the whole-grid version (False: every node is
+            cleared and updated every substep). On the CPU P2G folds the box into a few slots and the
+            grid launches are sized to it on the host; on CUDA a block-reduced pass finds it
+            (``K.region.region_from_particles``) and the grid kernels are fixed launches striding over it
+            (``K.grid.grid_update_box``), so a CUDA graph replays them whatever the box. None (default):
+            on; measured 1.56x per substep on the CPU, 1.36x (AG scale) and 1.26x (default scene) on an
+            H200 (``bench/NOTES.md``).
         skip_idle: Simulate per frame only the bodies that need it (``sim.idle``): an avatar that is
             alone, settled and not stopped by the ground moves by LBS alone, an object at rest with
             nothing near sleeps, a frame with nothing to simulate runs no substep. Needs the decoupled
@@ -842,7 +847,7 @@ class MPMSolver:
         # Active grid region (K.region.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
         # start empty (the grids are zero); without active_region the physics row stays the whole
         # grid and the grids are cleared whole.
-        self._active_region = dev.is_cpu if options.active_region is None else bool(options.active_region)
+        self._active_region = True if options.active_region is None else bool(options.active_region)
         empty = np.array([K.region.REGION_EMPTY_LO] * 3 + [K.region.REGION_EMPTY_HI] * 3, np.int32)
         whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
         rows = np.tile(empty if self._active_region else whole, (K.region.REGION_ROWS, 1))
@@ -852,6 +857,9 @@ class MPMSolver:
         # (a view, no copy) to size the grid launches; on CUDA they cover the whole grid (threads
         # outside the box return at once) and the box is never read back.
         self._region_host = self.region.numpy() if dev.is_cpu else None
+        # Threads of a box-strided grid launch: about one wave of an H100 (132 SMs x 2048); a box of
+        # half a million nodes is then two nodes a thread, an empty one a launch of idle threads.
+        self._box_threads = int(min(BOX_THREADS, self.grid.num_nodes))
 
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
@@ -950,6 +958,11 @@ class MPMSolver:
             return
         rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self.num_fields else (K.region.REGION_PHYSICS,)
         grids = (self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum)
+        if self._box_on_device:
+            wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self.num_fields, self._box_threads,
+                                                                           *grids], device=self.device)
+            wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
+            return
         _run_chunks([(K.region.clear_region, dim, [self.region, offset, self.num_fields, *grids])
                      for dim, offset in self._grid_slabs(rows)], self.device, self._workers)
         wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
@@ -990,7 +1003,10 @@ class MPMSolver:
         result is the one launch's bit for bit. (A scatter split by particles would need a grid per thread
         and their sum, which cost what the threads saved: ``bench/NOTES.md``.)"""
         s = self.state if state is None else state
-        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(self._active_region),
+        # On CUDA the box comes from a block-reduced pass of its own (``K.region.region_from_particles``): P2G's
+        # per-particle atomics onto the region slots cost it more than the box saved (bench/NOTES.md).
+        track = self._active_region and not self._box_on_device
+        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(track),
                   self._region_slots]
         if (self._workers > 1 and self.num_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
                 and not self.device.is_capturing):
@@ -998,13 +1014,21 @@ class MPMSolver:
         else:
             parts = (K.transfer.P2G_BOTH,)
         _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device, self._workers)
-        if self._active_region:
+        if track:
             wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
                       device=self.device)
+        elif self._active_region:
+            block = K.region.REGION_BLOCK
+            wp.launch(K.region.region_from_particles, -(-self.num_particles // block) * block, block_dim=block, device=self.device,
+                      inputs=[self.model.device_view(), s.device_view(), self._grids, self.num_fields, self.region])
 
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
         the physics box only (the whole grid without ``active_region``)."""
+        if self._box_on_device:
+            wp.launch(K.grid.grid_update_box, self._box_threads, inputs=[self._grids, self._params, self.num_fields,
+                                                                         self.region, self._box_threads], device=self.device)
+            return
         slabs = self._grid_slabs((K.region.REGION_PHYSICS,))
         grids = [self._grids, *self._slab_grids]  # slab 0 sums its contact impulses into the solver's, the rest their own
         _run_chunks([(K.grid.grid_update, dim, [grids[i], self._params, self.num_fields, offset, int(self._active_region),
@@ -1013,6 +1037,12 @@ class MPMSolver:
         for g in self._slab_grids[: len(slabs) - 1]:
             wp.launch(K.grid.fold_contact_impulse, self.num_bodies, inputs=[g.contact_impulse, self.contact_impulse],
                       device=self.device)
+
+    @property
+    def _box_on_device(self) -> bool:
+        """Whether the grid kernels size the active box on the device (CUDA, or a graph being captured): a
+        fixed launch of ``_box_threads`` threads striding over the box (``K.grid.grid_update_box``)."""
+        return self._active_region and (self._region_host is None or self.device.is_capturing)
 
     def _grid_slabs(self, rows) -> list[tuple[tuple[int, int, int], wp.vec3i]]:
         """``_region_launch(rows)`` split along x into up to ``GRID_SLABS`` slabs where the box is known on the

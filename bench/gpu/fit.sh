@@ -9,6 +9,7 @@ source bench/gpu/lib.sh
 B=/tmp/stage/anny_fit_body.pt
 quiet="grep -v '^Warp\|^   \|Module .* load on device'"
 step fit_6000 240 "$B /tmp/fitcases" bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body $B --device $DEV --repeat-first 2>&1 | $quiet"
+step fit_eager 150 "$B /tmp/fitcases" bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body $B --device $DEV --cases t:z_up_cm --no-cuda-graph 2>&1 | $quiet"
 step fit_100000 180 "$B /tmp/fitcases" bash -c "python3 bench/fit_accuracy.py --load-cases /tmp/fitcases --body $B --device $DEV --gaussians 100000 --cases star:z_up_cm,t:y_down_m 2>&1 | $quiet"
 step check_cuda 75 - bash -c "PIAVATAR_TEST_DEVICE=$TEST_DEV PYTHONPATH=$PYTHONPATH$PYTEST_SHIM python3 bench/gpu/check_cuda.py 2>&1 | grep -v '^ '"
 SH_TESTS="tests/render/test_sh_device.py tests/pipeline/test_sh_follows_limb.py"

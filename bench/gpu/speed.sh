@@ -24,3 +24,10 @@ step kick75 120 "$S/scene_kick75_n1.npz" bash -c "python3 scripts/benchmark.py $
 for s in default ag; do
   step "order_$s" 150 "$S/scene_${s}_n1.npz" bash -c "for o in input cell input cell; do python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --particle-order \$o --out /tmp/order_${s}.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/order_${s}.json')); print('order_$s', '\$o', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done"
 done
+# issue 14's box lever: the grid clear and update over the active box sized on the device (a fixed launch striding
+# over it) against the whole grid, alternately, then the box against the plain reference
+step region_ab 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for a in false true false true; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --solver-option active_region=\$a --out /tmp/region.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/region.json')); print('region', '\$s', 'active_region=\$a', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done"
+for s in ag default smplx; do
+  step "plain_box_$s" 200 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --solver-option active_region=true --out $OUT/box_${s}.json 2>&1 | tail -2"
+done
+step region_cuda_test 120 - bash -c "python3 -m pytest -q -x --tb=short -p no:cacheprovider tests/sim/test_active_region.py 2>&1 | grep -v '^Warp\\|^   ' | tail -30"

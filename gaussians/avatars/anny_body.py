@@ -3,12 +3,16 @@
 The fit (``gaussians.avatars.template_fit``) needs three things from Anny: the phenotype -> blendshape
 coefficients map (piecewise-linear in each phenotype value, then products), the linear blendshapes
 with the vertex skinning weights, and the full rest model (bone heads, tails and frames) once the shape
-is known. ``AnnyBody`` takes the first and the last from Anny itself and evaluates them on the CPU in
-float64 (they are a few hundred numbers); the blendshapes of the vertex rows the objective sees and
-the skinning run on the fit's device, so gradients flow CPU <-> device through torch.
+is known. ``AnnyBody`` takes the last from Anny itself and evaluates it on the CPU in float64 (it runs a
+few times per fit, without gradient). The first, which the fit differentiates every iteration, is
+``PhenotypeMap``: Anny's tables (anchors, product mask, projection) evaluated on the fit's device by
+Anny's own rule, so an iteration never leaves the device (a CUDA graph can replay it); it equals
+Anny's map in value and gradient (tested). The blendshapes of the vertex rows the objective sees and
+the skinning run on the fit's device too.
 
 ``export_fit_body(path)`` writes the same body as one TorchScript file (the two maps traced from
-Anny, its buffers, faces, visible vertices, joint names and parents) that ``AnnyBody(source=path)``
+Anny, its buffers, the phenotype map's tables, faces, visible vertices, joint names and parents) that
+``AnnyBody(source=path)``
 loads with torch alone: the fit then runs where ``anny`` is not installed (a GPU node) and gives the
 results it gives with ``anny`` (tested, exact in float64). Export from the command line with
 ``python -m gaussians.avatars.anny_body FILE.pt``.
@@ -24,7 +28,7 @@ import numpy as np
 
 from gaussians.avatars.anny import ANNY_TO_WORLD
 
-__all__ = ["AnnyBody", "export_fit_body", "BODY_FORMAT"]
+__all__ = ["AnnyBody", "PhenotypeMap", "export_fit_body", "BODY_FORMAT"]
 
 #: Written in the exported file's ``meta.json``; a file of another format is refused.
 BODY_FORMAT = "piavatar-anny-fit-body/1"
@@ -55,10 +59,109 @@ def _live_parts(rig: str = "cmu_mb"):
             return out["rest_vertices"], out["rest_bone_heads"], tails, out["rest_bone_poses"]
 
     faces = _triangles(model.faces.cpu().numpy().astype(np.int64))
+    spec, tables = _phenotype_map_tables(model)
     meta = {"format": BODY_FORMAT, "rig": rig, "names": [str(s) for s in model.bone_labels],
             "parents": [int(p) for p in model.bone_parents], "labels": [str(s) for s in model.phenotype_labels],
-            "anny_version": _anny_version()}
-    return _Maps().eval(), meta, faces, _visible_vertices(model, faces)
+            "anny_version": _anny_version(), "phenotype_map": spec}
+    return _Maps().eval(), meta, faces, _visible_vertices(model, faces), tables
+
+
+# The features Anny interpolates between anchors, in the order its phenotype map reads them; race is
+# a normalised mix instead (``anny.models.phenotype.phenotype_blendshape_weights``).
+_INTERPOLATED = ("age", "gender", "muscle", "weight", "height", "proportions", "cupsize", "firmness")
+_RACE = ("african", "asian", "caucasian")
+
+
+def _phenotype_map_tables(model) -> tuple[dict, dict]:
+    """Anny's phenotype map as data: (JSON spec, {"mask": (K0, W), "projection": (K0, K) or absent})."""
+    from anny.models.phenotype import PHENOTYPE_VARIATIONS
+
+    spec = {"anchors": {f: [float(a) for a in getattr(model.anchors, f).cpu().numpy()] for f in _INTERPOLATED},
+            "variations": [[f, [str(v) for v in names]] for f, names in PHENOTYPE_VARIATIONS.items()],
+            "extrapolate": bool(model.extrapolate_phenotypes),
+            # Local changes and facial actions are held at zero by the fit: their columns are zeros.
+            "zero_columns": len(model.facial_action_labels) + 2 * len(model.local_change_labels)}
+    tables = {"mask": model.stacked_phenotype_blend_shapes_mask.double().cpu().numpy()}
+    if model.phenotype_blendshape_projection is not None:
+        tables["projection"] = model.phenotype_blendshape_projection.double().cpu().numpy()
+    return spec, tables
+
+
+class PhenotypeMap:
+    """Anny's phenotype -> blendshape coefficients map on any torch device: each interpolated feature's
+    value spread over its two nearest anchors (clamped to their range unless Anny extrapolates), race
+    as a normalised mix, then each blendshape the product of its masked variations (and Anny's
+    projection onto the compact basis). Anny's rule, its values to the last bit or two (the product's
+    order differs) and its gradients, with no index writes and no host round trip.
+
+    Args:
+        spec, tables: from ``_phenotype_map_tables`` (``meta.json`` and the ``.npy`` files of an export).
+        labels: The phenotype labels of the input's columns; others are 0.5, as in Anny.
+    """
+
+    def __init__(self, spec: dict, tables: dict, labels: list[str], device, dtype):
+        import torch
+
+        self.torch = torch
+        on = dict(device=device, dtype=dtype)
+        self.labels = list(labels)
+        self.extrapolate = bool(spec["extrapolate"])
+        self.anchors = {f: torch.tensor(a, **on) for f, a in spec["anchors"].items()}
+        self.variations = [(f, list(names)) for f, names in spec["variations"]]
+        self._names = dict(self.variations)
+        self.zero_columns = int(spec["zero_columns"])
+        mask = torch.as_tensor(tables["mask"], **on)  # (K0, W): the variations each blendshape is a product of
+        self.projection = torch.as_tensor(tables["projection"], **on) if "projection" in tables else None
+        # Anny's blendshapes take at most one variation of each feature, so the product over the masked
+        # variations is one per feature, each a (B, n_f) x (n_f, K0) matmul (plus 1 where the feature is not
+        # in the product). torch.prod would do it in one op, but its backward asks the host whether any factor
+        # is 0 (a synchronisation, which breaks a CUDA graph capture).
+        self.groups = []  # (first column, column count, mask_f^T (n_f, K0), 1 where no variation of f (K0,))
+        col = 0
+        for _, names in self.variations:
+            m = mask[:, col:col + len(names)]
+            if float(m.sum(1).max()) > 1.0:
+                raise ValueError("Anny's phenotype mask takes two variations of one feature; PhenotypeMap assumes one")
+            self.groups.append((col, len(names), m.T.contiguous(), 1.0 - m.sum(1)))
+            col += len(names)
+
+    def _value(self, phenotype, label):
+        if label in self.labels:
+            return phenotype[:, self.labels.index(label)]
+        return phenotype.new_full((phenotype.shape[0],), 0.5)
+
+    def _interpolation(self, value, anchors):
+        t = self.torch
+        if not self.extrapolate:  # where, not clamp: a value on a bound keeps its one-sided gradient (as Anny)
+            value = t.where(value < anchors[0], anchors[0], value)
+            value = t.where(value > anchors[-1], anchors[-1], value)
+        n = len(anchors)
+        idx = t.searchsorted(anchors, value.contiguous(), side="left").clamp(1, n - 1)
+        lower, upper = anchors[idx - 1], anchors[idx]
+        alpha = (value - lower) / (upper - lower)
+        slots = t.arange(n, device=value.device)
+        return (1.0 - alpha)[:, None] * (slots == (idx - 1)[:, None]) + alpha[:, None] * (slots == idx[:, None])
+
+    def __call__(self, phenotype):
+        """(B, P) phenotype in ``labels`` order -> (B, K) coefficients."""
+        t = self.torch
+        weights = {}
+        for f, anchors in self.anchors.items():
+            w = self._interpolation(self._value(phenotype, f), anchors)
+            weights.update({name: w[:, i] for i, name in enumerate(self._names[f])})
+        race = t.stack([self._value(phenotype, r) for r in _RACE], dim=1)
+        race = t.nan_to_num(race / race.sum(dim=1, keepdim=True), 1 / 3, 1 / 3, 1 / 3)
+        weights.update({r: race[:, i] for i, r in enumerate(_RACE)})
+        phens = t.stack([weights[name] for _, names in self.variations for name in names], dim=1)  # (B, W)
+        coeffs = None
+        for col, n, mask_t, none in self.groups:
+            factor = phens[:, col:col + n] @ mask_t + none  # exact: one product by 1, the rest by 0
+            coeffs = factor if coeffs is None else coeffs * factor
+        if self.projection is not None:
+            coeffs = coeffs @ self.projection
+        if self.zero_columns:
+            coeffs = t.cat([coeffs, coeffs.new_zeros((coeffs.shape[0], self.zero_columns))], dim=1)
+        return coeffs
 
 
 def _anny_version() -> str:
@@ -88,7 +191,7 @@ def export_fit_body(path: str | os.PathLike, rig: str = "cmu_mb") -> Path:
     """Write Anny's fit body (module docstring) to ``path`` (TorchScript, ~48 MB), atomically."""
     import torch
 
-    maps, meta, faces, visible = _live_parts(rig)
+    maps, meta, faces, visible, tables = _live_parts(rig)
     phenotype = torch.full((1, len(meta["labels"])), 0.5, dtype=torch.float64)
     import warnings
 
@@ -98,6 +201,7 @@ def export_fit_body(path: str | os.PathLike, rig: str = "cmu_mb") -> Path:
                                                "rest_model": (maps.coefficients(phenotype),)}, check_trace=False)
     extra = {"meta.json": json.dumps(meta), "faces.npy": _npy(faces.astype(np.int64)),
              "visible.npy": _npy(visible.astype(np.int64))}
+    extra.update({f"phenotype_{k}.npy": _npy(v) for k, v in tables.items()})
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -122,7 +226,7 @@ def _load_parts(path: str | os.PathLike):
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such exported Anny body (write one with python -m gaussians.avatars.anny_body FILE)")
-    extra = {"meta.json": "", "faces.npy": "", "visible.npy": ""}
+    extra = {"meta.json": "", "faces.npy": "", "visible.npy": "", "phenotype_mask.npy": "", "phenotype_projection.npy": ""}
     import warnings
 
     try:
@@ -132,11 +236,25 @@ def _load_parts(path: str | os.PathLike):
         meta = json.loads(extra["meta.json"])
         faces = np.load(io.BytesIO(extra["faces.npy"]), allow_pickle=False)
         visible = np.load(io.BytesIO(extra["visible.npy"]), allow_pickle=False)
+        tables = {k: np.load(io.BytesIO(extra[f"phenotype_{k}.npy"]), allow_pickle=False)
+                  for k in ("mask", "projection") if extra[f"phenotype_{k}.npy"]}
     except Exception as e:  # a truncated or foreign file: say which and what it should be
         raise ValueError(f"{path}: not an exported Anny fit body ({type(e).__name__}: {str(e)[:120]})") from None
     if meta.get("format") != BODY_FORMAT:
         raise ValueError(f"{path}: body format {meta.get('format')!r}, expected {BODY_FORMAT!r}")
-    return maps, meta, faces, visible
+    return maps, meta, faces, visible, tables
+
+
+def _pointer_jumps(parents: list[int]) -> list[np.ndarray]:
+    """Ancestor index per joint for each round of pointer-jumping FK: round r points 2^r steps up the
+    chain; slot ``J`` (the identity) is every root's parent and its own."""
+    J = len(parents)
+    ancestor = np.array([p if p >= 0 else J for p in parents] + [J], np.int64)
+    rounds = []
+    while np.any(ancestor[:J] != J):
+        rounds.append(ancestor.copy())
+        ancestor = ancestor[ancestor]
+    return rounds
 
 
 class AnnyBody:
@@ -152,7 +270,7 @@ class AnnyBody:
         import torch
 
         self.torch = torch
-        maps, meta, faces, visible = _live_parts() if source is None else _load_parts(source)
+        maps, meta, faces, visible, tables = _live_parts() if source is None else _load_parts(source)
         self.maps = maps
         self.source = "anny" if source is None else str(source)
         self.device = torch.device(device)
@@ -176,17 +294,26 @@ class AnnyBody:
         # instead makes the backward an index-accumulate of V k entries onto J = 31 bones, serialised on a GPU.
         self.weights = torch.zeros((len(self.vidx), len(self.names)), **on).scatter_add_(1, self.vidx, self.vw)
         self._bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], **on)  # the homogeneous row, made once (no copy per call)
+        self._eye4 = torch.eye(4, **on)[None]
+        self._jumps = _pointer_jumps(self.parents)
+        self._jumps = [torch.as_tensor(a, device=self.device) for a in self._jumps]
         self._rows_key = None
+        # Exports before the map's tables were written fall back to the traced map on the CPU.
+        self.phenotype_map = (PhenotypeMap(meta["phenotype_map"], tables, self.labels, self.device, self.dtype)
+                              if "phenotype_map" in meta and "mask" in tables else None)
 
     def phenotype_tensor(self, values: "dict[str, object]"):
         """(1, P) phenotype in Anny's label order on the device; missing labels 0.5."""
         t = self.torch
         cols = [t.as_tensor(values[k], dtype=self.dtype, device=self.device).reshape(()) if k in values
-                else t.tensor(0.5, dtype=self.dtype, device=self.device) for k in self.labels]
+                else t.full((), 0.5, dtype=self.dtype, device=self.device) for k in self.labels]  # no host copy
         return t.stack(cols)[None]
 
     def coefficients(self, phenotype):
-        """(1, K) blendshape coefficients on the device (the map runs on the CPU; gradients flow through)."""
+        """(1, K) blendshape coefficients on the device (``PhenotypeMap``; for an export without its
+        tables, Anny's traced map on the CPU, gradients flowing through the copies)."""
+        if self.phenotype_map is not None:
+            return self.phenotype_map(phenotype)
         return self.maps.coefficients(phenotype.to("cpu", self.torch.float64)).to(self.device)
 
     def _offset(self, v, h):
@@ -214,16 +341,17 @@ class AnnyBody:
         return v + offset, h + offset
 
     def skinning(self, heads, local_rotations):
-        """FK (J, 4, 4): ``S_j = S_parent (T(h_j) R_j T(-h_j))``; the local transforms in one batch, then one
-        product per joint down the chain (every op here is a kernel launch on a GPU)."""
+        """FK (J, 4, 4): ``S_j = S_parent (T(h_j) R_j T(-h_j))``, by pointer jumping: each round multiplies
+        every joint's partial product by its current ancestor's, then doubles the ancestor step, so the
+        whole tree takes ceil(log2(depth)) batched products (4 for Anny's cmu_mb rig) instead of one
+        per joint (every op here is a kernel launch on a GPU, forward and backward)."""
         t = self.torch
         offsets = heads - (local_rotations @ heads[:, :, None])[:, :, 0]
         local = t.cat([t.cat([local_rotations, offsets[:, :, None]], dim=2), self._bottom.expand(len(heads), 1, 4)], dim=1)
-        s = [None] * len(self.names)
-        for j, p in enumerate(self.parents):
-            s[j] = local[j] if p < 0 else s[p] @ local[j]
-        return t.stack(s)
-
+        s = t.cat([local, self._eye4])  # slot J: the identity, the root's "parent"
+        for ancestor in self._jumps:
+            s = s[ancestor] @ s
+        return s[:-1]
     def _rows(self, rows):
         """``rows``' template vertices (R, 3), blendshapes (K, R, 3) and dense weights (R, J), sliced once
         for the ``rows`` a fit reuses every iteration."""

@@ -138,7 +138,7 @@ def dense_mask(points: np.ndarray, k: int = 8, factor: float = 3.0) -> np.ndarra
     x = np.asarray(points, np.float64)
     if len(x) <= k + 1:
         return np.ones(len(x), bool)
-    d, _ = cKDTree(x).query(x, k=k + 1)
+    d, _ = cKDTree(x).query(x, k=k + 1, workers=-1)
     kth = d[:, -1]
     return kth <= factor * max(float(np.median(kth)), 1e-12)
 

@@ -16,7 +16,9 @@ one from the Gaussian centres alone:
    one, since a body larger than its Gaussians is wrong), the worst 5 % trimmed; each mesh vertex to
    its nearest Gaussian (coverage, the worst 10 % trimmed); priors on the pose change from the
    start, the phenotype (age above all) and the scale. Correspondences are re-found every
-   iteration (k-d trees on the CPU, brute force on a GPU), gradients flow through torch (Adam).
+   iteration (k-d trees on the CPU, brute force as one matmul on a GPU), gradients flow through torch
+   (Adam). On a GPU each stage's iterations after a short warm-up replay as one captured CUDA graph: an
+   iteration is ~1,000 tiny kernels and never waits on the host (the phenotype map runs on the device).
 4. **Multi-start**: a short fit from each canonical-pose hypothesis (``t``, ``a``, ``star``, ``da``;
    ``gaussians.avatars.canonical_pose``), with the facing turned by 180 deg too when the facing was unclear;
    the best start is refined with the phenotype free. The reported hypothesis is the one nearest
@@ -181,8 +183,10 @@ class _Nearest:
             self.coverage = torch.as_tensor(coverage_points, dtype=torch.float64, device=device)
 
     def _brute(self, queries, refs):
+        # |q|^2 + |r|^2 - 2 q.r as one matmul: ~60x faster on an H100 than the pairwise kernel (3000 x 20,000:
+        # 1.1 vs 80 ms); in float64 its rounding (1e-15 m^2 at metre scale) moves no argmin the tests see.
         t = self.t
-        return t.cat([t.cdist(queries[i:i + self.chunk], refs, compute_mode="donot_use_mm_for_euclid_dist").argmin(1)
+        return t.cat([t.cdist(queries[i:i + self.chunk], refs, compute_mode="use_mm_for_euclid_dist").argmin(1)
                       for i in range(0, len(queries), self.chunk)])
 
     def to_moving(self, queries, refs):
@@ -210,9 +214,10 @@ class _Start:
 
 class _Fitter:
     def __init__(self, body: AnnyBody, points: np.ndarray, coverage_points: np.ndarray, rig0: Rig, options: FitOptions,
-                 known_unit: bool):
+                 known_unit: bool, cuda_graph: bool = True):
         t = body.torch
-        self.t, self.body, self.opt = t, body, options
+        self.t, self.body, self.opt, self.cuda_graph = t, body, options, cuda_graph
+        self.graph_steps = 0  # steps replayed from a captured graph (the report's "cuda_graph_steps")
         self.points = t.tensor(points, dtype=body.dtype, device=body.device)
         self.cov_points = t.tensor(coverage_points, dtype=body.dtype, device=body.device)
         self.nearest = _Nearest(t, body.device, coverage_points)
@@ -294,24 +299,70 @@ class _Fitter:
         return data + prior, data
 
     def run(self, p, iterations: int, free_phenotype: bool, coarse: bool):
+        """``iterations`` Adam steps on ``p`` (in place); the last step's data term. On a GPU the steps after a
+        short warm-up replay as one captured CUDA graph (``cuda_graph``): an iteration is ~1,000 small kernels,
+        whose launches from Python would cost more than they compute."""
         t = self.t
-        groups = [{"params": [p["omega"]], "lr": 0.03}, {"params": [p["rot"]], "lr": 0.01},
-                  {"params": [p["trans"]], "lr": 0.01}, {"params": [p["log_scale"]], "lr": 0.005}]
-        if free_phenotype:
-            groups.append({"params": [p["phen"]], "lr": 0.05})
-        optim = t.optim.Adam(groups)
-        # cosine decay to a fifth of each rate: large steps find the basin, small ones settle in it
-        sched = t.optim.lr_scheduler.LambdaLR(optim, lambda k: 0.2 + 0.4 * (1.0 + np.cos(np.pi * k / iterations)))
+        graph = self.cuda_graph and p["omega"].is_cuda
+        # Fresh leaves: an earlier stage's autograd nodes (made on another stream) must not reach this stage's
+        # capture, where the stream mismatch would synchronise and fail it.
+        for k in ("omega", "rot", "trans", "log_scale", "phen"):
+            p[k] = p[k].detach().clone().requires_grad_(True)
+        rate0 = [0.03, 0.01, 0.01, 0.005] + ([0.05] if free_phenotype else [])
+        keys = ["omega", "rot", "trans", "log_scale"] + (["phen"] if free_phenotype else [])
+        # A captured step reads its rates from device tensors, refilled before each replay.
+        lr = [t.tensor(r, dtype=p["omega"].dtype, device=p["omega"].device) if graph else r for r in rate0]
+        optim = t.optim.Adam([{"params": [p[k]], "lr": r} for k, r in zip(keys, lr)], capturable=graph)
         mask = (self.coarse_free if coarse else self.free)[:, None].to(p["omega"].dtype)
-        data = None
-        for _ in range(iterations):
-            optim.zero_grad()
+
+        def set_rates(k):
+            # cosine decay to a fifth of each rate: large steps find the basin, small ones settle in it
+            f = 0.2 + 0.4 * (1.0 + np.cos(np.pi * k / iterations))
+            for group, r in zip(optim.param_groups, rate0):
+                if graph:
+                    group["lr"].fill_(r * f)
+                else:
+                    group["lr"] = r * f
+
+        def step():
             total, data = self.loss(p, free_phenotype)
             total.backward()
             p["omega"].grad *= mask
             optim.step()
-            sched.step()
-        return float(data.detach()) if data is not None else float("inf")
+            return data.detach()  # no autograd graph outlives its step (nor reaches a capture)
+
+        data, k = None, 0
+        if graph:
+            warmup = min(3, iterations)
+            side = t.cuda.Stream()
+            side.wait_stream(t.cuda.current_stream())
+            with t.cuda.stream(side):  # warm-up off the capture stream (the recipe of torch.cuda.graphs)
+                for k in range(warmup):
+                    set_rates(k)
+                    optim.zero_grad(set_to_none=True)
+                    data = step()
+            t.cuda.current_stream().wait_stream(side)
+            k = warmup
+            if k < iterations:
+                try:
+                    captured = t.cuda.CUDAGraph()
+                    optim.zero_grad(set_to_none=True)  # the captured backward then writes, not adds, the grads
+                    with t.cuda.graph(captured):
+                        static_data = step()
+                except RuntimeError as e:  # an op the capture refuses: the same steps, launched one by one
+                    logger.warning("fit: CUDA graph capture failed (%s); stepping eagerly", str(e).splitlines()[0][:200])
+                    graph = False
+                else:
+                    for k in range(k, iterations):
+                        set_rates(k)
+                        captured.replay()
+                    self.graph_steps += iterations - warmup
+                    data, k = static_data, iterations
+        for k in range(k, iterations):
+            set_rates(k)
+            optim.zero_grad()
+            data = step()
+        return float(data) if data is not None else float("inf")
 
 
 # ---------------------------------------------------------------------------------------- fit
@@ -340,6 +391,7 @@ def fit_template(
     where: str = "splat",
     progress: bool = False,
     body_file: str | None = None,
+    cuda_graph: bool = True,
 ):
     """Fit Anny (shape, canonical pose, similarity) to a human splat (module docstring).
 
@@ -351,6 +403,8 @@ def fit_template(
         progress: Show a progress bar (tqdm).
         body_file: Anny's body exported by ``gaussians.avatars.anny_body.export_fit_body`` instead of the
             installed ``anny`` package (the same result; for machines without ``anny``).
+        cuda_graph: On a CUDA device, replay each stage's iterations as one CUDA graph (the same steps;
+            False launches them one by one, for comparison).
 
     Returns:
         ``TemplateFit``.
@@ -389,7 +443,8 @@ def fit_template(
     with torch.no_grad():
         v0, h0, tails0, poses0 = body.rest(body.phenotype_tensor({}))
     rig0 = anny_rig(body.names, body.parents, poses0.cpu().numpy(), h0.cpu().numpy(), _tails(tails0, h0))
-    fitter = _Fitter(body, points, world.means[cover].astype(np.float64), rig0, opt, frame.unit in ("m", "cm", "mm"))
+    fitter = _Fitter(body, points, world.means[cover].astype(np.float64), rig0, opt, frame.unit in ("m", "cm", "mm"),
+                     cuda_graph=cuda_graph)
 
     poses = POSE_HYPOTHESES if opt.pose_hint == "auto" else (opt.pose_hint,)
     yaws = (0.0,) if frame.facing_confidence > 0.02 else (0.0, 180.0)
@@ -479,6 +534,7 @@ def fit_template(
         "surface_to_gaussian": {"mean_m": float(gd.mean()), "coverage_1cm": float(np.mean(gd <= 0.01)),
                                 "coverage_2cm": float(np.mean(gd <= 0.02))},
         "device": device,
+        "cuda_graph_steps": fitter.graph_steps,
         "body": body.source,
         "seconds": seconds,
         "seconds_to_starts_end": t_starts,

@@ -61,47 +61,9 @@ def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k:
     )
 
 
-@wp.kernel
-def grid_update(
-    grids: Grids,
-    params: StepParams,
-    num_kinematic_fields: int,
-    offset: wp.vec3i,
-    check_region: int,
-    region: wp.array2d(dtype=int),
-):
-    """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
-
-    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in the
-    physics box ``region[REGION_PHYSICS]`` (the nodes the latest P2G wrote): every node outside it
-    has no mass on either grid, where this update would do nothing.
-
-    Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
-    velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
-    over the kinematic fields ``g`` whose particles belong to body ``f`` (``kinematic_body[g] ==
-    f``; undriven mass counts with a commanded velocity of 0). A foot landing on the ground as its
-    pose commands is then not stopped a cell early by the ground nodes under it (that stop became
-    a lasting upward response), while anything the simulation adds that would push into the ground
-    is still removed, with Coulomb friction on the tangential part. Without it (or with no
-    kinematic grids) the plain velocity meets the ground.
-
-    With several physics fields (multi-field contact), a node where two or more bodies have mass
-    resolves each body's velocity against the centre-of-mass velocity along the body's outward
-    normal (from the mass gradients of the body and of the others): approaching bodies lose their relative normal velocity
-    (with Coulomb friction ``contact_friction`` on the tangential part), separating bodies move
-    freely, so there is no tension between bodies. The momentum this projection gives body ``f`` at
-    the node, ``m_f (v_f,after - v_f,before)`` (before the ground and the walls), is added to
-    ``grids.contact_impulse[f]``; with two bodies the normals are opposite and the two bodies' shares
-    cancel, so what one body receives the other loses. The kinematic grids get no boundary conditions:
-    they carry the commanded motion only.
-    """
-    a, b, c = wp.tid()
-    i = a + offset[0]
-    j = b + offset[1]
-    k = c + offset[2]
-    if check_region != 0:
-        if not in_region(region, REGION_PHYSICS, i, j, k):
-            return
+@wp.func
+def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: int, j: int, k: int):
+    """``grid_update``'s work at node ``(i, j, k)`` (its docstring says what)."""
     grid_mass, grid_momentum = grids.mass, grids.momentum
     kinematic_mass, kinematic_momentum, kinematic_body = grids.kinematic_mass, grids.kinematic_momentum, grids.kinematic_body
     origin, dx, ground_y = grids.origin, grids.dx, params.ground_y
@@ -160,6 +122,73 @@ def grid_update(
         mk = kinematic_mass[f, i, j, k]
         if mk > 0.0:
             kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk
+
+
+@wp.kernel
+def grid_update(
+    grids: Grids,
+    params: StepParams,
+    num_kinematic_fields: int,
+    offset: wp.vec3i,
+    check_region: int,
+    region: wp.array2d(dtype=int),
+):
+    """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
+
+    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in the
+    physics box ``region[REGION_PHYSICS]`` (the nodes the latest P2G wrote): every node outside it
+    has no mass on either grid, where this update would do nothing.
+
+    Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
+    velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
+    over the kinematic fields ``g`` whose particles belong to body ``f`` (``kinematic_body[g] ==
+    f``; undriven mass counts with a commanded velocity of 0). A foot landing on the ground as its
+    pose commands is then not stopped a cell early by the ground nodes under it (that stop became
+    a lasting upward response), while anything the simulation adds that would push into the ground
+    is still removed, with Coulomb friction on the tangential part. Without it (or with no
+    kinematic grids) the plain velocity meets the ground.
+
+    With several physics fields (multi-field contact), a node where two or more bodies have mass
+    resolves each body's velocity against the centre-of-mass velocity along the body's outward
+    normal (from the mass gradients of the body and of the others): approaching bodies lose their relative normal velocity
+    (with Coulomb friction ``contact_friction`` on the tangential part), separating bodies move
+    freely, so there is no tension between bodies. The momentum this projection gives body ``f`` at
+    the node, ``m_f (v_f,after - v_f,before)`` (before the ground and the walls), is added to
+    ``grids.contact_impulse[f]``; with two bodies the normals are opposite and the two bodies' shares
+    cancel, so what one body receives the other loses. The kinematic grids get no boundary conditions:
+    they carry the commanded motion only.
+    """
+    a, b, c = wp.tid()
+    i = a + offset[0]
+    j = b + offset[1]
+    k = c + offset[2]
+    if check_region != 0:
+        if not in_region(region, REGION_PHYSICS, i, j, k):
+            return
+    update_node(grids, params, num_kinematic_fields, i, j, k)
+
+
+@wp.kernel
+def grid_update_box(
+    grids: Grids,
+    params: StepParams,
+    num_kinematic_fields: int,
+    region: wp.array2d(dtype=int),
+    stride: int,
+):
+    """``grid_update`` inside the physics box ``region[REGION_PHYSICS]`` as it is on the device: a launch of
+    ``stride`` threads whatever the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` in
+    row-major order (k fastest: neighbouring threads, neighbouring nodes). A fixed launch the box sizes on
+    the device: a CUDA graph replays it, and its cost follows the box, not the grid."""
+    tid = wp.tid()
+    lo = wp.vec3i(region[REGION_PHYSICS, 0], region[REGION_PHYSICS, 1], region[REGION_PHYSICS, 2])
+    ni = region[REGION_PHYSICS, 3] - lo[0] + 1
+    nj = region[REGION_PHYSICS, 4] - lo[1] + 1
+    nk = region[REGION_PHYSICS, 5] - lo[2] + 1
+    if ni <= 0 or nj <= 0 or nk <= 0:
+        return
+    for n in range(tid, ni * nj * nk, stride):
+        update_node(grids, params, num_kinematic_fields, lo[0] + n // (nj * nk), lo[1] + (n // nk) % nj, lo[2] + n % nk)
 
 
 @wp.kernel

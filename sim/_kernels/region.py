@@ -11,12 +11,15 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+from .structs import Grids, ParticleModel, ParticleState
+
 REGION_PHYSICS = 0  # row of the nodes the latest P2G wrote on the physics grid (grid work is limited to it)
 REGION_KINEMATIC = 1  # row of the nodes the latest P2G that fed the kinematic grids wrote on them
 REGION_ROWS = 2
 REGION_SLOTS = 64  # P2G folds particle p into slot p % REGION_SLOTS first (spreads the atomics' contention)
 REGION_EMPTY_LO = 2147483647
 REGION_EMPTY_HI = -1
+REGION_BLOCK = 256  # threads per block of ``region_from_particles`` (one reduction, one set of atomics each)
 
 
 @wp.kernel
@@ -81,3 +84,86 @@ def clear_region(
             for f in range(num_kinematic_fields):
                 kinematic_mass[f, i, j, k] = 0.0
                 kinematic_momentum[f, i, j, k] = wp.vec3()
+
+
+@wp.func
+def box_lo(region: wp.array2d(dtype=int), num_kinematic_fields: int, d: int) -> int:
+    lo = region[REGION_PHYSICS, d]
+    if num_kinematic_fields > 0:
+        lo = wp.min(lo, region[REGION_KINEMATIC, d])
+    return lo
+
+
+@wp.func
+def box_hi(region: wp.array2d(dtype=int), num_kinematic_fields: int, d: int) -> int:
+    hi = region[REGION_PHYSICS, d + 3]
+    if num_kinematic_fields > 0:
+        hi = wp.max(hi, region[REGION_KINEMATIC, d + 3])
+    return hi
+
+
+@wp.kernel
+def clear_region_box(
+    region: wp.array2d(dtype=int),
+    num_kinematic_fields: int,
+    stride: int,
+    grid_mass: wp.array4d(dtype=float),
+    grid_momentum: wp.array4d(dtype=wp.vec3),
+    kinematic_mass: wp.array4d(dtype=float),
+    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+):
+    """``clear_region`` over the box holding both rows, sized on the device: ``stride`` threads whatever
+    the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` (row-major, k fastest), each
+    cleared as ``clear_region`` would (a fixed launch a CUDA graph replays; its cost follows the box)."""
+    tid = wp.tid()
+    lo = wp.vec3i(box_lo(region, num_kinematic_fields, 0), box_lo(region, num_kinematic_fields, 1),
+                  box_lo(region, num_kinematic_fields, 2))
+    ni = box_hi(region, num_kinematic_fields, 0) - lo[0] + 1
+    nj = box_hi(region, num_kinematic_fields, 1) - lo[1] + 1
+    nk = box_hi(region, num_kinematic_fields, 2) - lo[2] + 1
+    if ni <= 0 or nj <= 0 or nk <= 0:
+        return
+    for n in range(tid, ni * nj * nk, stride):
+        i = lo[0] + n // (nj * nk)
+        j = lo[1] + (n // nk) % nj
+        k = lo[2] + n % nk
+        if in_region(region, REGION_PHYSICS, i, j, k):
+            for f in range(grid_mass.shape[0]):
+                grid_mass[f, i, j, k] = 0.0
+                grid_momentum[f, i, j, k] = wp.vec3()
+        if num_kinematic_fields > 0:
+            if in_region(region, REGION_KINEMATIC, i, j, k):
+                for f in range(num_kinematic_fields):
+                    kinematic_mass[f, i, j, k] = 0.0
+                    kinematic_momentum[f, i, j, k] = wp.vec3()
+
+
+@wp.kernel
+def region_from_particles(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int,
+                          region: wp.array2d(dtype=int)):
+    """The box P2G's stencils write (what ``p2g`` with ``track_region`` folds into the slots), reduced per
+    block of ``REGION_BLOCK`` particles in shared memory and folded into the rows with one set of atomics
+    per block instead of one per particle (on CUDA; a CPU block is one lane, so there it is one per particle).
+    Launched over the particle count rounded up to whole blocks; live particles with a finite position count."""
+    p = wp.tid()
+    shape = wp.vec3i(grids.mass.shape[1], grids.mass.shape[2], grids.mass.shape[3])
+    lo = wp.vec3i(REGION_EMPTY_LO, REGION_EMPTY_LO, REGION_EMPTY_LO)
+    hi = wp.vec3i(REGION_EMPTY_HI, REGION_EMPTY_HI, REGION_EMPTY_HI)
+    if p < state.x.shape[0]:
+        x = state.x[p]
+        if state.body_live[model.body[p]] == 1 and wp.isfinite(x):
+            xg = (x - grids.origin) * grids.inv_dx
+            for d in range(3):
+                base = int(wp.floor(xg[d] - 0.5))
+                lo[d] = wp.clamp(base, 0, shape[d] - 1)
+                hi[d] = wp.clamp(base + 2, 0, shape[d] - 1)
+    lane = p % wp.block_dim()
+    for d in range(3):
+        block_lo = wp.tile_extract(wp.tile_min(wp.tile(lo[d])), 0)
+        block_hi = wp.tile_extract(wp.tile_max(wp.tile(hi[d])), 0)
+        if lane == 0 and block_hi >= block_lo:
+            wp.atomic_min(region, REGION_PHYSICS, d, block_lo)
+            wp.atomic_max(region, REGION_PHYSICS, d + 3, block_hi)
+            if num_kinematic_fields > 0:
+                wp.atomic_min(region, REGION_KINEMATIC, d, block_lo)
+                wp.atomic_max(region, REGION_KINEMATIC, d + 3, block_hi)

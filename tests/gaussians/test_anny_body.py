@@ -1,5 +1,6 @@
-"""Anny's fit body: the exported TorchScript body equals the installed anny; the GPU nearest-neighbour path
-equals the k-d trees."""
+"""Anny's fit body: the exported TorchScript body equals the installed anny; the on-device phenotype map
+equals Anny's; pointer-jumping FK equals the per-joint chain; the GPU nearest-neighbour path equals the
+k-d trees."""
 
 from __future__ import annotations
 
@@ -51,9 +52,65 @@ def test_exported_body_gradients_equal_anny(bodies):
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-12, atol=1e-14)
 
 
+def test_phenotype_map_equals_annys_in_value_and_gradient(bodies):
+    """``PhenotypeMap`` (Anny's tables, evaluated on the fit's device) against Anny's own map, live and as
+    exported: on the anchors (where the interpolation's one-sided gradients switch), outside the range
+    (clamped) and at random points, in float64: values and gradients to rounding."""
+    live, exported, _ = bodies
+    assert live.phenotype_map is not None and exported.phenotype_map is not None
+    anchors = sorted({a for f in live.phenotype_map.anchors.values() for a in f.tolist()})
+    rng = np.random.default_rng(3)
+    points = [np.full(6, a) for a in anchors] + [np.full(6, -0.2), np.full(6, 1.3)] + list(rng.uniform(0, 1, (8, 6)))
+    w = torch.randn((1, len(live.maps.coefficients(torch.full((1, 6), 0.5, dtype=torch.float64))[0])),
+                    generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    for x in points:
+        out = []
+        for f in (live.maps.coefficients, live.phenotype_map, exported.phenotype_map):
+            ph = torch.tensor(x[None], dtype=torch.float64, requires_grad=True)
+            c = f(ph)
+            (c * w).sum().backward()
+            out.append((c.detach(), ph.grad))
+        for c, g in out[1:]:
+            torch.testing.assert_close(c, out[0][0], rtol=1e-14, atol=1e-15)  # the product in another order
+            torch.testing.assert_close(g, out[0][1], rtol=1e-12, atol=1e-14)  # the backward sums in another order
+    assert any(o[1].abs().max() > 0 for o in out)
+    # an export without the tables (older files) falls back to the traced map on the CPU: the same numbers
+    ph = torch.tensor(points[-1][None], dtype=torch.float64)
+    on_device = exported.coefficients(ph)
+    exported.phenotype_map, saved = None, exported.phenotype_map
+    try:
+        torch.testing.assert_close(exported.coefficients(ph), on_device, rtol=1e-14, atol=1e-15)
+    finally:
+        exported.phenotype_map = saved
+
+
+def test_pointer_jumping_fk_rounds():
+    """Pointer jumping takes ceil(log2(depth)) rounds (a 10-deep chain 4, a star 1, one joint none), and
+    its rounds compose each joint's whole chain: with addition standing in for the product, every joint
+    ends with the sum of its ancestors' values and its own, on a random tree."""
+    from gaussians.avatars.anny_body import _pointer_jumps
+
+    assert len(_pointer_jumps([-1] + list(range(9)))) == 4
+    assert len(_pointer_jumps([-1, 0, 0, 0])) == 1
+    assert len(_pointer_jumps([-1])) == 0
+    rng = np.random.default_rng(5)
+    parents = [-1] + [int(rng.integers(0, j)) for j in range(1, 40)]
+    values = rng.integers(1, 1000, len(parents))
+    s = np.append(values, 0)  # the identity slot
+    for ancestor in _pointer_jumps(parents):
+        s = s[ancestor] + s
+    chain = list(values)
+    for j, p in enumerate(parents):
+        while p >= 0:
+            chain[j] += values[p]
+            p = parents[p]
+    np.testing.assert_array_equal(s[:-1], chain)
+
+
 def test_lbs_and_fk_equal_the_per_bone_reference_values_and_gradients(bodies):
-    """``posed`` (a dense (V, J) weight matmul) and ``skinning`` (batched local transforms) against Anny's
-    sparse weights gathered per vertex and FK built joint by joint: the same values and gradients."""
+    """``posed`` (a dense (V, J) weight matmul) and ``skinning`` (batched local transforms, pointer-jumping
+    FK) against Anny's sparse weights gathered per vertex and FK built joint by joint: the same values
+    and gradients."""
     from gaussians.avatars.template_fit import _rotvec_to_matrix
 
     body = bodies[0]
@@ -105,3 +162,36 @@ def test_brute_force_nearest_equals_kd_tree():
     tree, brute = _Nearest(torch, cpu, cover), _Nearest(torch, cpu, cover, chunk=700, brute=True)
     assert torch.equal(tree.to_moving(queries, refs), brute.to_moving(queries, refs))
     assert torch.equal(tree.to_coverage(queries), brute.to_coverage(queries))
+
+
+def test_fit_steps_follow_the_cosine_schedule_as_lambda_lr(bodies):
+    """``_Fitter.run`` sets each step's Adam rates itself (a captured CUDA graph reads them from device
+    tensors); on the CPU its steps equal the plain loop with ``LambdaLR``, bit for bit."""
+    from gaussians.avatars.anny import anny_rig
+    from gaussians.avatars.template_fit import FitOptions, _Fitter, _Start, _tails
+
+    body = bodies[0]
+    with torch.no_grad():
+        v0, h0, tails0, poses0 = body.rest(body.phenotype_tensor({}))
+    rig0 = anny_rig(body.names, body.parents, poses0.numpy(), h0.numpy(), _tails(tails0, h0))
+    rng = np.random.default_rng(6)
+    points = v0.numpy()[rng.choice(body.visible, 800, replace=False)] + rng.normal(0, 0.01, (800, 3))
+    fitter = _Fitter(body, points, points, rig0, FitOptions(device="cpu"), known_unit=True)
+    iterations = 7
+    for free in (False, True):
+        ours, ref = fitter.params(_Start("a", 5.0)), fitter.params(_Start("a", 5.0))
+        fitter.run(ours, iterations, free_phenotype=free, coarse=not free)
+        keys = ["omega", "rot", "trans", "log_scale"] + (["phen"] if free else [])
+        optim = torch.optim.Adam([{"params": [ref[k]], "lr": r} for k, r in zip(keys, [0.03, 0.01, 0.01, 0.005, 0.05])])
+        sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda k: 0.2 + 0.4 * (1.0 + np.cos(np.pi * k / iterations)))
+        mask = (fitter.coarse_free if not free else fitter.free)[:, None].double()
+        for _ in range(iterations):
+            optim.zero_grad()
+            total, _ = fitter.loss(ref, free)
+            total.backward()
+            ref["omega"].grad *= mask
+            optim.step()
+            sched.step()
+        for k in keys:
+            assert not torch.equal(ours[k], fitter.params(_Start("a", 5.0))[k]) or k == "phen" and not free
+            torch.testing.assert_close(ours[k], ref[k], rtol=0, atol=0)

@@ -105,6 +105,19 @@ def test_single_scene_benchmark_keeps_its_json(table3, tmp_path):
     assert cell["particle_order"] == "cell" and cell["substeps_per_frame"] == result["substeps_per_frame"]
 
 
+def test_a_solver_option_overrides_the_scenes(table3, tmp_path, capsys):
+    """``--solver-option NAME=VALUE`` (an A/B of one option): a known name runs with it, an unknown one is one
+    error line naming the allowed names."""
+    out = tmp_path / "one.json"
+    args = [str(table3 / "scene_n1.npz"), "--device", "cpu", "--frames", "1", "--warmup", "1", "--out", str(out)]
+    assert main_benchmark(args + ["--solver-option", "active_region=false"]) == 0
+    assert json.loads(out.read_text())["ms_per_substep"] > 0
+    capsys.readouterr()
+    assert main_benchmark(args + ["--solver-option", "active_regoin=false"]) == 2
+    err = capsys.readouterr().err
+    assert "--solver-option 'active_regoin=false'" in err and "active_region" in err and "Traceback" not in err
+
+
 def test_a_truncated_scene_is_one_error_line(table3, tmp_path, capsys):
     cut = tmp_path / "cut.npz"
     cut.write_bytes((table3 / "scene_n1.npz").read_bytes()[:4000])

@@ -149,12 +149,17 @@ def record(solver: MPMSolver, frames: int) -> tuple[list[dict], list]:
 def test_the_active_region_gives_the_whole_grid_results_bit_for_bit():
     on, off = contact_scene(True), contact_scene(False)
     assert on.num_fields == 1 and on.num_bodies == 2
-    # the launches as on CUDA: over the whole grid, nodes outside the box skipped on the device
+    # the launches as on CUDA: the box from a pass of its own and sized on the device, each grid kernel a fixed
+    # launch striding over it (97 threads here: many nodes each, the box's rows split across threads)
     as_on_cuda = contact_scene(True)
     as_on_cuda._region_host = None
+    as_on_cuda._box_threads = 97
+    assert as_on_cuda._box_on_device
     states_on, boxes = record(on, 8)
     states_off, _ = record(off, 8)
-    states_cuda_like, _ = record(as_on_cuda, 8)
+    states_cuda_like, boxes_cuda_like = record(as_on_cuda, 8)  # the box from its own block-reduced pass
+    for (lo, hi), (lo2, hi2) in zip(boxes, boxes_cuda_like):
+        assert np.array_equal(lo, lo2) and np.array_equal(hi, hi2)
     assert len(states_on) == 80
     for step, (a, b, c) in enumerate(zip(states_on, states_off, states_cuda_like)):
         for name in a:
@@ -247,7 +252,7 @@ def test_switching_the_kinematic_grids_off_for_a_substep_leaves_them_consistent(
 def test_active_region_is_a_config_key():
     from pipeline.config import config_from_dict, solver_options
 
-    assert SolverOptions().active_region is None  # by device: on for the CPU, off for CUDA
+    assert SolverOptions().active_region is None  # on, CPU and CUDA
     assert SolverOptions(**solver_options(config_from_dict({}))).active_region is None
     assert SolverOptions(**solver_options(config_from_dict({"sim": {"active_region": False}}))).active_region is False
     assert SolverOptions(**solver_options(config_from_dict({"sim": {"active_region": True}}))).active_region is True
