@@ -30,4 +30,4 @@ step region_ab 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1
 for s in ag default smplx; do
   step "plain_box_$s" 200 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --solver-option active_region=true --out $OUT/box_${s}.json 2>&1 | tail -2"
 done
-step region_cuda_test 120 - bash -c "python3 -m pytest -q -x --tb=short -p no:cacheprovider tests/sim/test_active_region.py 2>&1 | grep -v '^Warp\\|^   ' | tail -30"
+step region_cuda_test 120 - bash -c "python3 -m pytest -q -x --tb=short -p no:cacheprovider tests/sim/test_active_region.py -k cuda 2>&1 | grep -v '^Warp\\|^   ' | tail -30"
