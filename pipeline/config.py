@@ -355,6 +355,9 @@ class SimConfig:
     found on the device every substep; the results equal the whole-grid version (false). null
     (default): on (1.56x faster per substep on the CPU; on an H200 1.36x at AG scale, 1.26x for the default
     scene)."""
+    kinematic_gradient: Literal["grid", "analytic"] = _option("grid", solver="kinematic_gradient")
+    """(decoupled) ``grid``: grad v_k from the kinematic grid (the method); ``analytic``: an ablation without the
+    kinematic grid, grad v_k from the bones' transforms and the skinning weights per particle."""
     skip_idle: bool = _option(True, solver="skip_idle")
     """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
     its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped

@@ -116,13 +116,16 @@ class KinematicDriver:
     def __init__(self, rigs: list[KinematicRig], frame_dt: float, pose_recovery_alpha: float, device,
                  max_bone_deviation_deg: float = 10.0, bone_pose_recovery_alpha: float | None = None,
                  pose_tracking_gain: float | Sequence[float] = 0.0,
-                 response_damping: float | Sequence[float] = 0.0) -> None:
+                 response_damping: float | Sequence[float] = 0.0, analytic_gradient: bool = False) -> None:
         """``pose_recovery_alpha`` applies to every driven particle, ``bone_pose_recovery_alpha``
         (None = the same) to bone particles; ``pose_tracking_gain`` in [0, 1] is the fraction of the
         recovered skeleton's deviation from the target pose removed per frame; ``response_damping``
         in [0, 1) the fraction of a driven particle's physical response ``v - v_k`` removed per frame.
         Each of the two is one number for every rig or a sequence of one per rig (``len(rigs)``): a
-        stiff and a compliant avatar in one scene."""
+        stiff and a compliant avatar in one scene. ``analytic_gradient``: each frame's update also writes
+        ``state.kinematic_C``, the skinned motion's gradient from the bones (``SolverOptions.kinematic_gradient``)."""
+        self.analytic_gradient = bool(analytic_gradient)
+        self._no_gradient = wp.zeros(1, dtype=wp.mat33, device=device)  # the kernel's unused arrays without it
         tracking = _per_rig(pose_tracking_gain, len(rigs), "pose_tracking_gain")
         damping = _per_rig(response_damping, len(rigs), "response_damping")
         if not all(0.0 <= g <= 1.0 for g in tracking):
@@ -261,7 +264,8 @@ class KinematicDriver:
         wp.launch(K.kinematic_velocity_update, self.driven.shape[0], inputs=[
             current, following, self.driven, self.canonical, self.skin_indices, self.skin_weights,
             self.alpha, self.kinematic_scale, self.response_damping, 1.0 / self.frame_dt, state.x, state.v, state.kinematic_velocity,
-            recovery], device=dev)
+            recovery, int(self.analytic_gradient), *((state.kinematic_C, state.C) if self.analytic_gradient else
+                                                     (self._no_gradient, self._no_gradient))], device=dev)
 
     def substep_velocity(self, state, index: int, count: int, dt: float, control=None) -> None:
         """Renew ``v_k`` for substep ``index`` of ``count`` (of ``dt`` seconds) in the frame last

@@ -443,6 +443,15 @@ class SolverOptions:
             (``K.grid.grid_update_box``), so a CUDA graph replays them whatever the box. None (default):
             on; measured 1.56x per substep on the CPU, 1.36x (AG scale) and 1.26x (default scene) on an
             H200 (``bench/NOTES.md``).
+        kinematic_gradient: (decoupled) where ``grad v_k`` comes from: ``"grid"`` (the method: ``v_k`` scattered
+            to the kinematic grid with the physics grid's weights and its gradient gathered back) or
+            ``"analytic"`` (an ablation: no kinematic grid; the driver writes each driven particle's
+            ``(sum_k w_k R_k - I) / frame_dt`` from its bones' transforms over the frame, ``R_k`` their
+            rotations, the weights' own gradient left out, carried along the frame's chord as the
+            particles move (``A (I + t A)^-1``); P2G scatters to the physics grid only, ``exact_kinematics``
+            measures the response against the particle's own ``v_k`` and the ground meets the plain velocity).
+            Needs ``kinematic_interpolation="frame"``. Cheaper P2G, a less consistent gradient
+            (``bench/NOTES.md``).
         skip_idle: Simulate per frame only the bodies that need it (``sim.idle``): an avatar that is
             alone, settled and not stopped by the ground moves by LBS alone, an object at rest with
             nothing near sleeps, a frame with nothing to simulate runs no substep. Needs the decoupled
@@ -485,6 +494,7 @@ class SolverOptions:
     kinematic_interpolation: str = "frame"
     max_speed_mps: float = 100.0
     active_region: bool | None = None
+    kinematic_gradient: str = "grid"
     skip_idle: bool = False
     skip_idle_tolerance_m: float = 1.0e-3
     cpu_threads: int | None = None
@@ -495,6 +505,11 @@ class SolverOptions:
         if self.kinematic_interpolation not in KINEMATIC_INTERPOLATIONS:
             raise ValueError(f"kinematic_interpolation must be one of {KINEMATIC_INTERPOLATIONS}, "
                              f"got {self.kinematic_interpolation!r}")
+        if self.kinematic_gradient not in ("grid", "analytic"):
+            raise ValueError(f"kinematic_gradient must be 'grid' or 'analytic', got {self.kinematic_gradient!r}")
+        if self.kinematic_gradient == "analytic" and self.kinematic_interpolation != "frame":
+            raise ValueError("kinematic_gradient='analytic' needs kinematic_interpolation='frame' (its gradient is the "
+                             f"frame's chord), got kinematic_interpolation={self.kinematic_interpolation!r}")
         if not self.max_speed_mps > 0:
             raise ValueError(f"max_speed_mps must be > 0 (math.inf for no bound), got {self.max_speed_mps}")
         if self.transfer not in ("apic", "pic"):
@@ -868,9 +883,11 @@ class MPMSolver:
         self._health = wp.full(2, _INT_MAX, dtype=int, device=dev)
         self._health_speed = wp.zeros(1, dtype=float, device=dev)
         gains = [options.servo_gains(i) for i in range(len(rigs))]  # (tracking gain, response damping) per rig
+        self._analytic_kinematics = options.kinematic_gradient == "analytic" and options.method == "decoupled"
         self.driver = KinematicDriver(rigs, options.frame_dt, options.pose_recovery_alpha, dev,
                                       options.max_bone_deviation_deg, options.bone_pose_recovery_alpha,
-                                      [g for g, _ in gains], [b for _, b in gains]) if rigs else None
+                                      [g for g, _ in gains], [b for _, b in gains],
+                                      analytic_gradient=self._analytic_kinematics) if rigs else None
         #: Kinematic targets (``Control``); the driver's buffers, shared with ``state.bone_transforms``.
         self.control = Control()
         if self.driver is not None:
@@ -920,7 +937,8 @@ class MPMSolver:
                             ("ground_on_response", int(o.ground_on_response)), ("wall_cells", int(grid.wall_cells)),
                             ("contact_friction", float(o.contact_friction)),
                             ("max_speed", float(min(o.max_speed_mps, 3.0e38))),
-                            ("kinematic_mass_shared", int(self.kinematic_mass_shared))):
+                            ("kinematic_mass_shared", int(self.kinematic_mass_shared)),
+                            ("analytic_kinematics", int(self._analytic_kinematics))):
             setattr(self._params, name, value)
         self._health_view = _make_health_view(self._health, self._health_speed, self.escaped, 0)
         self._setup_cpu_chunks(options.cpu_threads)
@@ -952,20 +970,20 @@ class MPMSolver:
         if not self._active_region:
             self.grid_mass.zero_()
             self.grid_momentum.zero_()
-            if self.num_fields:
+            if self._grid_fields:
                 self.kinematic_mass.zero_()
                 self.kinematic_momentum.zero_()
             return
-        rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self.num_fields else (K.region.REGION_PHYSICS,)
+        rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self._grid_fields else (K.region.REGION_PHYSICS,)
         grids = (self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum)
         if self._box_on_device:
-            wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self.num_fields, self._box_threads,
+            wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self._grid_fields, self._box_threads,
                                                                            *grids], device=self.device)
-            wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
+            wp.launch(K.region.region_reset, 1, inputs=[self._grid_fields, self.region], device=self.device)
             return
-        _run_chunks([(K.region.clear_region, dim, [self.region, offset, self.num_fields, *grids])
+        _run_chunks([(K.region.clear_region, dim, [self.region, offset, self._grid_fields, *grids])
                      for dim, offset in self._grid_slabs(rows)], self.device, self._workers)
-        wp.launch(K.region.region_reset, 1, inputs=[self.num_fields, self.region], device=self.device)
+        wp.launch(K.region.region_reset, 1, inputs=[self._grid_fields, self.region], device=self.device)
 
     @staticmethod
     def _kinematic_mass_is_physics_mass(kinematic_field: np.ndarray, contact_field: np.ndarray, num_fields: int) -> bool:
@@ -1008,35 +1026,40 @@ class MPMSolver:
         track = self._active_region and not self._box_on_device
         common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(track),
                   self._region_slots]
-        if (self._workers > 1 and self.num_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
+        if (self._workers > 1 and self._grid_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
                 and not self.device.is_capturing):
             parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
         else:
             parts = (K.transfer.P2G_BOTH,)
         _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device, self._workers)
         if track:
-            wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self.num_fields, self.region],
+            wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self._grid_fields, self.region],
                       device=self.device)
         elif self._active_region:
             block = K.region.REGION_BLOCK
             wp.launch(K.region.region_from_particles, -(-self.num_particles // block) * block, block_dim=block, device=self.device,
-                      inputs=[self.model.device_view(), s.device_view(), self._grids, self.num_fields, self.region])
+                      inputs=[self.model.device_view(), s.device_view(), self._grids, self._grid_fields, self.region])
 
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
         the physics box only (the whole grid without ``active_region``)."""
         if self._box_on_device:
-            wp.launch(K.grid.grid_update_box, self._box_threads, inputs=[self._grids, self._params, self.num_fields,
+            wp.launch(K.grid.grid_update_box, self._box_threads, inputs=[self._grids, self._params, self._grid_fields,
                                                                          self.region, self._box_threads], device=self.device)
             return
         slabs = self._grid_slabs((K.region.REGION_PHYSICS,))
         grids = [self._grids, *self._slab_grids]  # slab 0 sums its contact impulses into the solver's, the rest their own
-        _run_chunks([(K.grid.grid_update, dim, [grids[i], self._params, self.num_fields, offset, int(self._active_region),
+        _run_chunks([(K.grid.grid_update, dim, [grids[i], self._params, self._grid_fields, offset, int(self._active_region),
                                                 self.region]) for i, (dim, offset) in enumerate(slabs)], self.device,
                     self._workers)
         for g in self._slab_grids[: len(slabs) - 1]:
             wp.launch(K.grid.fold_contact_impulse, self.num_bodies, inputs=[g.contact_impulse, self.contact_impulse],
                       device=self.device)
+
+    @property
+    def _grid_fields(self) -> int:
+        """Kinematic grids the grid kernels work on: ``num_fields``, none with ``kinematic_gradient="analytic"``."""
+        return 0 if self._analytic_kinematics else self.num_fields
 
     @property
     def _box_on_device(self) -> bool:

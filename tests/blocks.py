@@ -42,8 +42,9 @@ def rotation_about(center, R) -> np.ndarray:
     return T
 
 
-def spinning_block_solver(method: str, frames: int = 10, device="cpu", with_bones: bool = True) -> MPMSolver:
-    """A block driven kinematically through a rigid rotation of 90 degrees about its centre (no gravity)."""
+def spinning_block_solver(method: str, frames: int = 10, device="cpu", with_bones: bool = True, **options) -> MPMSolver:
+    """A block driven kinematically through a rigid rotation of 90 degrees about its centre (no gravity);
+    ``options``: more ``SolverOptions`` fields."""
     ps = lattice_block([-0.1, 0.3, -0.1], [0.2, 0.2, 0.2], 0.025, E=1e5, nu=0.3, gravity=0.0, field=0)
     center = np.array([0.0, 0.4, 0.0])
     frame_dt = 0.02
@@ -55,5 +56,5 @@ def spinning_block_solver(method: str, frames: int = 10, device="cpu", with_bone
                        np.ones((n, 1), np.float32), np.array([-1], np.int32), bones, np.zeros(len(bones), np.int32),
                        targets)
     grid = GridSpec.from_bounds([-0.3, 0.0, -0.3], [0.3, 0.7, 0.3], 0.025)
-    opts = SolverOptions(method=method, frame_dt=frame_dt, substeps=20, gravity=(0.0, 0.0, 0.0))
+    opts = SolverOptions(method=method, frame_dt=frame_dt, substeps=20, gravity=(0.0, 0.0, 0.0), **options)
     return MPMSolver(ps, grid, opts, [rig], device=device)

@@ -25,9 +25,10 @@ fi
 export GPU_DEADLINE
 # The image's pytest where it has one (KINDS.md lists it), else bench/gpu/shim (on PYTHONPATH it would shadow the real one)
 if python3 -c 'import pytest' 2>/dev/null; then PYTEST_SHIM=; else PYTEST_SHIM=:$PWD/bench/gpu/shim; fi
-# files carried in this call, kept in /tmp/stage for later calls: scenes, caches, the reference, Anny's body
+# files carried in this call, kept in /tmp/stage for later calls: scenes with their settings (.bench.json: without
+# it a scene runs with the SolverOptions defaults), caches, the reference, Anny's body
 mkdir -p /tmp/stage
-for f in bench/scene_*_n1.npz .plainref/plain_dense_mpm.py .survivegpu/*.tar.xz; do
+for f in bench/scene_*_n1.npz bench/scene_ag4_n4.npz bench/scene_*.bench.json .plainref/plain_dense_mpm.py .survivegpu/*.tar.xz; do
   [ -f "$f" ] && [ ! -f "/tmp/stage/$(basename "$f")" ] && cp "$f" /tmp/stage/
 done
 [ -f .fitgpu/anny_fit_body.pt.xz ] && [ ! -f /tmp/stage/anny_fit_body.pt ] && xz -d -c .fitgpu/anny_fit_body.pt.xz > /tmp/stage/anny_fit_body.pt

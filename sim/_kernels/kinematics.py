@@ -240,8 +240,16 @@ def kinematic_velocity_update(
     v: wp.array(dtype=wp.vec3),
     kinematic_velocity: wp.array(dtype=wp.vec3),
     recovery_velocity: wp.array(dtype=wp.vec3),
+    analytic_gradient: int,
+    kinematic_C: wp.array(dtype=wp.mat33),
+    C: wp.array(dtype=wp.mat33),
 ):
     """``v_k = (x_next - (1 - a) x_kin,now - a x_sim,now) / frame_dt``; ``v += s (v_k,new - v_k,old)``.
+
+    With ``analytic_gradient`` also ``kinematic_C[p] = (sum_k w_pk R(D_k) - I) / frame_dt``, the gradient of the
+    skinned motion at the particle with the weights held fixed: ``D_k`` is bone k's transform over the frame
+    (``following @ current^-1``), ``R`` its linear part (``SolverOptions.kinematic_gradient="analytic"``); the
+    particle's affine velocity ``C`` takes the change of that gradient as ``v`` takes the change of ``v_k``.
 
     ``a`` is per driven particle (e.g. 1 for bone particles: they return onto their bone's rigid fit).
     ``s = kinematic_scale`` (1 - attenuation) weakens the drive of a region (the paper's soft belly):
@@ -263,6 +271,19 @@ def kinematic_velocity_update(
     v[p] = driven_velocity(v[p], kinematic_velocity[p], vk, kinematic_scale[d], response_damping[d])
     kinematic_velocity[p] = vk
     recovery_velocity[d] = (a * inv_frame_dt) * (x_now - x[p])
+    if analytic_gradient != 0:
+        identity = wp.identity(n=3, dtype=float)
+        G = wp.mat33()
+        for k in range(skin_indices.shape[1]):
+            b = skin_indices[d, k]
+            G += skin_weights[d, k] * rotation_part(following[b] * rigid_inverse(current[b]))
+        A = (G - identity) * inv_frame_dt
+        # The affine velocity C changes with the command as v does (``driven_velocity``): from the old chord's
+        # gradient at the frame's end, A_old (I + frame_dt A_old)^-1 (``g2p``), to the new one's at its start.
+        A_old = kinematic_C[p]
+        end_old = A_old * wp.inverse(identity + A_old / inv_frame_dt)
+        C[p] = C[p] + kinematic_scale[d] * (A - end_old)
+        kinematic_C[p] = A
 
 
 @wp.func

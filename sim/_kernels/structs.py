@@ -73,7 +73,9 @@ class StepParams:
     0/1), F update (``decoupled`` 0/1, ``exact_kinematics`` 0/1), gravity [m/s^2], ground height [m],
     friction and mode, whether the ground acts on the response only, wall thickness [cells], contact
     friction between bodies, the speed bound of the health check [m/s], whether the kinematic grids'
-    mass is the physics grid's (``kinematic_mass_shared`` 0/1: P2G then scatters it once)."""
+    mass is the physics grid's (``kinematic_mass_shared`` 0/1: P2G then scatters it once); ``analytic_kinematics``
+    1: no kinematic grid, ``grad v_k`` is the driver's per-particle ``kinematic_C`` (the ablation of
+    ``SolverOptions.kinematic_gradient``)."""
 
     apic: int
     decoupled: int
@@ -87,6 +89,7 @@ class StepParams:
     contact_friction: float
     max_speed: float
     kinematic_mass_shared: int
+    analytic_kinematics: int
 
 
 @wp.struct

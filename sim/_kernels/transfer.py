@@ -108,7 +108,7 @@ def particle_splat(model: ParticleModel, state: ParticleState, grids: Grids, par
         out.qz = dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2])
     # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way.
     field = model.kinematic_field[p]
-    if part != P2G_PHYSICS and field >= 0:
+    if part != P2G_PHYSICS and field >= 0 and params.analytic_kinematics == 0:
         out.field = field
         Ck = m * state.kinematic_C[p]
         out.k0 = m * state.kinematic_velocity[p] - Ck * (fx * dx)
@@ -223,6 +223,8 @@ def g2p(
     ``model.response_rate > 0`` keeps only ``exp(-dt rate)`` of that response and of its affine part
     ``C - C_k`` (before the F update, so F and x see the same motion). Particles that would leave
     ``[lower, upper]`` are stopped at the wall and counted in ``escaped[0]``; none ends below ``ground_y``.
+    With ``analytic_kinematics`` (no kinematic grid) ``grad v_k`` is ``state.kinematic_C`` as the driver set
+    it from the bones, and the particle's own ``v_k`` stands for the kinematic grid's velocity.
 
     ``MATERIAL_VON_MISES`` particles with ``yield_stress > 0`` get the von Mises return mapping
     after the F update. A particle whose new x, v or F is not finite, or whose speed exceeds
@@ -242,6 +244,7 @@ def g2p(
     body = model.contact_field[p]
     field = model.kinematic_field[p]
     use_kinematic = field >= 0 and params.decoupled != 0
+    gather_kinematic = use_kinematic and params.analytic_kinematics == 0
 
     # B = sum_i w_i v_i (node_i - x)^T = dx ([S_a S_b S_c] - v fx^T) with S_a = sum_i w_i v_i a_i (a_i: the
     # node's stencil offset along x, ...): partial sums along the loops instead of an outer product per node.
@@ -260,7 +263,7 @@ def g2p(
                 g = weight * grid_velocity[body, i, j, k]
                 vb += g
                 Sc += float(c) * g
-                if use_kinematic:
+                if gather_kinematic:
                     gk = weight * kinematic_grid_velocity[field, i, j, k]
                     kb += gk
                     Kc += float(c) * gk
@@ -280,7 +283,15 @@ def g2p(
     new_F = F[p]
     if use_kinematic:
         Ck = (4.0 * inv_dx * inv_dx) * Bk
-        state.kinematic_C[p] = Ck
+        if gather_kinematic:
+            state.kinematic_C[p] = Ck
+        else:  # the ablation: grad v_k from the bones (the driver's), the particle's own v_k for the grid's
+            # The driver's A = (D - I) / frame_dt is the gradient at the frame's start. Each particle keeps its
+            # v_k over the frame while the particles move on by t A x, so at time t into the frame the field is
+            # v(x) = A (I + t A)^-1 x: its gradient is the one P2G / G2P measure on the physics grid.
+            A = state.kinematic_C[p]
+            Ck = A * wp.inverse(identity + (float(substep) * dt) * A)
+            vk_grid = state.kinematic_velocity[p]
         if params.exact_kinematics != 0:
             rate = model.response_rate[p]
             if rate > 0.0:  # the drive's stiffness within a frame: the response decays by exp(-dt rate)
