@@ -49,93 +49,6 @@ def stencil(x: wp.vec3, origin: wp.vec3, inv_dx: float):
     return base, fx, quadratic_weights(fx)
 
 
-@wp.struct
-class Splat:
-    """One particle's P2G contribution (``particle_splat``): its stencil's base node and quadratic weights,
-    its mass [kg], and the momentum [kg m/s] at stencil node (a, b, c) of each grid as ``q0 + a qx + b qy + c qz``
-    (physics) and ``k0 + a kx + b ky + c kz`` (kinematic). ``body`` is the physics field (-1: the particle
-    adds nothing to the physics grid), ``field`` the kinematic grid (-1: none)."""
-
-    base: wp.vec3i
-    w: wp.mat33
-    mass: float
-    q0: wp.vec3
-    qx: wp.vec3
-    qy: wp.vec3
-    qz: wp.vec3
-    k0: wp.vec3
-    kx: wp.vec3
-    ky: wp.vec3
-    kz: wp.vec3
-    body: int
-    field: int
-
-
-@wp.func
-def particle_splat(model: ParticleModel, state: ParticleState, grids: Grids, params: StepParams, dt: float, p: int,
-                   part: int) -> Splat:
-    """Particle ``p``'s contribution to the grids ``part`` selects (``p2g``'s docstring: stress, APIC,
-    gravity, the kinematic momentum); ``body = field = -1`` for a particle P2G skips."""
-    out = Splat()
-    out.body = -1
-    out.field = -1
-    x = state.x
-    if state.body_live[model.body[p]] != 1 or not wp.isfinite(x[p]):
-        return out
-    v, C, F = state.v, state.C, state.F
-    mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
-    inv_dx, gravity = grids.inv_dx, params.gravity
-    dx = 1.0 / inv_dx
-    base, fx, w = stencil(x[p], grids.origin, inv_dx)
-    out.base = base
-    out.w = w
-    m = mass[p]
-    out.mass = m
-    # Momentum at stencil node (a, b, c) of an affine field q0 + A (node - x) is q0' + a qx + b qy + c qz
-    # (qx, qy, qz: dx times A's columns): built up along the loops instead of a matrix-vector product per node.
-    if part != P2G_KINEMATIC:
-        out.body = model.contact_field[p]
-        tau = wp.mat33()
-        if mu[p] != 0.0 or lam[p] != 0.0:
-            tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
-        affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
-        if params.apic != 0:
-            affine = affine + m * C[p]
-        mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
-        out.q0 = mv - affine * (fx * dx)
-        out.qx = dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0])
-        out.qy = dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1])
-        out.qz = dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2])
-    # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way.
-    field = model.kinematic_field[p]
-    if part != P2G_PHYSICS and field >= 0 and params.analytic_kinematics == 0:
-        out.field = field
-        Ck = m * state.kinematic_C[p]
-        out.k0 = m * state.kinematic_velocity[p] - Ck * (fx * dx)
-        out.kx = dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0])
-        out.ky = dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1])
-        out.kz = dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2])
-    return out
-
-
-@wp.func
-def splat_to_grids(sp: Splat, grids: Grids, kinematic_mass_too: int, physics: int, kinematic: int, a: int, b: int, c: int):
-    """Global atomics of stencil node (a, b, c) of ``sp`` into the grids (physics and/or kinematic); the
-    kinematic grid's mass only where it is not the physics field's own (``kinematic_mass_shared``)."""
-    weight = sp.w[a, 0] * sp.w[b, 1] * sp.w[c, 2]
-    i = sp.base[0] + a
-    j = sp.base[1] + b
-    k = sp.base[2] + c
-    if physics != 0:
-        wp.atomic_add(grids.momentum, sp.body, i, j, k, weight * (sp.q0 + float(a) * sp.qx + float(b) * sp.qy + float(c) * sp.qz))
-        wp.atomic_add(grids.mass, sp.body, i, j, k, weight * sp.mass)
-    if kinematic != 0:
-        wp.atomic_add(grids.kinematic_momentum, sp.field, i, j, k,
-                      weight * (sp.k0 + float(a) * sp.kx + float(b) * sp.ky + float(c) * sp.kz))
-        if kinematic_mass_too != 0:
-            wp.atomic_add(grids.kinematic_mass, sp.field, i, j, k, weight * sp.mass)
-
-
 @wp.kernel
 def p2g(
     model: ParticleModel,
@@ -169,22 +82,100 @@ def p2g(
     combines the slots into the active region).
     """
     p = wp.tid()
-    sp = particle_splat(model, state, grids, params, dt, p, part)
-    physics = int(sp.body >= 0)
-    kinematic = int(sp.field >= 0)
-    if physics == 0 and kinematic == 0:
+    x = state.x
+    if state.body_live[model.body[p]] != 1 or not wp.isfinite(x[p]):
         return
-    if physics != 0 and track_region != 0:
-        slot = p % region_slots.shape[0]
-        for d in range(3):
-            top = grids.mass.shape[d + 1] - 1
-            wp.atomic_min(region_slots, slot, d, wp.clamp(sp.base[d], 0, top))
-            wp.atomic_max(region_slots, slot, d + 3, wp.clamp(sp.base[d] + 2, 0, top))
-    kinematic_mass_too = int(params.kinematic_mass_shared == 0)
-    for a in range(3):
-        for b in range(3):
-            for c in range(3):
-                splat_to_grids(sp, grids, kinematic_mass_too, physics, kinematic, a, b, c)
+    v, C, F = state.v, state.C, state.F
+    mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
+    origin, inv_dx, gravity = grids.origin, grids.inv_dx, params.gravity
+    grid_mass, grid_momentum = grids.mass, grids.momentum
+    kinematic_mass, kinematic_momentum = grids.kinematic_mass, grids.kinematic_momentum
+    dx = 1.0 / inv_dx
+    base, fx, w = stencil(x[p], origin, inv_dx)
+    field = model.kinematic_field[p]
+    physics = part != P2G_KINEMATIC
+    kinematic = part != P2G_PHYSICS and field >= 0 and params.analytic_kinematics == 0
+    if not physics and not kinematic:
+        return
+    m = mass[p]
+    # Momentum at stencil node (a, b, c) of an affine field q0 + A (node - x) is q0' + a qx + b qy + c qz
+    # (qx, qy, qz: dx times A's columns): built up along the loops instead of a matrix-vector product per node.
+    q0, qx, qy, qz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    body = model.contact_field[p]
+    if physics:
+        if track_region != 0:
+            slot = p % region_slots.shape[0]
+            for d in range(3):
+                top = grid_mass.shape[d + 1] - 1
+                wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
+                wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
+        tau = wp.mat33()
+        if mu[p] != 0.0 or lam[p] != 0.0:
+            tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])
+        affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
+        if params.apic != 0:
+            affine = affine + m * C[p]
+        mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
+        q0 = mv - affine * (fx * dx)
+        qx = dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0])
+        qy = dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1])
+        qz = dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2])
+    # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way; its
+    # mass only where that grid is not the physics field's own mass (``kinematic_mass_shared``).
+    k0, kx, ky, kz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    if kinematic:
+        Ck = m * state.kinematic_C[p]
+        k0 = m * state.kinematic_velocity[p] - Ck * (fx * dx)
+        kx = dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0])
+        ky = dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1])
+        kz = dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2])
+    kinematic_mass_too = params.kinematic_mass_shared == 0
+    if physics and not kinematic:
+        for a in range(3):
+            qa = q0 + float(a) * qx
+            for b in range(3):
+                qb = qa + float(b) * qy
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
+                    wp.atomic_add(grid_mass, body, i, j, k, weight * m)
+    elif kinematic and not physics:
+        for a in range(3):
+            ka = k0 + float(a) * kx
+            for b in range(3):
+                kb = ka + float(b) * ky
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
+                    if kinematic_mass_too:
+                        wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+    else:
+        for a in range(3):
+            qa = q0 + float(a) * qx
+            ka = k0 + float(a) * kx
+            for b in range(3):
+                qb = qa + float(b) * qy
+                kb = ka + float(b) * ky
+                wab = w[a, 0] * w[b, 1]
+                for c in range(3):
+                    weight = wab * w[c, 2]
+                    i = base[0] + a
+                    j = base[1] + b
+                    k = base[2] + c
+                    wm = weight * m
+                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
+                    wp.atomic_add(grid_mass, body, i, j, k, wm)
+                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
+                    if kinematic_mass_too:
+                        wp.atomic_add(kinematic_mass, field, i, j, k, wm)
 
 
 @wp.func
