@@ -139,7 +139,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
 
 def _solver_overrides(items: list[str]) -> dict:
     """``--solver-option NAME=VALUE`` items as a dict; a name that is no ``SolverOptions`` field, or an item
-    without ``=``, is one error naming it and the allowed names."""
+    without ``=``, is one error naming it and the allowed names; a value ``SolverOptions`` refuses is one error
+    naming the item and what it says."""
     import dataclasses
 
     from sim import SolverOptions
@@ -155,6 +156,10 @@ def _solver_overrides(items: list[str]) -> dict:
         if not sep or name.strip() not in known:
             raise ValueError(f"--solver-option {item!r}: expected NAME=VALUE with NAME one of {known}")
         out[name.strip()] = yaml.safe_load(value)
+        try:  # the option's own check, alone (the scene's settings are merged with it later)
+            dataclasses.replace(SolverOptions(), **{name.strip(): out[name.strip()]})
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"--solver-option {item!r}: {e}") from None
     return out
 
 

@@ -358,6 +358,9 @@ class SimConfig:
     kinematic_gradient: Literal["grid", "analytic"] = _option("grid", solver="kinematic_gradient")
     """(decoupled) ``grid``: grad v_k from the kinematic grid (the method); ``analytic``: an ablation without the
     kinematic grid, grad v_k from the bones' transforms and the skinning weights per particle."""
+    cuda_block_dim: Optional[Literal[32, 64, 128, 256, 512, 1024]] = _option(None, solver="cuda_block_dim")
+    """Threads per block of the particle kernels (P2G, G2P) on CUDA; null (default): 256, fewer for scenes too
+    small to give every multiprocessor 4 blocks. A tuning knob: results do not depend on it."""
     skip_idle: bool = _option(True, solver="skip_idle")
     """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
     its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped

@@ -60,6 +60,9 @@ MIN_SPLIT_P2G_PARTICLES = 16384
 MIN_SLAB_NODES = 65536
 #: Threads of the grid launches that stride over the active box sized on the device (CUDA; ``MPMSolver._box_on_device``).
 BOX_THREADS = 1 << 18
+#: ``SolverOptions.cuda_block_dim=None``: the particle kernels' blocks shrink until the particles fill this many
+#: blocks per multiprocessor (or 32 threads a block).
+CUDA_BLOCKS_PER_SM = 4
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
 
@@ -460,6 +463,10 @@ class SolverOptions:
         skip_idle_tolerance_m: Largest deviation [m] from its LBS target of an avatar that is skipped
             (its seam when skipping starts), and the motion over ``sim.idle.SLEEP_FRAMES`` frames of an
             object allowed to sleep.
+        cuda_block_dim: Threads per block of the particle kernels (P2G, G2P) on CUDA. None (default): 256, halved
+            (down to 32) while the particles would fill fewer than ``CUDA_BLOCKS_PER_SM`` blocks per
+            multiprocessor, so a small scene's P2G spreads its atomics over every SM. Results do not depend on
+            it. Ignored on the CPU.
         cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): P2G's physics
             and kinematic scatters run as two launches, G2P (a gather: each particle reads the grid and
             writes only itself) as this many chunks of the particles, the grid clear and update as
@@ -497,9 +504,13 @@ class SolverOptions:
     kinematic_gradient: str = "grid"
     skip_idle: bool = False
     skip_idle_tolerance_m: float = 1.0e-3
+    cuda_block_dim: int | None = None
     cpu_threads: int | None = None
 
     def __post_init__(self) -> None:
+        if self.cuda_block_dim is not None and int(self.cuda_block_dim) not in (32, 64, 128, 256, 512, 1024):
+            raise ValueError(f"cuda_block_dim must be None (auto) or one of 32, 64, 128, 256, 512, 1024, "
+                             f"got {self.cuda_block_dim!r}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.kinematic_interpolation not in KINEMATIC_INTERPOLATIONS:
@@ -817,8 +828,9 @@ class MPMSolver:
 
         shape = grid.shape
         self.num_bodies = int(particles.contact_field.max()) + 1 if n else 1
-        self.grid_mass = wp.zeros((self.num_bodies, *shape), dtype=float, device=dev)
-        self.grid_momentum = wp.zeros((self.num_bodies, *shape), dtype=wp.vec3, device=dev)
+        #: The physics grid, shape (B, *grid), vec4: momentum [kg m/s] (velocity [m/s] after the grid update) in
+        #: xyz, mass [kg] in w (``K.structs.Grids``; ``grid_numpy`` splits it).
+        self.grid_node = wp.zeros((self.num_bodies, *shape), dtype=wp.vec4, device=dev)
         #: Momentum [N s] each physics field has received through multi-field contact since the last
         #: ``take_contact_impulses``, shape (B,), vec3 (``K.grid.grid_update``).
         self.contact_impulse = wp.zeros(self.num_bodies, dtype=wp.vec3, device=dev)
@@ -852,12 +864,13 @@ class MPMSolver:
         kshape = (self.num_fields, *shape) if self.num_fields else (1, 1, 1, 1)
         # Where kinematic field g holds exactly the particles of contact field g (multi-field contact: an
         # avatar's field is the avatar), its mass is that field's physics mass, scattered by the same
-        # particles in the same order: the kinematic mass is then a view of the physics grid's, summed once.
+        # particles in the same order: the kinematic nodes' w then stays 0 and the grid update reads the
+        # physics node's mass, summed once.
         self.kinematic_mass_shared = self._kinematic_mass_is_physics_mass(grid_field, particles.contact_field,
                                                                           self.num_fields)
-        self.kinematic_mass = (self.grid_mass[: self.num_fields] if self.kinematic_mass_shared
-                               else wp.zeros(kshape, dtype=float, device=dev))
-        self.kinematic_momentum = wp.zeros(kshape, dtype=wp.vec3, device=dev)
+        #: The kinematic grids, shape (G, *grid) (G = 0: one unused node), vec4: commanded momentum, then
+        #: velocity, in xyz; mass in w, 0 with ``kinematic_mass_shared``.
+        self.kinematic_node = wp.zeros(kshape, dtype=wp.vec4, device=dev)
 
         # Active grid region (K.region.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
         # start empty (the grids are zero); without active_region the physics row stays the whole
@@ -875,6 +888,7 @@ class MPMSolver:
         # Threads of a box-strided grid launch: about one wave of an H100 (132 SMs x 2048); a box of
         # half a million nodes is then two nodes a thread, an empty one a launch of idle threads.
         self._box_threads = int(min(BOX_THREADS, self.grid.num_nodes))
+        self._particle_block_dim = self._cuda_block_dim(options.cuda_block_dim)
 
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
@@ -923,9 +937,8 @@ class MPMSolver:
         self._gravity = wp.vec3(*options.gravity)
         self._grids = K.structs.Grids()
         for name, value in (("origin", self._origin), ("dx", float(grid.dx)), ("inv_dx", 1.0 / grid.dx),
-                            ("lower", self._lower), ("upper", self._upper), ("mass", self.grid_mass),
-                            ("momentum", self.grid_momentum), ("kinematic_mass", self.kinematic_mass),
-                            ("kinematic_momentum", self.kinematic_momentum), ("kinematic_body", self.model.kinematic_body),
+                            ("lower", self._lower), ("upper", self._upper), ("node", self.grid_node),
+                            ("kinematic_node", self.kinematic_node), ("kinematic_body", self.model.kinematic_body),
                             ("contact_impulse", self.contact_impulse)):
             setattr(self._grids, name, value)
         o = options
@@ -968,14 +981,12 @@ class MPMSolver:
         (the physics box, and the kinematic box when the kinematic grids are in use), then empty
         those boxes; else every node."""
         if not self._active_region:
-            self.grid_mass.zero_()
-            self.grid_momentum.zero_()
+            self.grid_node.zero_()
             if self._grid_fields:
-                self.kinematic_mass.zero_()
-                self.kinematic_momentum.zero_()
+                self.kinematic_node.zero_()
             return
         rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self._grid_fields else (K.region.REGION_PHYSICS,)
-        grids = (self.grid_mass, self.grid_momentum, self.kinematic_mass, self.kinematic_momentum)
+        grids = (self.grid_node, self.kinematic_node)
         if self._box_on_device:
             wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self._grid_fields, self._box_threads,
                                                                            *grids], device=self.device)
@@ -984,6 +995,17 @@ class MPMSolver:
         _run_chunks([(K.region.clear_region, dim, [self.region, offset, self._grid_fields, *grids])
                      for dim, offset in self._grid_slabs(rows)], self.device, self._workers)
         wp.launch(K.region.region_reset, 1, inputs=[self._grid_fields, self.region], device=self.device)
+
+    def _cuda_block_dim(self, chosen: int | None) -> int:
+        """Threads per block of the particle kernels (``SolverOptions.cuda_block_dim``); 256 on the CPU (unused)."""
+        if chosen is not None:
+            return int(chosen)
+        block = 256
+        if self.device.is_cuda:
+            blocks_wanted = CUDA_BLOCKS_PER_SM * max(int(getattr(self.device, "sm_count", 1) or 1), 1)
+            while block > 32 and -(-self.num_particles // block) < blocks_wanted:
+                block //= 2
+        return block
 
     @staticmethod
     def _kinematic_mass_is_physics_mass(kinematic_field: np.ndarray, contact_field: np.ndarray, num_fields: int) -> bool:
@@ -1007,8 +1029,7 @@ class MPMSolver:
         if dev.is_cpu and self._active_region:
             for _ in range(GRID_SLABS - 1):
                 g = K.structs.Grids()
-                for name in ("origin", "dx", "inv_dx", "lower", "upper", "mass", "momentum", "kinematic_mass",
-                             "kinematic_momentum", "kinematic_body"):
+                for name in ("origin", "dx", "inv_dx", "lower", "upper", "node", "kinematic_node", "kinematic_body"):
                     setattr(g, name, getattr(self._grids, name))
                 g.contact_impulse = wp.zeros(self.num_bodies, dtype=wp.vec3, device=dev)
                 self._slab_grids.append(g)
@@ -1031,7 +1052,12 @@ class MPMSolver:
             parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
         else:
             parts = (K.transfer.P2G_BOTH,)
-        _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device, self._workers)
+        if self.device.is_cuda:
+            wp.launch(K.transfer.p2g, self.num_particles, inputs=[*common, parts[0]], device=self.device,
+                      block_dim=self._particle_block_dim)
+        else:
+            _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device,
+                        self._workers)
         if track:
             wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self._grid_fields, self.region],
                       device=self.device)
@@ -1098,6 +1124,15 @@ class MPMSolver:
         resolved for this solver's device)."""
         return self._active_region
 
+    def grid_numpy(self) -> dict[str, np.ndarray]:
+        """The grids on the host (a copy; diagnostics and tests): ``mass`` (B, *grid) [kg], ``momentum`` (B, *grid,
+        3) [kg m/s] (velocity [m/s] after the grid update), ``kinematic_mass`` (G, *grid) (the physics field's
+        with ``kinematic_mass_shared``), ``kinematic_momentum`` (G, *grid, 3)."""
+        node, kinematic = self.grid_node.numpy(), self.kinematic_node.numpy()
+        kinematic_mass = node[: self.num_fields, ..., 3].copy() if self.kinematic_mass_shared else kinematic[..., 3].copy()
+        return {"mass": node[..., 3].copy(), "momentum": node[..., :3].copy(), "kinematic_mass": kinematic_mass,
+                "kinematic_momentum": kinematic[..., :3].copy()}
+
     def grid_region(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The physics grid's node box written by the latest P2G, ``(lo, hi)`` inclusive node indices,
         each shape (3,), int; None when empty. With ``active_region`` off: the whole grid. Reads the
@@ -1114,7 +1149,8 @@ class MPMSolver:
         s = self.state if state is None else state
         if len(self._chunks) == 1 or self.device.is_capturing:  # a capture records this thread's launches only
             wp.launch(K.transfer.g2p, self.num_particles, device=self.device, inputs=[
-                self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(index), self._health_view])
+                self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(index), self._health_view],
+                block_dim=self._particle_block_dim)
             return
         health = [self._health_view, *self._chunk_health]
         models, states = self.model.chunk_views(self._chunks), s.chunk_views(self._chunks)

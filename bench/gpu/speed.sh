@@ -30,8 +30,13 @@ step region_ab 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1
 for s in ag default smplx; do
   step "plain_box_$s" 200 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --solver-option active_region=true --out $OUT/box_${s}.json 2>&1 | tail -2"
 done
-step region_cuda_test 120 - bash -c "python3 -m pytest -q -x --tb=short -p no:cacheprovider tests/sim/test_active_region.py -k cuda 2>&1 | grep -v '^Warp\\|^   ' | tail -30"
+step region_cuda_test 120 - bash -c "python3 -m pytest -q -x --tb=short -p no:cacheprovider tests/sim/test_active_region.py tests/sim/test_conservation.py -k cuda 2>&1 | grep -v '^Warp\\|^   ' | tail -30"
 # four AG-scale avatars (1.38M particles; its own call: 52 MB): ours, and against the plain reference
 step plain_ag4 300 "$S/scene_ag4_n4.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_ag4_n4.npz --device $DEV --frames 3 --warmup 2 --compare-plain --rounds 2 --plain-reference $R --out $OUT/ag4.json 2>&1 | tail -2"
 # issue 14's analytic-gradient ablation (no kinematic grid: grad v_k from the bones), alternately with the method
 step kgrad_ab 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for g in grid analytic grid analytic; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --solver-option kinematic_gradient=\$g --out /tmp/kgrad.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/kgrad.json')); print('kinematic_gradient', '\$s', '\$g', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done"
+# issue 14's vector-atomics lever (sm_90 atomicAdd(float4*)): P2G's scatter alone, 7 scalar against 2 vector atomics per node
+step vec_atomics 150 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "python3 bench/gpu/diag_vec_atomics.py $S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz --device $DEV --out $OUT/vec_atomics.json 2>&1 | grep -v '^Module\\|^Warp\\|^   '"
+# issue 14's block-size lever: the particle kernels' blocks at 256 threads against the automatic choice (smaller for
+# small scenes, SolverOptions.cuda_block_dim), alternately
+step block_ab 200 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for b in 256 null 256 null; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --solver-option cuda_block_dim=\$b --out /tmp/block.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/block.json')); print('cuda_block_dim', '\$s', '\$b', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done"

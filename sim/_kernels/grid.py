@@ -1,5 +1,6 @@
 """Grid update: momentum to velocity on the physics and kinematic grids, multi-field contact, ground
-and walls. Grids are node-centred: node ``(i, j, k)`` sits at ``origin + dx * (i, j, k)``.
+and walls. Grids are node-centred: node ``(i, j, k)`` sits at ``origin + dx * (i, j, k)``; each field's
+node is a ``vec4`` (momentum, then velocity, in xyz; mass in w: ``structs.Grids``).
 Units: metres, seconds, kilograms.
 """
 
@@ -9,7 +10,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .region import REGION_PHYSICS, in_region
+from .region import REGION_PHYSICS, box_node, in_region
 from .structs import Grids, StepParams
 
 # Ground / wall behaviour codes.
@@ -46,7 +47,7 @@ def wall_contact(vel: wp.vec3, i: int, j: int, k: int, shape: wp.vec3i, wall_cel
 
 
 @wp.func
-def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k: int, shape: wp.vec3i) -> wp.vec3:
+def mass_gradient(node: wp.array4d(dtype=wp.vec4), f: int, i: int, j: int, k: int, shape: wp.vec3i) -> wp.vec3:
     """Central-difference gradient of field ``f``'s nodal mass (one-sided at the grid's edge)."""
     i0 = wp.max(i - 1, 0)
     i1 = wp.min(i + 1, shape[0] - 1)
@@ -55,30 +56,34 @@ def mass_gradient(grid_mass: wp.array4d(dtype=float), f: int, i: int, j: int, k:
     k0 = wp.max(k - 1, 0)
     k1 = wp.min(k + 1, shape[2] - 1)
     return wp.vec3(
-        (grid_mass[f, i1, j, k] - grid_mass[f, i0, j, k]) / float(wp.max(i1 - i0, 1)),
-        (grid_mass[f, i, j1, k] - grid_mass[f, i, j0, k]) / float(wp.max(j1 - j0, 1)),
-        (grid_mass[f, i, j, k1] - grid_mass[f, i, j, k0]) / float(wp.max(k1 - k0, 1)),
+        (node[f, i1, j, k][3] - node[f, i0, j, k][3]) / float(wp.max(i1 - i0, 1)),
+        (node[f, i, j1, k][3] - node[f, i, j0, k][3]) / float(wp.max(j1 - j0, 1)),
+        (node[f, i, j, k1][3] - node[f, i, j, k0][3]) / float(wp.max(k1 - k0, 1)),
     )
+
+
+@wp.func
+def momentum_of(q: wp.vec4) -> wp.vec3:
+    return wp.vec3(q[0], q[1], q[2])
 
 
 @wp.func
 def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: int, j: int, k: int):
     """``grid_update``'s work at node ``(i, j, k)`` (its docstring says what)."""
-    grid_mass, grid_momentum = grids.mass, grids.momentum
-    kinematic_mass, kinematic_momentum, kinematic_body = grids.kinematic_mass, grids.kinematic_momentum, grids.kinematic_body
+    node, kinematic_node, kinematic_body = grids.node, grids.kinematic_node, grids.kinematic_body
     origin, dx, ground_y = grids.origin, grids.dx, params.ground_y
     ground_friction, ground_mode, wall_cells = params.ground_friction, params.ground_mode, params.wall_cells
     contact_friction = params.contact_friction
-    num_bodies = grid_mass.shape[0]
-    shape = wp.vec3i(grid_mass.shape[1], grid_mass.shape[2], grid_mass.shape[3])
+    num_bodies = node.shape[0]
+    shape = wp.vec3i(node.shape[1], node.shape[2], node.shape[3])
     total_mass = float(0.0)
     total_momentum = wp.vec3()
     occupied = int(0)
     for f in range(num_bodies):
-        m = grid_mass[f, i, j, k]
-        if m > 0.0:
-            total_mass += m
-            total_momentum += grid_momentum[f, i, j, k]
+        q = node[f, i, j, k]
+        if q[3] > 0.0:
+            total_mass += q[3]
+            total_momentum += momentum_of(q)
             occupied += 1
     on_ground = origin[1] + dx * float(j) <= ground_y
     num_kinematic = int(0)
@@ -87,16 +92,18 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: 
     total_gradient = wp.vec3()
     if occupied > 1:
         for f in range(num_bodies):
-            total_gradient += mass_gradient(grid_mass, f, i, j, k, shape)
+            total_gradient += mass_gradient(node, f, i, j, k, shape)
     for f in range(num_bodies):
-        m = grid_mass[f, i, j, k]
+        q = node[f, i, j, k]
+        m = q[3]
         if m > 0.0:
-            vel = grid_momentum[f, i, j, k] / m
+            momentum = momentum_of(q)
+            vel = momentum / m
             if occupied > 1:
                 v_cm = total_momentum / total_mass
                 # Outward normal of body f toward the others: grad(m_others) - grad(m_f). With two
                 # bodies the normals are exactly opposite, so the correction conserves momentum.
-                grad = total_gradient - 2.0 * mass_gradient(grid_mass, f, i, j, k, shape)
+                grad = total_gradient - 2.0 * mass_gradient(node, f, i, j, k, shape)
                 g = wp.length(grad)
                 if g > 0.0:
                     normal = grad / g
@@ -110,18 +117,23 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: 
                         else:
                             tangential = tangential * ((t_len - contact_friction * approach) / t_len)
                         vel = v_cm + tangential
-                        wp.atomic_add(grids.contact_impulse, f, m * vel - grid_momentum[f, i, j, k])
+                        wp.atomic_add(grids.contact_impulse, f, m * vel - momentum)
             if on_ground:
                 v_ref = wp.vec3()
                 for kf in range(num_kinematic):
                     if kinematic_body[kf] == f:
-                        v_ref += kinematic_momentum[kf, i, j, k] / m
+                        v_ref += momentum_of(kinematic_node[kf, i, j, k]) / m
                 vel = v_ref + ground_contact(vel - v_ref, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
-            grid_momentum[f, i, j, k] = wall_contact(vel, i, j, k, shape, wall_cells)
+            vel = wall_contact(vel, i, j, k, shape, wall_cells)
+            node[f, i, j, k] = wp.vec4(vel[0], vel[1], vel[2], m)
     for f in range(num_kinematic_fields):
-        mk = kinematic_mass[f, i, j, k]
+        qk = kinematic_node[f, i, j, k]
+        mk = qk[3]
+        if params.kinematic_mass_shared != 0:
+            mk = node[f, i, j, k][3]  # kinematic field f holds exactly contact field f's particles
         if mk > 0.0:
-            kinematic_momentum[f, i, j, k] = kinematic_momentum[f, i, j, k] / mk
+            vk = momentum_of(qk) / mk
+            kinematic_node[f, i, j, k] = wp.vec4(vk[0], vk[1], vk[2], qk[3])
 
 
 @wp.kernel
@@ -178,17 +190,18 @@ def grid_update_box(
 ):
     """``grid_update`` inside the physics box ``region[REGION_PHYSICS]`` as it is on the device: a launch of
     ``stride`` threads whatever the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` in
-    row-major order (k fastest: neighbouring threads, neighbouring nodes). A fixed launch the box sizes on
+    row-major order (``box_node``). A fixed launch the box sizes on
     the device: a CUDA graph replays it, and its cost follows the box, not the grid."""
     tid = wp.tid()
     lo = wp.vec3i(region[REGION_PHYSICS, 0], region[REGION_PHYSICS, 1], region[REGION_PHYSICS, 2])
-    ni = region[REGION_PHYSICS, 3] - lo[0] + 1
     nj = region[REGION_PHYSICS, 4] - lo[1] + 1
     nk = region[REGION_PHYSICS, 5] - lo[2] + 1
-    if ni <= 0 or nj <= 0 or nk <= 0:
+    count = (region[REGION_PHYSICS, 3] - lo[0] + 1) * nj * nk
+    if nj <= 0 or nk <= 0 or count <= 0:
         return
-    for n in range(tid, ni * nj * nk, stride):
-        update_node(grids, params, num_kinematic_fields, lo[0] + n // (nj * nk), lo[1] + (n // nk) % nj, lo[2] + n % nk)
+    for n in range(tid, count, stride):
+        ijk = box_node(lo, nj, nk, n)
+        update_node(grids, params, num_kinematic_fields, ijk[0], ijk[1], ijk[2])
 
 
 @wp.kernel

@@ -58,32 +58,32 @@ def in_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -
             and region[row, 2] <= k and k <= region[row, 5])
 
 
+@wp.func
+def clear_node(region: wp.array2d(dtype=int), num_kinematic_fields: int, node: wp.array4d(dtype=wp.vec4),
+               kinematic_node: wp.array4d(dtype=wp.vec4), i: int, j: int, k: int):
+    """Zero every physics field at node ``(i, j, k)`` if it lies in the physics box, and every kinematic
+    field (with kinematic grids) if it lies in the kinematic box."""
+    if in_region(region, REGION_PHYSICS, i, j, k):
+        for f in range(node.shape[0]):
+            node[f, i, j, k] = wp.vec4()
+    if num_kinematic_fields > 0:
+        if in_region(region, REGION_KINEMATIC, i, j, k):
+            for f in range(num_kinematic_fields):
+                kinematic_node[f, i, j, k] = wp.vec4()
+
+
 @wp.kernel
 def clear_region(
     region: wp.array2d(dtype=int),
     offset: wp.vec3i,
     num_kinematic_fields: int,
-    grid_mass: wp.array4d(dtype=float),
-    grid_momentum: wp.array4d(dtype=wp.vec3),
-    kinematic_mass: wp.array4d(dtype=float),
-    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    node: wp.array4d(dtype=wp.vec4),
+    kinematic_node: wp.array4d(dtype=wp.vec4),
 ):
-    """Zero every physics field at node ``offset + tid`` if it lies in the physics box, and every
-    kinematic field (with kinematic grids) if it lies in the kinematic box. Launched over the whole
-    grid (``offset`` 0) or over a box holding both."""
+    """``clear_node`` at node ``offset + tid``. Launched over the whole grid (``offset`` 0) or over a box
+    holding both rows."""
     a, b, c = wp.tid()
-    i = a + offset[0]
-    j = b + offset[1]
-    k = c + offset[2]
-    if in_region(region, REGION_PHYSICS, i, j, k):
-        for f in range(grid_mass.shape[0]):
-            grid_mass[f, i, j, k] = 0.0
-            grid_momentum[f, i, j, k] = wp.vec3()
-    if num_kinematic_fields > 0:
-        if in_region(region, REGION_KINEMATIC, i, j, k):
-            for f in range(num_kinematic_fields):
-                kinematic_mass[f, i, j, k] = 0.0
-                kinematic_momentum[f, i, j, k] = wp.vec3()
+    clear_node(region, num_kinematic_fields, node, kinematic_node, a + offset[0], b + offset[1], c + offset[2])
 
 
 @wp.func
@@ -102,40 +102,35 @@ def box_hi(region: wp.array2d(dtype=int), num_kinematic_fields: int, d: int) -> 
     return hi
 
 
+@wp.func
+def box_node(lo: wp.vec3i, nj: int, nk: int, n: int) -> wp.vec3i:
+    """Node ``n`` of a box with corner ``lo`` and ``nj x nk`` nodes per x slice, in row-major order (k fastest:
+    neighbouring threads of a box-strided launch take neighbouring nodes)."""
+    return wp.vec3i(lo[0] + n // (nj * nk), lo[1] + (n // nk) % nj, lo[2] + n % nk)
+
+
 @wp.kernel
 def clear_region_box(
     region: wp.array2d(dtype=int),
     num_kinematic_fields: int,
     stride: int,
-    grid_mass: wp.array4d(dtype=float),
-    grid_momentum: wp.array4d(dtype=wp.vec3),
-    kinematic_mass: wp.array4d(dtype=float),
-    kinematic_momentum: wp.array4d(dtype=wp.vec3),
+    node: wp.array4d(dtype=wp.vec4),
+    kinematic_node: wp.array4d(dtype=wp.vec4),
 ):
     """``clear_region`` over the box holding both rows, sized on the device: ``stride`` threads whatever
-    the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` (row-major, k fastest), each
-    cleared as ``clear_region`` would (a fixed launch a CUDA graph replays; its cost follows the box)."""
+    the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` (``box_node``), each cleared by
+    ``clear_node`` (a fixed launch a CUDA graph replays; its cost follows the box)."""
     tid = wp.tid()
     lo = wp.vec3i(box_lo(region, num_kinematic_fields, 0), box_lo(region, num_kinematic_fields, 1),
                   box_lo(region, num_kinematic_fields, 2))
-    ni = box_hi(region, num_kinematic_fields, 0) - lo[0] + 1
     nj = box_hi(region, num_kinematic_fields, 1) - lo[1] + 1
     nk = box_hi(region, num_kinematic_fields, 2) - lo[2] + 1
-    if ni <= 0 or nj <= 0 or nk <= 0:
+    count = (box_hi(region, num_kinematic_fields, 0) - lo[0] + 1) * nj * nk
+    if nj <= 0 or nk <= 0 or count <= 0:
         return
-    for n in range(tid, ni * nj * nk, stride):
-        i = lo[0] + n // (nj * nk)
-        j = lo[1] + (n // nk) % nj
-        k = lo[2] + n % nk
-        if in_region(region, REGION_PHYSICS, i, j, k):
-            for f in range(grid_mass.shape[0]):
-                grid_mass[f, i, j, k] = 0.0
-                grid_momentum[f, i, j, k] = wp.vec3()
-        if num_kinematic_fields > 0:
-            if in_region(region, REGION_KINEMATIC, i, j, k):
-                for f in range(num_kinematic_fields):
-                    kinematic_mass[f, i, j, k] = 0.0
-                    kinematic_momentum[f, i, j, k] = wp.vec3()
+    for n in range(tid, count, stride):
+        ijk = box_node(lo, nj, nk, n)
+        clear_node(region, num_kinematic_fields, node, kinematic_node, ijk[0], ijk[1], ijk[2])
 
 
 @wp.kernel
@@ -146,7 +141,7 @@ def region_from_particles(model: ParticleModel, state: ParticleState, grids: Gri
     per block instead of one per particle (on CUDA; a CPU block is one lane, so there it is one per particle).
     Launched over the particle count rounded up to whole blocks; live particles with a finite position count."""
     p = wp.tid()
-    shape = wp.vec3i(grids.mass.shape[1], grids.mass.shape[2], grids.mass.shape[3])
+    shape = wp.vec3i(grids.node.shape[1], grids.node.shape[2], grids.node.shape[3])
     lo = wp.vec3i(REGION_EMPTY_LO, REGION_EMPTY_LO, REGION_EMPTY_LO)
     hi = wp.vec3i(REGION_EMPTY_HI, REGION_EMPTY_HI, REGION_EMPTY_HI)
     if p < state.x.shape[0]:

@@ -48,8 +48,11 @@ class ParticleState:
 @wp.struct
 class Grids:
     """The physics grid (a field per body) and the kinematic grids (one per avatar): node ``(i, j, k)``
-    at ``origin + dx (i, j, k)`` [m]; mass [kg] and momentum [kg m/s] (velocity [m/s] after the grid
-    update); particles stay inside ``[lower, upper]`` [m]; ``kinematic_body[g]``: the physics field of
+    at ``origin + dx (i, j, k)`` [m], one ``vec4`` per field and node: momentum [kg m/s] in xyz (velocity
+    [m/s] after the grid update), mass [kg] in w (``node``, ``kinematic_node``; a kinematic grid's w stays 0
+    where its mass is the physics field's, ``StepParams.kinematic_mass_shared``). Mass beside momentum lets
+    P2G add a node's four values with one vector atomic (sm_90; ``transfer.add_node``) and the grid kernels
+    read them with one load. Particles stay inside ``[lower, upper]`` [m]; ``kinematic_body[g]``: the physics field of
     kinematic grid ``g``'s particles; ``contact_impulse[f]``: the momentum [kg m/s] (= N s) field ``f`` has
     received from the other fields through multi-field contact, summed over nodes and substeps until
     the host reads and zeroes it (``MPMSolver.take_contact_impulses``)."""
@@ -59,10 +62,8 @@ class Grids:
     inv_dx: float
     lower: wp.vec3
     upper: wp.vec3
-    mass: wp.array4d(dtype=float)
-    momentum: wp.array4d(dtype=wp.vec3)
-    kinematic_mass: wp.array4d(dtype=float)
-    kinematic_momentum: wp.array4d(dtype=wp.vec3)
+    node: wp.array4d(dtype=wp.vec4)
+    kinematic_node: wp.array4d(dtype=wp.vec4)
     kinematic_body: wp.array(dtype=int)
     contact_impulse: wp.array(dtype=wp.vec3)
 

@@ -22,6 +22,20 @@ HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
 P2G_BOTH, P2G_PHYSICS, P2G_KINEMATIC = 0, 1, 2  # ``p2g``'s ``part``
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900)
+    atomicAdd(reinterpret_cast<float4*>(&wp::index(grid, f, i, j, k)), make_float4(value[0], value[1], value[2], value[3]));
+#else
+    wp::atomic_add(&wp::index(grid, f, i, j, k), value);
+#endif
+""")
+def add_node(grid: wp.array4d(dtype=wp.vec4), f: int, i: int, j: int, k: int, value: wp.vec4):
+    """``grid[f, i, j, k] += value`` atomically per component: one vector atomic on sm_90 and later (Hopper's
+    ``atomicAdd(float4*)``: a third of the scalar atomics' time for P2G's scatter on an H200, bench/NOTES.md),
+    four scalar ones on older GPUs, a plain add on the CPU (whose launches write a grid from one thread)."""
+    ...
+
+
 @wp.func
 def quadratic_weights(fx: wp.vec3) -> wp.mat33:
     """Quadratic B-spline weights: row ``a`` holds the weights of stencil offset ``a`` per axis.
@@ -32,6 +46,16 @@ def quadratic_weights(fx: wp.vec3) -> wp.mat33:
     w1 = wp.vec3(0.75 - (fx[0] - 1.0) * (fx[0] - 1.0), 0.75 - (fx[1] - 1.0) * (fx[1] - 1.0), 0.75 - (fx[2] - 1.0) * (fx[2] - 1.0))
     w2 = wp.vec3(0.5 * (fx[0] - 0.5) * (fx[0] - 0.5), 0.5 * (fx[1] - 0.5) * (fx[1] - 0.5), 0.5 * (fx[2] - 0.5) * (fx[2] - 0.5))
     return wp.mat33(w0[0], w0[1], w0[2], w1[0], w1[1], w1[2], w2[0], w2[1], w2[2])
+
+
+@wp.func
+def with_mass(momentum: wp.vec3, mass: float) -> wp.vec4:
+    return wp.vec4(momentum[0], momentum[1], momentum[2], mass)
+
+
+@wp.func
+def velocity_of(node: wp.vec4) -> wp.vec3:
+    return wp.vec3(node[0], node[1], node[2])
 
 
 @wp.func
@@ -71,9 +95,9 @@ def p2g(
     shared, sticky grid; one per body for multi-field contact). ``kinematic_field[p]`` is the index
     of the kinematic grid particle ``p`` feeds, or -1.
     Gravity enters here, per particle, scaled by ``gravity_scale`` (0 switches it off). With
-    ``params.kinematic_mass_shared`` the kinematic grids' mass is the physics grid's own (the solver made
-    ``grids.kinematic_mass`` a view of it, every kinematic field holding exactly one contact field's
-    particles), so it is not scattered twice.
+    ``params.kinematic_mass_shared`` the kinematic grids' mass is the physics grid's own (every kinematic
+    field holding exactly one contact field's particles), so it is not scattered twice: the kinematic
+    nodes' w stays 0. Each node takes one ``add_node`` per grid (momentum and mass together).
     A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
     reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
     is not evaluated (nor its F read).
@@ -88,8 +112,6 @@ def p2g(
     v, C, F = state.v, state.C, state.F
     mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
     origin, inv_dx, gravity = grids.origin, grids.inv_dx, params.gravity
-    grid_mass, grid_momentum = grids.mass, grids.momentum
-    kinematic_mass, kinematic_momentum = grids.kinematic_mass, grids.kinematic_momentum
     dx = 1.0 / inv_dx
     base, fx, w = stencil(x[p], origin, inv_dx)
     field = model.kinematic_field[p]
@@ -100,13 +122,14 @@ def p2g(
     m = mass[p]
     # Momentum at stencil node (a, b, c) of an affine field q0 + A (node - x) is q0' + a qx + b qy + c qz
     # (qx, qy, qz: dx times A's columns): built up along the loops instead of a matrix-vector product per node.
-    q0, qx, qy, qz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    # Each is a vec4 whose w is the mass term (m, then 0 for the affine parts), the node's layout (``Grids``).
+    q0, qx, qy, qz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
     body = model.contact_field[p]
     if physics:
         if track_region != 0:
             slot = p % region_slots.shape[0]
             for d in range(3):
-                top = grid_mass.shape[d + 1] - 1
+                top = grids.node.shape[d + 1] - 1
                 wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
                 wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
         tau = wp.mat33()
@@ -115,21 +138,23 @@ def p2g(
         affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
         if params.apic != 0:
             affine = affine + m * C[p]
-        mv = m * (v[p] + (dt * model.gravity_scale[p]) * gravity)
-        q0 = mv - affine * (fx * dx)
-        qx = dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0])
-        qy = dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1])
-        qz = dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2])
+        q0 = with_mass(m * (v[p] + (dt * model.gravity_scale[p]) * gravity) - affine * (fx * dx), m)
+        qx = with_mass(dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0]), 0.0)
+        qy = with_mass(dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1]), 0.0)
+        qz = with_mass(dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2]), 0.0)
     # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way; its
     # mass only where that grid is not the physics field's own mass (``kinematic_mass_shared``).
-    k0, kx, ky, kz = wp.vec3(), wp.vec3(), wp.vec3(), wp.vec3()
+    k0, kx, ky, kz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
     if kinematic:
         Ck = m * state.kinematic_C[p]
-        k0 = m * state.kinematic_velocity[p] - Ck * (fx * dx)
-        kx = dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0])
-        ky = dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1])
-        kz = dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2])
-    kinematic_mass_too = params.kinematic_mass_shared == 0
+        kinematic_mass = m
+        if params.kinematic_mass_shared != 0:
+            kinematic_mass = 0.0
+        k0 = with_mass(m * state.kinematic_velocity[p] - Ck * (fx * dx), kinematic_mass)
+        kx = with_mass(dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0]), 0.0)
+        ky = with_mass(dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1]), 0.0)
+        kz = with_mass(dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2]), 0.0)
+    node, kinematic_node = grids.node, grids.kinematic_node
     if physics and not kinematic:
         for a in range(3):
             qa = q0 + float(a) * qx
@@ -137,12 +162,7 @@ def p2g(
                 qb = qa + float(b) * qy
                 wab = w[a, 0] * w[b, 1]
                 for c in range(3):
-                    weight = wab * w[c, 2]
-                    i = base[0] + a
-                    j = base[1] + b
-                    k = base[2] + c
-                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
-                    wp.atomic_add(grid_mass, body, i, j, k, weight * m)
+                    add_node(node, body, base[0] + a, base[1] + b, base[2] + c, (wab * w[c, 2]) * (qb + float(c) * qz))
     elif kinematic and not physics:
         for a in range(3):
             ka = k0 + float(a) * kx
@@ -150,13 +170,8 @@ def p2g(
                 kb = ka + float(b) * ky
                 wab = w[a, 0] * w[b, 1]
                 for c in range(3):
-                    weight = wab * w[c, 2]
-                    i = base[0] + a
-                    j = base[1] + b
-                    k = base[2] + c
-                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
-                    if kinematic_mass_too:
-                        wp.atomic_add(kinematic_mass, field, i, j, k, weight * m)
+                    add_node(kinematic_node, field, base[0] + a, base[1] + b, base[2] + c,
+                             (wab * w[c, 2]) * (kb + float(c) * kz))
     else:
         for a in range(3):
             qa = q0 + float(a) * qx
@@ -170,12 +185,8 @@ def p2g(
                     i = base[0] + a
                     j = base[1] + b
                     k = base[2] + c
-                    wm = weight * m
-                    wp.atomic_add(grid_momentum, body, i, j, k, weight * (qb + float(c) * qz))
-                    wp.atomic_add(grid_mass, body, i, j, k, wm)
-                    wp.atomic_add(kinematic_momentum, field, i, j, k, weight * (kb + float(c) * kz))
-                    if kinematic_mass_too:
-                        wp.atomic_add(kinematic_mass, field, i, j, k, wm)
+                    add_node(node, body, i, j, k, weight * (qb + float(c) * qz))
+                    add_node(kinematic_node, field, i, j, k, weight * (kb + float(c) * kz))
 
 
 @wp.func
@@ -229,7 +240,7 @@ def g2p(
         report_bad(health.record, health.speed, substep, p + health.first_particle, HEALTH_POSITION, 0.0)
         return
     origin, inv_dx, lower, upper, ground_y = grids.origin, grids.inv_dx, grids.lower, grids.upper, params.ground_y
-    grid_velocity, kinematic_grid_velocity = grids.momentum, grids.kinematic_momentum  # velocities after the grid update
+    node, kinematic_node = grids.node, grids.kinematic_node  # velocities in xyz after the grid update
     dx = 1.0 / inv_dx
     base, fx, w = stencil(x[p], origin, inv_dx)
     body = model.contact_field[p]
@@ -251,11 +262,11 @@ def g2p(
             for c in range(3):
                 weight = wab * w[c, 2]
                 k = base[2] + c
-                g = weight * grid_velocity[body, i, j, k]
+                g = weight * velocity_of(node[body, i, j, k])
                 vb += g
                 Sc += float(c) * g
                 if gather_kinematic:
-                    gk = weight * kinematic_grid_velocity[field, i, j, k]
+                    gk = weight * velocity_of(kinematic_node[field, i, j, k])
                     kb += gk
                     Kc += float(c) * gk
             va += vb

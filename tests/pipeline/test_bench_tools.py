@@ -107,7 +107,7 @@ def test_single_scene_benchmark_keeps_its_json(table3, tmp_path):
 
 def test_a_solver_option_overrides_the_scenes(table3, tmp_path, capsys):
     """``--solver-option NAME=VALUE`` (an A/B of one option): a known name runs with it, an unknown one is one
-    error line naming the allowed names."""
+    error line naming the allowed names, a value the option refuses one line with its reason."""
     out = tmp_path / "one.json"
     args = [str(table3 / "scene_n1.npz"), "--device", "cpu", "--frames", "1", "--warmup", "1", "--out", str(out)]
     assert main_benchmark(args + ["--solver-option", "active_region=false"]) == 0
@@ -116,6 +116,10 @@ def test_a_solver_option_overrides_the_scenes(table3, tmp_path, capsys):
     assert main_benchmark(args + ["--solver-option", "active_regoin=false"]) == 2
     err = capsys.readouterr().err
     assert "--solver-option 'active_regoin=false'" in err and "active_region" in err and "Traceback" not in err
+    assert main_benchmark(args + ["--solver-option", "kinematic_gradient=bones"]) == 2  # a known name, a bad value
+    err = capsys.readouterr().err
+    assert "--solver-option 'kinematic_gradient=bones'" in err and "'grid' or 'analytic'" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 def test_a_truncated_scene_is_one_error_line(table3, tmp_path, capsys):

@@ -33,7 +33,7 @@ def test_a_solver_without_rigs_has_no_driver_and_a_trivial_kinematic_grid():
     grid = GridSpec.from_bounds([-0.2, 0.0, -0.2], [0.2, 0.4, 0.2], 0.05)
     solver = MPMSolver(ps, grid, SolverOptions(frame_dt=0.01, substeps=2), device="cpu")
     assert solver.driver is None and solver.num_fields == 0
-    assert solver.kinematic_mass.shape == (1, 1, 1, 1) and solver.kinematic_momentum.shape == (1, 1, 1, 1)
+    assert solver.kinematic_node.shape == (1, 1, 1, 1)
     solver.advance_frame()
     assert solver.timing.frames == 1 and np.all(np.isfinite(solver.positions()))
 
@@ -44,7 +44,7 @@ def test_the_basic_method_drives_without_a_kinematic_grid():
     rig = translating_rig(ps, 2, 0.01, (1.0, 0.0, 0.0))
     solver = MPMSolver(ps, grid, SolverOptions(method="basic", frame_dt=0.01, substeps=2), [rig], device="cpu")
     assert solver.driver is not None and solver.num_fields == 0
-    assert solver.kinematic_mass.shape == (1, 1, 1, 1)
+    assert solver.kinematic_node.shape == (1, 1, 1, 1)
 
 
 # ------------------------------------------------------------------------------ E = 0: no stress
@@ -106,7 +106,7 @@ def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
         solver.state.F.assign(F)
         solver.clear_grids()
         solver.particles_to_grid(1e-4)
-        assert np.all(np.isfinite(solver.grid_momentum.numpy())) == finite, E
+        assert np.all(np.isfinite(solver.grid_numpy()["momentum"])) == finite, E
 
 
 # ------------------------------------------------------------------------------ active grid region
@@ -129,9 +129,7 @@ def snapshot(solver: MPMSolver) -> dict:
     s = solver.state
     return {"x": s.x.numpy().copy(), "v": s.v.numpy().copy(), "C": s.C.numpy().copy(), "F": s.F.numpy().copy(),
             "kinematic_velocity": s.kinematic_velocity.numpy().copy(),
-            "grid_mass": solver.grid_mass.numpy().copy(), "grid_momentum": solver.grid_momentum.numpy().copy(),
-            "kinematic_mass": solver.kinematic_mass.numpy().copy(),
-            "kinematic_momentum": solver.kinematic_momentum.numpy().copy()}
+            **{f"grid_{name}": value for name, value in solver.grid_numpy().items()}}
 
 
 def record(solver: MPMSolver, frames: int) -> tuple[list[dict], list]:
@@ -182,10 +180,10 @@ def test_the_grids_outside_the_active_region_stay_zero():
         lo, hi = solver.grid_region()
         inside = np.zeros(solver.grid.shape, bool)
         inside[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] = True
-        assert not np.any(solver.grid_mass.numpy()[:, ~inside])
-        assert not np.any(solver.grid_momentum.numpy()[:, ~inside])
-        assert not np.any(solver.kinematic_mass.numpy()[:, ~inside])
-        assert np.any(solver.grid_mass.numpy()[:, inside] > 0)
+        grids = solver.grid_numpy()
+        assert not np.any(solver.grid_node.numpy()[:, ~inside])
+        assert not np.any(solver.kinematic_node.numpy()[:, ~inside])
+        assert np.any(grids["mass"][:, inside] > 0) and np.any(grids["kinematic_mass"][:, inside] > 0)
 
     for _ in range(3):
         solver.advance_frame(on_substep=check)

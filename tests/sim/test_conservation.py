@@ -60,3 +60,40 @@ def test_two_equal_balls_colliding_head_on_conserve_momentum_and_exchange_it(con
     assert np.all(np.abs(history[-5:, :2, 0] - history[-1, :2, 0]) < 0.01)  # the balls have parted: speeds settled
     x = solver.positions()
     assert x[:n, 0].max() < x[n:, 0].min()  # no interpenetration, and they moved apart
+
+
+def _devices() -> list:
+    import warp as wp
+
+    return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+
+
+@pytest.mark.parametrize("device", _devices())
+def test_p2g_puts_every_particles_mass_and_momentum_on_the_grids(device):
+    """One P2G of the driven block pushing into the free one (``test_active_region.contact_scene``): the grids
+    hold the particles' total mass and momentum, physics and kinematic, as the quadratic B-spline's weights
+    sum to 1 and its affine and stress terms to 0 about each particle (mass and momentum share a node's vec4,
+    added with one vector atomic on sm_90: a lost or misplaced component would show here)."""
+    from test_active_region import contact_scene
+
+    solver = contact_scene(True, device=device)
+    for _ in range(2):
+        solver.advance_frame()  # some stress, affine velocity and a kinematic field
+    dt = 1e-4
+    solver.begin_frame()
+    solver.clear_grids()
+    solver.particles_to_grid(dt)
+    grids = solver.grid_numpy()
+    m = solver.model.mass.numpy().astype(np.float64)
+    v = solver.velocities().astype(np.float64)
+    vk = solver.state.kinematic_velocity.numpy().astype(np.float64)
+    gravity = np.asarray(solver.options.gravity) * solver.model.gravity_scale.numpy()[:, None]
+    driven = solver.model.kinematic_field.numpy() == 0
+    np.testing.assert_allclose(grids["mass"].sum(), m.sum(), rtol=1e-5)
+    np.testing.assert_allclose(grids["momentum"].reshape(-1, 3).sum(0), (m[:, None] * (v + dt * gravity)).sum(0),
+                               rtol=1e-4, atol=1e-6 * m.sum())
+    np.testing.assert_allclose(grids["kinematic_mass"].sum(), m[driven].sum(), rtol=1e-5)
+    np.testing.assert_allclose(grids["kinematic_momentum"].reshape(-1, 3).sum(0), (m[driven, None] * vk[driven]).sum(0),
+                               rtol=1e-4, atol=1e-6 * m.sum())
+    assert np.abs(grids["momentum"]).max() > 0 and np.abs(vk[driven]).max() > 0.5  # the scene moves
+    assert np.abs(solver.stress_norms()).max() > 0  # and carries stress

@@ -51,7 +51,7 @@ def test_the_shared_kinematic_mass_equals_its_own_scatter(monkeypatch):
     shared, a, _ = _run(monkeypatch, 2)
     own, b, _ = _run(monkeypatch, 2, share=False)
     assert shared.kinematic_mass_shared and not own.kinematic_mass_shared
-    assert shared.kinematic_mass.ptr == shared.grid_mass.ptr  # a view: the mass is scattered once
+    assert not np.any(shared.kinematic_node.numpy()[..., 3]) and np.any(own.kinematic_node.numpy()[..., 3])  # scattered once
     for sa, sb in zip(a, b):
         for name in sa:
             assert np.array_equal(sa[name], sb[name]), name

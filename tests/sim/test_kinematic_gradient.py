@@ -38,7 +38,7 @@ def test_commanded_spin_creates_no_stress_either_way(gradient):
     assert np.abs(F - np.eye(3)).max() < 1e-3
     assert np.linalg.norm(x - target, axis=1).mean() < 0.005
     if gradient == "analytic":
-        assert np.abs(solver.kinematic_momentum.numpy()).max() == 0.0  # no kinematic scatter at all
+        assert np.abs(solver.kinematic_node.numpy()).max() == 0.0  # no kinematic scatter at all
 
 
 def contact(gradient: str) -> MPMSolver:
