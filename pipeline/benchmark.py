@@ -137,9 +137,28 @@ def _time_regions(solver, dt: float, repeats: int, ablate: bool = False) -> dict
     return {"with": medians, "without": {k: _median_ms(v) for k, v in without_k.items()}}
 
 
+def _kernel_times(solver, dt: float, substeps: int = 10) -> dict | None:
+    """CUDA: the GPU time [ms] per substep of each kernel (and memset / copy) of ``substeps`` substeps launched
+    one by one (no graph), each timed by CUDA events (``wp.timing_begin``), so launch gaps are left out; the
+    sum is what the substep's kernels cost. None on the CPU."""
+    import warp as wp
+
+    if not solver.device.is_cuda:
+        return None
+    wp.synchronize_device(solver.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    for i in range(substeps):
+        solver.substep(dt, i, substeps)
+    wp.synchronize_device(solver.device)
+    per_kernel: dict[str, float] = {}
+    for r in wp.timing_end():
+        per_kernel[r.name] = per_kernel.get(r.name, 0.0) + r.elapsed / substeps
+    return dict(sorted(per_kernel.items(), key=lambda kv: -kv[1]))
+
+
 def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu", frames: int = 5,
                          warmup_frames: int = 1, substeps: int | None = None, regions: bool = True,
-                         options: dict | None = None) -> dict:
+                         options: dict | None = None, kernel_times: bool = False) -> dict:
     """Time the solver on ``scene`` (a ``pipeline.scene.Scene``).
 
     Args:
@@ -153,6 +172,7 @@ def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu
             so their sum exceeds the graph-replayed substep).
         options: Further ``SolverOptions`` keyword arguments (as ``pipeline.config.solver_options``, e.g.
             from a scene's ``.bench.json``); None = the defaults.
+        kernel_times: Also the GPU time of each kernel per substep (``kernel_ms``, CUDA only; ``_kernel_times``).
 
     Returns:
         A dict of medians in milliseconds: ``ms_per_substep`` (whole substeps as run, graphs on CUDA),
@@ -170,6 +190,8 @@ def benchmark_simulation(scene, *, method: str = "decoupled", device: str = "cpu
     }
     if regions:
         out["regions_ms"] = _time_regions(solver, scene.frame_dt / max(counts[-1], 1), repeats=10)
+    if kernel_times:
+        out["kernel_ms"] = _kernel_times(solver, scene.frame_dt / max(counts[-1], 1))
     return out
 
 

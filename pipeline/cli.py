@@ -201,6 +201,8 @@ def main_benchmark(argv: list[str] | None = None) -> int:
                              "body; pipeline.scene.reorder_particles), the same simulation; input: as prepared")
     parser.add_argument("--plain-reference", default=None, help="--compare-plain: the reference script (default: "
                                                                 "../shared/bench/plain_dense_mpm.py beside the checkout)")
+    parser.add_argument("--kernel-times", action="store_true",
+                        help="CUDA: also the GPU time of each kernel per substep (launched one by one, timed by events)")
     parser.add_argument("--solver-option", dest="solver_options", action="append", default=[], metavar="NAME=VALUE",
                         help="a sim.SolverOptions field over the scene's (A/B of one option, e.g. active_region=true); "
                              "VALUE in YAML")
@@ -283,8 +285,11 @@ def main_benchmark(argv: list[str] | None = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
     else:
-        result = bench.benchmark_simulation(scene, device=device, **kwargs)
+        result = bench.benchmark_simulation(scene, device=device, kernel_times=args.kernel_times, **kwargs)
     result["particle_order"] = args.particle_order
+    if result.get("kernel_ms"):
+        print("GPU ms per substep by kernel: " + ", ".join(f"{k} {v:.4f}" for k, v in result["kernel_ms"].items())
+              + f"; sum {sum(result['kernel_ms'].values()):.4f}", file=sys.stderr)
     text = json.dumps(result, indent=2)
     print(text)
     if args.compare_plain:

@@ -60,6 +60,7 @@ MIN_SPLIT_P2G_PARTICLES = 16384
 MIN_SLAB_NODES = 65536
 #: Threads of the grid launches that stride over the active box sized on the device (CUDA; ``MPMSolver._box_on_device``).
 BOX_THREADS = 1 << 18
+MIN_BOX_THREADS = 1 << 15  # ... and at least this many (else the particle count rounded up to a power of 2)
 #: ``SolverOptions.cuda_block_dim=None``: the particle kernels' blocks shrink until the particles fill this many
 #: blocks per multiprocessor (or 32 threads a block).
 CUDA_BLOCKS_PER_SM = 4
@@ -436,16 +437,16 @@ class SolverOptions:
             v or F) stops the run with ``SimulationError`` naming the frame, substep, particle and
             its label. Checked on the device in every substep's G2P and read once per frame.
             ``math.inf`` disables the speed bound.
-        active_region: Limit the grid work to the nodes particles occupy: the bounding box of the particles'
-            stencils (base node + 0..2 per axis) is found on the device every substep, the grid update
-            (contact, ground, walls) visits only that box and the next clearing zeroes only the nodes
-            written (``MPMSolver.grid_region``). Results equal the whole-grid version (False: every node is
-            cleared and updated every substep). On the CPU P2G folds the box into a few slots and the
-            grid launches are sized to it on the host; on CUDA a block-reduced pass finds it
-            (``K.region.region_from_particles``) and the grid kernels are fixed launches striding over it
-            (``K.grid.grid_update_box``), so a CUDA graph replays them whatever the box. None (default):
-            on; measured 1.56x per substep on the CPU, 1.36x (AG scale) and 1.26x (default scene) on an
-            H200 (``bench/NOTES.md``).
+        active_region: Limit the grid work to the nodes particles occupy, field by field: the bounding box of
+            each grid field's particles' stencils (base node + 0..2 per axis) is found on the device every
+            substep by a block-reduced pass (``K.region.region_from_particles``), the grid update (contact,
+            ground, walls) visits only the physics fields' boxes, reading each field inside its own box, and
+            the next clearing zeroes each field inside its box only. Results equal the whole-grid version
+            (False: every node is cleared and updated every substep). On the CPU the grid launches are sized
+            to the boxes on the host; on CUDA they are fixed launches striding over the boxes as they are on
+            the device (``K.grid.grid_update_box``), so a CUDA graph replays them whatever the boxes. None
+            (default): on; measured 1.56x per substep on the CPU, 1.36x (AG scale) and 1.26x (default scene)
+            on an H200 (``bench/NOTES.md``).
         kinematic_gradient: (decoupled) where ``grad v_k`` comes from: ``"grid"`` (the method: ``v_k`` scattered
             to the kinematic grid with the physics grid's weights and its gradient gathered back) or
             ``"analytic"`` (an ablation: no kinematic grid; the driver writes each driven particle's
@@ -872,22 +873,23 @@ class MPMSolver:
         #: velocity, in xyz; mass in w, 0 with ``kinematic_mass_shared``.
         self.kinematic_node = wp.zeros(kshape, dtype=wp.vec4, device=dev)
 
-        # Active grid region (K.region.REGION_*): rows of node boxes, and P2G's per-slot boxes. Both
-        # start empty (the grids are zero); without active_region the physics row stays the whole
-        # grid and the grids are cleared whole.
+        # Active grid region (K.region): a node box per grid field, row f for physics field f, row B + g for
+        # kinematic field g. They start empty (the grids are zero); without active_region every row stays the
+        # whole grid and the grids are cleared whole.
         self._active_region = True if options.active_region is None else bool(options.active_region)
         empty = np.array([K.region.REGION_EMPTY_LO] * 3 + [K.region.REGION_EMPTY_HI] * 3, np.int32)
         whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
-        rows = np.tile(empty if self._active_region else whole, (K.region.REGION_ROWS, 1))
+        rows = np.tile(empty if self._active_region else whole, (self.num_bodies + self.num_fields, 1))
         self.region = wp.array(rows, dtype=int, device=dev)
-        self._region_slots = wp.array(np.tile(empty, (K.region.REGION_SLOTS, 1)), dtype=int, device=dev)
         # On the CPU launches run synchronously in this thread, so the box is read from host memory
         # (a view, no copy) to size the grid launches; on CUDA they cover the whole grid (threads
         # outside the box return at once) and the box is never read back.
         self._region_host = self.region.numpy() if dev.is_cpu else None
-        # Threads of a box-strided grid launch: about one wave of an H100 (132 SMs x 2048); a box of
-        # half a million nodes is then two nodes a thread, an empty one a launch of idle threads.
-        self._box_threads = int(min(BOX_THREADS, self.grid.num_nodes))
+        # Threads of a box-strided grid launch: at most about one wave of an H100 (132 SMs x 2048; a box of half a
+        # million nodes is then two nodes a thread), fewer for fewer particles (their boxes are smaller, and a wave
+        # of idle threads still costs a small scene's launch its start).
+        self._box_threads = int(min(BOX_THREADS, self.grid.num_nodes,
+                                    max(MIN_BOX_THREADS, 1 << max(self.num_particles - 1, 0).bit_length())))
         self._particle_block_dim = self._cuda_block_dim(options.cuda_block_dim)
 
         self.escaped = wp.zeros(1, dtype=int, device=dev)
@@ -985,16 +987,15 @@ class MPMSolver:
             if self._grid_fields:
                 self.kinematic_node.zero_()
             return
-        rows = (K.region.REGION_PHYSICS, K.region.REGION_KINEMATIC) if self._grid_fields else (K.region.REGION_PHYSICS,)
+        rows = self.num_bodies + self._grid_fields  # the physics rows, then the kinematic ones in use
         grids = (self.grid_node, self.kinematic_node)
         if self._box_on_device:
             wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self._grid_fields, self._box_threads,
                                                                            *grids], device=self.device)
-            wp.launch(K.region.region_reset, 1, inputs=[self._grid_fields, self.region], device=self.device)
-            return
-        _run_chunks([(K.region.clear_region, dim, [self.region, offset, self._grid_fields, *grids])
-                     for dim, offset in self._grid_slabs(rows)], self.device, self._workers)
-        wp.launch(K.region.region_reset, 1, inputs=[self._grid_fields, self.region], device=self.device)
+        else:
+            _run_chunks([(K.region.clear_region, dim, [self.region, offset, self._grid_fields, *grids])
+                         for dim, offset in self._grid_slabs(range(rows))], self.device, self._workers)
+        wp.launch(K.region.region_reset, rows, inputs=[self.region], device=self.device)
 
     def _cuda_block_dim(self, chosen: int | None) -> int:
         """Threads per block of the particle kernels (``SolverOptions.cuda_block_dim``); 256 on the CPU (unused)."""
@@ -1042,11 +1043,10 @@ class MPMSolver:
         result is the one launch's bit for bit. (A scatter split by particles would need a grid per thread
         and their sum, which cost what the threads saved: ``bench/NOTES.md``.)"""
         s = self.state if state is None else state
-        # On CUDA the box comes from a block-reduced pass of its own (``K.region.region_from_particles``): P2G's
-        # per-particle atomics onto the region slots cost it more than the box saved (bench/NOTES.md).
+        # The fields' boxes: folded by P2G itself on the CPU, by a block-reduced pass of its own on CUDA (P2G's
+        # per-particle atomics cost more there than the box saved; bench/NOTES.md).
         track = self._active_region and not self._box_on_device
-        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(track),
-                  self._region_slots]
+        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(track), self.region]
         if (self._workers > 1 and self._grid_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
                 and not self.device.is_capturing):
             parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
@@ -1058,10 +1058,7 @@ class MPMSolver:
         else:
             _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device,
                         self._workers)
-        if track:
-            wp.launch(K.region.region_reduce, K.region.REGION_SLOTS, inputs=[self._region_slots, self._grid_fields, self.region],
-                      device=self.device)
-        elif self._active_region:
+        if self._active_region and not track:
             block = K.region.REGION_BLOCK
             wp.launch(K.region.region_from_particles, -(-self.num_particles // block) * block, block_dim=block, device=self.device,
                       inputs=[self.model.device_view(), s.device_view(), self._grids, self._grid_fields, self.region])
@@ -1073,7 +1070,7 @@ class MPMSolver:
             wp.launch(K.grid.grid_update_box, self._box_threads, inputs=[self._grids, self._params, self._grid_fields,
                                                                          self.region, self._box_threads], device=self.device)
             return
-        slabs = self._grid_slabs((K.region.REGION_PHYSICS,))
+        slabs = self._grid_slabs(range(self.num_bodies))
         grids = [self._grids, *self._slab_grids]  # slab 0 sums its contact impulses into the solver's, the rest their own
         _run_chunks([(K.grid.grid_update, dim, [grids[i], self._params, self._grid_fields, offset, int(self._active_region),
                                                 self.region]) for i, (dim, offset) in enumerate(slabs)], self.device,
@@ -1134,13 +1131,14 @@ class MPMSolver:
                 "kinematic_momentum": kinematic[..., :3].copy()}
 
     def grid_region(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The physics grid's node box written by the latest P2G, ``(lo, hi)`` inclusive node indices,
-        each shape (3,), int; None when empty. With ``active_region`` off: the whole grid. Reads the
+        """The box holding the physics fields' node boxes written by the latest P2G (``region`` has each field's
+        own), ``(lo, hi)`` inclusive node indices, each shape (3,), int; None when empty. With ``active_region`` off: the whole grid. Reads the
         device (a host synchronisation; diagnostics and tests)."""
-        box = self.region.numpy()[K.region.REGION_PHYSICS].astype(np.int64)
-        if np.any(box[3:] < box[:3]):
+        boxes = self.region.numpy()[: self.num_bodies].astype(np.int64)
+        boxes = boxes[np.all(boxes[:, 3:] >= boxes[:, :3], axis=1)]
+        if not len(boxes):
             return None
-        return box[:3].copy(), box[3:].copy()
+        return boxes[:, :3].min(0), boxes[:, 3:].max(0)
 
     def grid_to_particles(self, dt: float, index: int = 0, state: State | None = None) -> None:
         """G2P into ``state`` (None = ``self.state``): velocity, affine velocity, F update (decoupled

@@ -9,8 +9,9 @@ blocks fill only some of the multiprocessors).
 
     python3 bench/gpu/diag_vec_atomics.py bench/scene_ag_n1.npz [more scenes] [--device cuda:0] [--repeat 50]
 
-Reads only numpy and warp (the GPU image). On a device below sm_90 (and on the CPU) the vector add falls back to
-per-component atomics, so the two kernels should time alike there.
+Reads numpy, warp and the solver's kernels (``sim._kernels``; the repository on ``PYTHONPATH``, as the GPU batch
+sets it): the GPU image has what it needs. On a device below sm_90 (and on the CPU) ``add_node`` falls back to
+per-component atomics, so the two kernels should time alike there (the CPU gains from the layout's locality).
 """
 
 from __future__ import annotations
@@ -22,31 +23,9 @@ import time
 import numpy as np
 import warp as wp
 
+from sim._kernels.transfer import add_node, stencil  # the solver's: vector atomic on sm_90, the B-spline stencil
+
 wp.set_module_options({"enable_backward": False})
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900)
-    atomicAdd(reinterpret_cast<float4*>(&wp::index(grid, f, i, j, k)), make_float4(value[0], value[1], value[2], value[3]));
-#else
-    wp::atomic_add(&wp::index(grid, f, i, j, k), value);
-#endif
-""")
-def add_vec4(grid: wp.array4d(dtype=wp.vec4), f: int, i: int, j: int, k: int, value: wp.vec4): ...
-
-
-@wp.func
-def weights(fx: wp.vec3) -> wp.mat33:
-    w0 = wp.vec3(0.5 * (1.5 - fx[0]) * (1.5 - fx[0]), 0.5 * (1.5 - fx[1]) * (1.5 - fx[1]), 0.5 * (1.5 - fx[2]) * (1.5 - fx[2]))
-    w1 = wp.vec3(0.75 - (fx[0] - 1.0) * (fx[0] - 1.0), 0.75 - (fx[1] - 1.0) * (fx[1] - 1.0), 0.75 - (fx[2] - 1.0) * (fx[2] - 1.0))
-    w2 = wp.vec3(0.5 * (fx[0] - 0.5) * (fx[0] - 0.5), 0.5 * (fx[1] - 0.5) * (fx[1] - 0.5), 0.5 * (fx[2] - 0.5) * (fx[2] - 0.5))
-    return wp.mat33(w0[0], w0[1], w0[2], w1[0], w1[1], w1[2], w2[0], w2[1], w2[2])
-
-
-@wp.func
-def base_of(x: wp.vec3, origin: wp.vec3, inv_dx: float) -> wp.vec3i:
-    xg = (x - origin) * inv_dx
-    return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
 
 
 @wp.kernel
@@ -54,17 +33,13 @@ def scatter_scalar(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: w
                    m: wp.array(dtype=float), origin: wp.vec3, inv_dx: float, split: int,
                    mass: wp.array4d(dtype=float), momentum: wp.array4d(dtype=wp.vec3),
                    kinematic_momentum: wp.array4d(dtype=wp.vec3)):
-    t = wp.tid()
-    p = t // split
-    a0 = t % split
-    base = base_of(x[p], origin, inv_dx)
-    xg = (x[p] - origin) * inv_dx
-    w = weights(xg - wp.vec3(float(base[0]), float(base[1]), float(base[2])))
+    p = wp.tid() // split
+    base, fx, w = stencil(x[p], origin, inv_dx)
     mp = m[p]
     q = mp * v[p]
     qk = mp * vk[p]
     for ai in range(3 // split):
-        a = a0 + ai * split
+        a = wp.tid() % split + ai * split
         for b in range(3):
             for c in range(3):
                 weight = w[a, 0] * w[b, 1] * w[c, 2]
@@ -78,23 +53,19 @@ def scatter_scalar(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: w
 def scatter_vec4(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: wp.array(dtype=wp.vec3),
                  m: wp.array(dtype=float), origin: wp.vec3, inv_dx: float, split: int,
                  node: wp.array4d(dtype=wp.vec4), kinematic_node: wp.array4d(dtype=wp.vec4)):
-    t = wp.tid()
-    p = t // split
-    a0 = t % split
-    base = base_of(x[p], origin, inv_dx)
-    xg = (x[p] - origin) * inv_dx
-    w = weights(xg - wp.vec3(float(base[0]), float(base[1]), float(base[2])))
+    p = wp.tid() // split
+    base, fx, w = stencil(x[p], origin, inv_dx)
     mp = m[p]
     q = wp.vec4(mp * v[p][0], mp * v[p][1], mp * v[p][2], mp)
     qk = wp.vec4(mp * vk[p][0], mp * vk[p][1], mp * vk[p][2], 0.0)
     for ai in range(3 // split):
-        a = a0 + ai * split
+        a = wp.tid() % split + ai * split
         for b in range(3):
             for c in range(3):
                 weight = w[a, 0] * w[b, 1] * w[c, 2]
                 i, j, k = base[0] + a, base[1] + b, base[2] + c
-                add_vec4(node, 0, i, j, k, weight * q)
-                add_vec4(kinematic_node, 0, i, j, k, weight * qk)
+                add_node(node, 0, i, j, k, weight * q)
+                add_node(kinematic_node, 0, i, j, k, weight * qk)
 
 
 def time_launches(device, launch, repeat: int) -> float:

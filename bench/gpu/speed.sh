@@ -40,3 +40,8 @@ step vec_atomics 150 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_
 # issue 14's block-size lever: the particle kernels' blocks at 256 threads against the automatic choice (smaller for
 # small scenes, SolverOptions.cuda_block_dim), alternately
 step block_ab 200 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for b in 256 null 256 null; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --solver-option cuda_block_dim=\$b --out /tmp/block.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/block.json')); print('cuda_block_dim', '\$s', '\$b', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done"
+# where a substep's GPU time goes, kernel by kernel (launched one by one, timed by CUDA events)
+for s in ag default smplx; do
+  step "kernels_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_${s}.json 2>&1 | tail -1"
+done
+step kernels_ag4 150 "$S/scene_ag4_n4.npz" bash -c "python3 scripts/benchmark.py $S/scene_ag4_n4.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_ag4.json 2>&1 | tail -1"

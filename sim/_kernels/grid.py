@@ -10,7 +10,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .region import REGION_PHYSICS, box_node, in_region
+from .region import box_count, box_node, in_earlier_region, in_region
 from .structs import Grids, StepParams
 
 # Ground / wall behaviour codes.
@@ -68,8 +68,20 @@ def momentum_of(q: wp.vec4) -> wp.vec3:
 
 
 @wp.func
-def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: int, j: int, k: int):
-    """``grid_update``'s work at node ``(i, j, k)`` (its docstring says what)."""
+def field_node(node: wp.array4d(dtype=wp.vec4), region: wp.array2d(dtype=int), row: int, f: int, i: int, j: int,
+               k: int) -> wp.vec4:
+    """Field ``f``'s node ``(i, j, k)``, read only inside the field's box ``region[row]`` (outside it the field is
+    zero: ``clear_region``)."""
+    if in_region(region, row, i, j, k):
+        return node[f, i, j, k]
+    return wp.vec4()
+
+
+@wp.func
+def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, region: wp.array2d(dtype=int), i: int,
+                j: int, k: int):
+    """``grid_update``'s work at node ``(i, j, k)`` (its docstring says what); a field is read and written only
+    inside its box ``region[f]`` (a kinematic field ``g``: ``region[B + g]``)."""
     node, kinematic_node, kinematic_body = grids.node, grids.kinematic_node, grids.kinematic_body
     origin, dx, ground_y = grids.origin, grids.dx, params.ground_y
     ground_friction, ground_mode, wall_cells = params.ground_friction, params.ground_mode, params.wall_cells
@@ -80,7 +92,7 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: 
     total_momentum = wp.vec3()
     occupied = int(0)
     for f in range(num_bodies):
-        q = node[f, i, j, k]
+        q = field_node(node, region, f, f, i, j, k)
         if q[3] > 0.0:
             total_mass += q[3]
             total_momentum += momentum_of(q)
@@ -94,7 +106,7 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: 
         for f in range(num_bodies):
             total_gradient += mass_gradient(node, f, i, j, k, shape)
     for f in range(num_bodies):
-        q = node[f, i, j, k]
+        q = field_node(node, region, f, f, i, j, k)
         m = q[3]
         if m > 0.0:
             momentum = momentum_of(q)
@@ -122,18 +134,19 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, i: 
                 v_ref = wp.vec3()
                 for kf in range(num_kinematic):
                     if kinematic_body[kf] == f:
-                        v_ref += momentum_of(kinematic_node[kf, i, j, k]) / m
+                        v_ref += momentum_of(field_node(kinematic_node, region, num_bodies + kf, kf, i, j, k)) / m
                 vel = v_ref + ground_contact(vel - v_ref, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
             vel = wall_contact(vel, i, j, k, shape, wall_cells)
             node[f, i, j, k] = wp.vec4(vel[0], vel[1], vel[2], m)
     for f in range(num_kinematic_fields):
-        qk = kinematic_node[f, i, j, k]
-        mk = qk[3]
-        if params.kinematic_mass_shared != 0:
-            mk = node[f, i, j, k][3]  # kinematic field f holds exactly contact field f's particles
-        if mk > 0.0:
-            vk = momentum_of(qk) / mk
-            kinematic_node[f, i, j, k] = wp.vec4(vk[0], vk[1], vk[2], qk[3])
+        if in_region(region, num_bodies + f, i, j, k):
+            qk = kinematic_node[f, i, j, k]
+            mk = qk[3]
+            if params.kinematic_mass_shared != 0:
+                mk = node[f, i, j, k][3]  # kinematic field f holds exactly contact field f's particles
+            if mk > 0.0:
+                vk = momentum_of(qk) / mk
+                kinematic_node[f, i, j, k] = wp.vec4(vk[0], vk[1], vk[2], qk[3])
 
 
 @wp.kernel
@@ -147,9 +160,9 @@ def grid_update(
 ):
     """Turn grid momentum into velocity in place (every field, both grids); contact; ground and walls.
 
-    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in the
-    physics box ``region[REGION_PHYSICS]`` (the nodes the latest P2G wrote): every node outside it
-    has no mass on either grid, where this update would do nothing.
+    Thread ``tid`` updates node ``offset + tid``; with ``check_region`` only if it lies in a physics
+    field's box ``region[f]`` (the nodes the latest P2G wrote): every node outside them has no mass on
+    either grid, where this update would do nothing. Without ``active_region`` every row is the whole grid.
 
     Ground: with ``ground_on_response`` the ground acts on the physical response of a node, its
     velocity minus the commanded velocity of the driven mass there, ``v_ref = sum_g p_g^k / m_f``
@@ -175,9 +188,9 @@ def grid_update(
     j = b + offset[1]
     k = c + offset[2]
     if check_region != 0:
-        if not in_region(region, REGION_PHYSICS, i, j, k):
+        if not in_earlier_region(region, grids.node.shape[0], i, j, k):
             return
-    update_node(grids, params, num_kinematic_fields, i, j, k)
+    update_node(grids, params, num_kinematic_fields, region, i, j, k)
 
 
 @wp.kernel
@@ -188,20 +201,16 @@ def grid_update_box(
     region: wp.array2d(dtype=int),
     stride: int,
 ):
-    """``grid_update`` inside the physics box ``region[REGION_PHYSICS]`` as it is on the device: a launch of
-    ``stride`` threads whatever the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` in
-    row-major order (``box_node``). A fixed launch the box sizes on
-    the device: a CUDA graph replays it, and its cost follows the box, not the grid."""
+    """``grid_update`` over the physics fields' boxes as they are on the device, each node once: a launch of
+    ``stride`` threads whatever the boxes, thread ``tid`` taking nodes ``tid, tid + stride, ...`` of each box
+    (``box_node``) that no earlier box holds. A fixed launch the boxes size on the device: a CUDA graph replays
+    it, and its cost follows the fields' boxes, not the grid or the box around them."""
     tid = wp.tid()
-    lo = wp.vec3i(region[REGION_PHYSICS, 0], region[REGION_PHYSICS, 1], region[REGION_PHYSICS, 2])
-    nj = region[REGION_PHYSICS, 4] - lo[1] + 1
-    nk = region[REGION_PHYSICS, 5] - lo[2] + 1
-    count = (region[REGION_PHYSICS, 3] - lo[0] + 1) * nj * nk
-    if nj <= 0 or nk <= 0 or count <= 0:
-        return
-    for n in range(tid, count, stride):
-        ijk = box_node(lo, nj, nk, n)
-        update_node(grids, params, num_kinematic_fields, ijk[0], ijk[1], ijk[2])
+    for f in range(grids.node.shape[0]):
+        for n in range(tid, box_count(region, f), stride):
+            ijk = box_node(region, f, n)
+            if not in_earlier_region(region, f, ijk[0], ijk[1], ijk[2]):
+                update_node(grids, params, num_kinematic_fields, region, ijk[0], ijk[1], ijk[2])
 
 
 @wp.kernel

@@ -1,8 +1,11 @@
-"""Active grid region: node boxes written by P2G, and the kernels that reset, reduce and clear them.
+"""Active grid region: the node box each grid field's particles wrote in the latest P2G, and the kernels that
+find, reset and clear them.
 
 Boxes of grid nodes are rows of six ints, ``(lo_i, lo_j, lo_k, hi_i, hi_j, hi_k)`` inclusive; a box with
-``hi < lo`` is empty. ``transfer.p2g`` folds each particle's stencil box into ``REGION_SLOTS`` slots,
-``region_reduce`` combines them into the rows, ``clear_region`` zeroes the grids inside the rows.
+``hi < lo`` is empty. Row ``f`` is physics field ``f``'s box (``f < B``, the physics fields), row ``B + g``
+kinematic field ``g``'s: every field is zero outside its own box, so the grid work of a scene of many bodies
+follows each body's box, not the box around all of them. ``region_from_particles`` (CUDA; on the CPU ``transfer.p2g`` itself) finds the boxes,
+``clear_region`` / ``clear_region_box`` zero each field inside its box, ``region_reset`` empties the rows.
 """
 
 from __future__ import annotations
@@ -13,42 +16,19 @@ wp.set_module_options({"enable_backward": False})
 
 from .structs import Grids, ParticleModel, ParticleState
 
-REGION_PHYSICS = 0  # row of the nodes the latest P2G wrote on the physics grid (grid work is limited to it)
-REGION_KINEMATIC = 1  # row of the nodes the latest P2G that fed the kinematic grids wrote on them
-REGION_ROWS = 2
-REGION_SLOTS = 64  # P2G folds particle p into slot p % REGION_SLOTS first (spreads the atomics' contention)
 REGION_EMPTY_LO = 2147483647
 REGION_EMPTY_HI = -1
 REGION_BLOCK = 256  # threads per block of ``region_from_particles`` (one reduction, one set of atomics each)
 
 
 @wp.kernel
-def region_reset(num_kinematic_fields: int, region: wp.array2d(dtype=int)):
-    """Empty the physics row of ``region`` (and the kinematic row when the kinematic grids are in
-    use); one thread, launched after the grids were cleared inside these rows."""
+def region_reset(region: wp.array2d(dtype=int)):
+    """Empty row ``tid`` of ``region``; launched over the rows to empty (the physics rows, and the kinematic
+    rows when the kinematic grids are in use) after the grids were cleared inside them."""
+    r = wp.tid()
     for d in range(3):
-        region[REGION_PHYSICS, d] = REGION_EMPTY_LO
-        region[REGION_PHYSICS, d + 3] = REGION_EMPTY_HI
-        if num_kinematic_fields > 0:
-            region[REGION_KINEMATIC, d] = REGION_EMPTY_LO
-            region[REGION_KINEMATIC, d + 3] = REGION_EMPTY_HI
-
-
-@wp.kernel
-def region_reduce(region_slots: wp.array2d(dtype=int), num_kinematic_fields: int, region: wp.array2d(dtype=int)):
-    """Fold slot ``s`` of P2G's per-slot boxes into the physics row of ``region`` (and the
-    kinematic row when P2G fed the kinematic grids), then empty the slot. One thread per slot."""
-    s = wp.tid()
-    if region_slots[s, 3] >= region_slots[s, 0]:
-        for d in range(3):
-            wp.atomic_min(region, REGION_PHYSICS, d, region_slots[s, d])
-            wp.atomic_max(region, REGION_PHYSICS, d + 3, region_slots[s, d + 3])
-            if num_kinematic_fields > 0:
-                wp.atomic_min(region, REGION_KINEMATIC, d, region_slots[s, d])
-                wp.atomic_max(region, REGION_KINEMATIC, d + 3, region_slots[s, d + 3])
-    for d in range(3):
-        region_slots[s, d] = REGION_EMPTY_LO
-        region_slots[s, d + 3] = REGION_EMPTY_HI
+        region[r, d] = REGION_EMPTY_LO
+        region[r, d + 3] = REGION_EMPTY_HI
 
 
 @wp.func
@@ -59,17 +39,46 @@ def in_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -
 
 
 @wp.func
+def in_earlier_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -> bool:
+    """Whether node ``(i, j, k)`` lies in one of the boxes ``region[0:row]``."""
+    for r in range(row):
+        if in_region(region, r, i, j, k):
+            return True
+    return False
+
+
+@wp.func
+def box_count(region: wp.array2d(dtype=int), row: int) -> int:
+    """Nodes in the box ``region[row]`` (0 when empty)."""
+    ni = region[row, 3] - region[row, 0] + 1
+    nj = region[row, 4] - region[row, 1] + 1
+    nk = region[row, 5] - region[row, 2] + 1
+    if ni <= 0 or nj <= 0 or nk <= 0:
+        return 0
+    return ni * nj * nk
+
+
+@wp.func
+def box_node(region: wp.array2d(dtype=int), row: int, n: int) -> wp.vec3i:
+    """Node ``n`` of the box ``region[row]`` in row-major order (k fastest: neighbouring threads of a
+    box-strided launch take neighbouring nodes)."""
+    nj = region[row, 4] - region[row, 1] + 1
+    nk = region[row, 5] - region[row, 2] + 1
+    return wp.vec3i(region[row, 0] + n // (nj * nk), region[row, 1] + (n // nk) % nj, region[row, 2] + n % nk)
+
+
+@wp.func
 def clear_node(region: wp.array2d(dtype=int), num_kinematic_fields: int, node: wp.array4d(dtype=wp.vec4),
                kinematic_node: wp.array4d(dtype=wp.vec4), i: int, j: int, k: int):
-    """Zero every physics field at node ``(i, j, k)`` if it lies in the physics box, and every kinematic
-    field (with kinematic grids) if it lies in the kinematic box."""
-    if in_region(region, REGION_PHYSICS, i, j, k):
-        for f in range(node.shape[0]):
+    """Zero each physics field at node ``(i, j, k)`` if the node lies in that field's box, and each kinematic
+    field (with kinematic grids) if it lies in its box."""
+    physics_fields = node.shape[0]
+    for f in range(physics_fields):
+        if in_region(region, f, i, j, k):
             node[f, i, j, k] = wp.vec4()
-    if num_kinematic_fields > 0:
-        if in_region(region, REGION_KINEMATIC, i, j, k):
-            for f in range(num_kinematic_fields):
-                kinematic_node[f, i, j, k] = wp.vec4()
+    for g in range(num_kinematic_fields):
+        if in_region(region, physics_fields + g, i, j, k):
+            kinematic_node[g, i, j, k] = wp.vec4()
 
 
 @wp.kernel
@@ -80,33 +89,9 @@ def clear_region(
     node: wp.array4d(dtype=wp.vec4),
     kinematic_node: wp.array4d(dtype=wp.vec4),
 ):
-    """``clear_node`` at node ``offset + tid``. Launched over the whole grid (``offset`` 0) or over a box
-    holding both rows."""
+    """``clear_node`` at node ``offset + tid``. Launched (on the CPU) over a box holding every row's box."""
     a, b, c = wp.tid()
     clear_node(region, num_kinematic_fields, node, kinematic_node, a + offset[0], b + offset[1], c + offset[2])
-
-
-@wp.func
-def box_lo(region: wp.array2d(dtype=int), num_kinematic_fields: int, d: int) -> int:
-    lo = region[REGION_PHYSICS, d]
-    if num_kinematic_fields > 0:
-        lo = wp.min(lo, region[REGION_KINEMATIC, d])
-    return lo
-
-
-@wp.func
-def box_hi(region: wp.array2d(dtype=int), num_kinematic_fields: int, d: int) -> int:
-    hi = region[REGION_PHYSICS, d + 3]
-    if num_kinematic_fields > 0:
-        hi = wp.max(hi, region[REGION_KINEMATIC, d + 3])
-    return hi
-
-
-@wp.func
-def box_node(lo: wp.vec3i, nj: int, nk: int, n: int) -> wp.vec3i:
-    """Node ``n`` of a box with corner ``lo`` and ``nj x nk`` nodes per x slice, in row-major order (k fastest:
-    neighbouring threads of a box-strided launch take neighbouring nodes)."""
-    return wp.vec3i(lo[0] + n // (nj * nk), lo[1] + (n // nk) % nj, lo[2] + n % nk)
 
 
 @wp.kernel
@@ -117,33 +102,39 @@ def clear_region_box(
     node: wp.array4d(dtype=wp.vec4),
     kinematic_node: wp.array4d(dtype=wp.vec4),
 ):
-    """``clear_region`` over the box holding both rows, sized on the device: ``stride`` threads whatever
-    the box, thread ``tid`` taking its nodes ``tid, tid + stride, ...`` (``box_node``), each cleared by
-    ``clear_node`` (a fixed launch a CUDA graph replays; its cost follows the box)."""
+    """Zero each field inside its own box as the boxes are on the device: ``stride`` threads whatever the boxes,
+    thread ``tid`` taking nodes ``tid, tid + stride, ...`` of each field's box (``box_node``). A fixed launch a
+    CUDA graph replays; its cost follows the fields' boxes, not the box around them."""
     tid = wp.tid()
-    lo = wp.vec3i(box_lo(region, num_kinematic_fields, 0), box_lo(region, num_kinematic_fields, 1),
-                  box_lo(region, num_kinematic_fields, 2))
-    nj = box_hi(region, num_kinematic_fields, 1) - lo[1] + 1
-    nk = box_hi(region, num_kinematic_fields, 2) - lo[2] + 1
-    count = (box_hi(region, num_kinematic_fields, 0) - lo[0] + 1) * nj * nk
-    if nj <= 0 or nk <= 0 or count <= 0:
-        return
-    for n in range(tid, count, stride):
-        ijk = box_node(lo, nj, nk, n)
-        clear_node(region, num_kinematic_fields, node, kinematic_node, ijk[0], ijk[1], ijk[2])
+    physics_fields = node.shape[0]
+    for f in range(physics_fields):
+        for n in range(tid, box_count(region, f), stride):
+            ijk = box_node(region, f, n)
+            node[f, ijk[0], ijk[1], ijk[2]] = wp.vec4()
+    for g in range(num_kinematic_fields):
+        row = physics_fields + g
+        for n in range(tid, box_count(region, row), stride):
+            ijk = box_node(region, row, n)
+            kinematic_node[g, ijk[0], ijk[1], ijk[2]] = wp.vec4()
 
 
-@wp.kernel
-def region_from_particles(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int,
-                          region: wp.array2d(dtype=int)):
-    """The box P2G's stencils write (what ``p2g`` with ``track_region`` folds into the slots), reduced per
-    block of ``REGION_BLOCK`` particles in shared memory and folded into the rows with one set of atomics
-    per block instead of one per particle (on CUDA; a CPU block is one lane, so there it is one per particle).
-    Launched over the particle count rounded up to whole blocks; live particles with a finite position count."""
-    p = wp.tid()
+@wp.func
+def fold_box(region: wp.array2d(dtype=int), row: int, lo: wp.vec3i, hi: wp.vec3i):
+    for d in range(3):
+        wp.atomic_min(region, row, d, lo[d])
+        wp.atomic_max(region, row, d + 3, hi[d])
+
+
+@wp.func
+def particle_box(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int, p: int):
+    """Particle ``p``'s stencil box (base node + 0..2 per axis, clamped to the grid) as ``lo, hi``, its physics
+    field and its kinematic field (-1: none, or no kinematic grids in use); an empty box and field -1 for a
+    particle that does not count (past the end, its body not live, or its position not finite)."""
     shape = wp.vec3i(grids.node.shape[1], grids.node.shape[2], grids.node.shape[3])
     lo = wp.vec3i(REGION_EMPTY_LO, REGION_EMPTY_LO, REGION_EMPTY_LO)
     hi = wp.vec3i(REGION_EMPTY_HI, REGION_EMPTY_HI, REGION_EMPTY_HI)
+    field = int(-1)
+    kinematic = int(-1)
     if p < state.x.shape[0]:
         x = state.x[p]
         if state.body_live[model.body[p]] == 1 and wp.isfinite(x):
@@ -152,13 +143,47 @@ def region_from_particles(model: ParticleModel, state: ParticleState, grids: Gri
                 base = int(wp.floor(xg[d] - 0.5))
                 lo[d] = wp.clamp(base, 0, shape[d] - 1)
                 hi[d] = wp.clamp(base + 2, 0, shape[d] - 1)
-    lane = p % wp.block_dim()
-    for d in range(3):
-        block_lo = wp.tile_extract(wp.tile_min(wp.tile(lo[d])), 0)
-        block_hi = wp.tile_extract(wp.tile_max(wp.tile(hi[d])), 0)
-        if lane == 0 and block_hi >= block_lo:
-            wp.atomic_min(region, REGION_PHYSICS, d, block_lo)
-            wp.atomic_max(region, REGION_PHYSICS, d + 3, block_hi)
+            field = model.contact_field[p]
             if num_kinematic_fields > 0:
-                wp.atomic_min(region, REGION_KINEMATIC, d, block_lo)
-                wp.atomic_max(region, REGION_KINEMATIC, d + 3, block_hi)
+                kinematic = model.kinematic_field[p]
+    return lo, hi, field, kinematic
+
+
+@wp.kernel
+def region_from_particles(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int,
+                          region: wp.array2d(dtype=int)):
+    """Fold each live particle's stencil box (base node + 0..2 per axis, clamped to the grid) into the row of its
+    physics field and, with kinematic grids, of its kinematic field. Per block of ``REGION_BLOCK`` particles the
+    box is reduced in shared memory; a block whose particles all feed one field (particles are stored body by
+    body, so nearly every block) folds it into that row with one set of atomics, any other block particle by
+    particle. Launched over the particle count rounded up to whole blocks; live particles with a finite position
+    count (``particle_box``). On CUDA; on the CPU P2G folds each particle's box itself (``transfer.p2g``'s
+    ``track_region``), cheaper there than a pass of its own."""
+    p = wp.tid()
+    physics_fields = grids.node.shape[0]
+    lo, hi, field, kinematic = particle_box(model, state, grids, num_kinematic_fields, p)
+    block_lo = wp.vec3i()
+    block_hi = wp.vec3i()
+    for d in range(3):
+        block_lo[d] = wp.tile_extract(wp.tile_min(wp.tile(lo[d])), 0)
+        block_hi[d] = wp.tile_extract(wp.tile_max(wp.tile(hi[d])), 0)
+    # the block's fields: the smallest and largest of its counted particles (an uncounted one neither)
+    first_field = wp.tile_extract(wp.tile_min(wp.tile(wp.where(field >= 0, field, REGION_EMPTY_LO))), 0)
+    last_field = wp.tile_extract(wp.tile_max(wp.tile(field)), 0)
+    counted = lo[0] <= hi[0]
+    lane = p % wp.block_dim()
+    if first_field == last_field:
+        if lane == 0:
+            fold_box(region, first_field, block_lo, block_hi)
+    elif counted:
+        fold_box(region, field, lo, hi)
+    if num_kinematic_fields > 0:
+        # -1 (a counted particle on no kinematic grid) takes part in the minimum, so a block is one kinematic
+        # field's only if each of its counted particles feeds that field
+        first_kinematic = wp.tile_extract(wp.tile_min(wp.tile(wp.where(counted, kinematic, REGION_EMPTY_LO))), 0)
+        last_kinematic = wp.tile_extract(wp.tile_max(wp.tile(kinematic)), 0)
+        if first_kinematic == last_kinematic and first_kinematic >= 0:
+            if lane == 0:
+                fold_box(region, physics_fields + first_kinematic, block_lo, block_hi)
+        elif last_kinematic >= 0 and kinematic >= 0:
+            fold_box(region, physics_fields + kinematic, lo, hi)

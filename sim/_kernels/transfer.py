@@ -11,6 +11,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from .constitutive import MATERIAL_VON_MISES, kirchhoff_stress, von_mises_return
+from .region import fold_box
 from .structs import Grids, Health, ParticleModel, ParticleState, StepParams
 
 # Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
@@ -81,7 +82,7 @@ def p2g(
     params: StepParams,
     dt: float,
     track_region: int,
-    region_slots: wp.array2d(dtype=int),
+    region: wp.array2d(dtype=int),
     part: int,
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
@@ -101,9 +102,10 @@ def p2g(
     A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
     reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
     is not evaluated (nor its F read).
-    With ``track_region`` the particle's stencil box (base node + 0..2 per axis, clamped to the
-    grid) is folded into ``region_slots[p % slots]`` by atomic min/max (``region_reduce`` then
-    combines the slots into the active region).
+    With ``track_region`` (the CPU) the particle's stencil box (base node + 0..2 per axis, clamped to the grid) is
+    folded into its fields' rows of ``region`` (``region.region_from_particles`` says what they are): the
+    physics row by the physics scatter, the kinematic row by the kinematic one, so the two can run as two
+    launches at once.
     """
     p = wp.tid()
     x = state.x
@@ -125,13 +127,15 @@ def p2g(
     # Each is a vec4 whose w is the mass term (m, then 0 for the affine parts), the node's layout (``Grids``).
     q0, qx, qy, qz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
     body = model.contact_field[p]
+    if track_region != 0:
+        top = wp.vec3i(grids.node.shape[1] - 1, grids.node.shape[2] - 1, grids.node.shape[3] - 1)
+        lo = wp.vec3i(wp.clamp(base[0], 0, top[0]), wp.clamp(base[1], 0, top[1]), wp.clamp(base[2], 0, top[2]))
+        hi = wp.vec3i(wp.clamp(base[0] + 2, 0, top[0]), wp.clamp(base[1] + 2, 0, top[1]), wp.clamp(base[2] + 2, 0, top[2]))
+        if physics:
+            fold_box(region, body, lo, hi)
+        if kinematic:
+            fold_box(region, grids.node.shape[0] + field, lo, hi)
     if physics:
-        if track_region != 0:
-            slot = p % region_slots.shape[0]
-            for d in range(3):
-                top = grids.node.shape[d + 1] - 1
-                wp.atomic_min(region_slots, slot, d, wp.clamp(base[d], 0, top))
-                wp.atomic_max(region_slots, slot, d + 3, wp.clamp(base[d] + 2, 0, top))
         tau = wp.mat33()
         if mu[p] != 0.0 or lam[p] != 0.0:
             tau = kirchhoff_stress(F[p], mu[p], lam[p], material[p])

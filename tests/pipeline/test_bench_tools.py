@@ -116,6 +116,9 @@ def test_a_solver_option_overrides_the_scenes(table3, tmp_path, capsys):
     assert main_benchmark(args + ["--solver-option", "active_regoin=false"]) == 2
     err = capsys.readouterr().err
     assert "--solver-option 'active_regoin=false'" in err and "active_region" in err and "Traceback" not in err
+    assert main_benchmark(args + ["--kernel-times"]) == 0  # per-kernel GPU times: CUDA only, none on the CPU
+    assert json.loads(out.read_text())["kernel_ms"] is None
+    capsys.readouterr()
     assert main_benchmark(args + ["--solver-option", "kinematic_gradient=bones"]) == 2  # a known name, a bad value
     err = capsys.readouterr().err
     assert "--solver-option 'kinematic_gradient=bones'" in err and "'grid' or 'analytic'" in err

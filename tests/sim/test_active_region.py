@@ -4,6 +4,8 @@ rigs, no stress for particles with E = 0, grid work limited to the nodes particl
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from blocks import lattice_block
@@ -112,11 +114,13 @@ def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
 # ------------------------------------------------------------------------------ active grid region
 
 
-def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float = 0.01, device="cpu") -> MPMSolver:
+def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float = 0.01, device="cpu",
+                  pusher_length_m: float = 0.1) -> MPMSolver:
     """A driven block (kinematic rig, contact field 0) sweeping along x into a free elastic block
     (contact field 1) that falls onto the ground: particles cross cells, two contact fields meet,
-    the ground and a kinematic grid are in use."""
-    pusher = block([-0.2, 0.05, -0.05], [0.1, 0.1, 0.1], 0.0125, E=5e4, gravity=0.0, field=0, contact=0)
+    the ground and a kinematic grid are in use. The pusher is ``pusher_length_m`` long along x (0.1: 512
+    particles; 0.1125: 576, so a block of 256 particles holds both bodies)."""
+    pusher = block([-0.2, 0.05, -0.05], [pusher_length_m, 0.1, 0.1], 0.0125, E=5e4, gravity=0.0, field=0, contact=0)
     target = block([-0.06, 0.1, -0.04], [0.08, 0.08, 0.08], 0.0125, E=2e4, gravity=1.0, contact=1)
     ps = ParticleSet.concatenate([pusher, target])
     rig = translating_rig(pusher, frames, frame_dt, (1.5, 0.0, 0.0))
@@ -147,8 +151,8 @@ def record(solver: MPMSolver, frames: int) -> tuple[list[dict], list]:
 def test_the_active_region_gives_the_whole_grid_results_bit_for_bit():
     on, off = contact_scene(True), contact_scene(False)
     assert on.num_fields == 1 and on.num_bodies == 2
-    # the launches as on CUDA: the box from a pass of its own and sized on the device, each grid kernel a fixed
-    # launch striding over it (97 threads here: many nodes each, the box's rows split across threads)
+    # the launches as on CUDA: the boxes from the block-reduced pass (one lane a block here, not P2G) sized on the device,
+    # each grid kernel a fixed launch striding over them (97 threads here: many nodes each, rows split across threads)
     as_on_cuda = contact_scene(True)
     as_on_cuda._region_host = None
     as_on_cuda._box_threads = 97
@@ -173,20 +177,71 @@ def test_the_active_region_gives_the_whole_grid_results_bit_for_bit():
     assert x[:, 1].min() >= 0.0
 
 
-def test_the_grids_outside_the_active_region_stay_zero():
+def test_each_field_is_zero_outside_its_own_box():
+    """Every physics and kinematic field is zero outside its own box (``region`` row f, row B + g), after P2G and
+    after the grid update alike, and has mass inside it; the two bodies' boxes differ (the grid work of a field
+    follows its own box, not the box around all bodies)."""
     solver = contact_scene(True, frames=3)
+    B = solver.num_bodies
+
+    def inside(row) -> np.ndarray:
+        lo, hi = row[:3], row[3:]
+        out = np.zeros(solver.grid.shape, bool)
+        out[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] = True
+        return out
 
     def check(_):
-        lo, hi = solver.grid_region()
-        inside = np.zeros(solver.grid.shape, bool)
-        inside[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] = True
-        grids = solver.grid_numpy()
-        assert not np.any(solver.grid_node.numpy()[:, ~inside])
-        assert not np.any(solver.kinematic_node.numpy()[:, ~inside])
-        assert np.any(grids["mass"][:, inside] > 0) and np.any(grids["kinematic_mass"][:, inside] > 0)
+        rows = solver.region.numpy()
+        node, kinematic = solver.grid_node.numpy(), solver.kinematic_node.numpy()
+        for f in range(B):
+            assert not np.any(node[f][~inside(rows[f])]) and np.any(node[f][inside(rows[f])][:, 3] > 0), f
+        for g in range(solver.num_fields):
+            assert not np.any(kinematic[g][~inside(rows[B + g])]), g
+            assert np.any(np.abs(kinematic[g][inside(rows[B + g])][:, :3]) > 0), g
+        assert not np.array_equal(rows[0], rows[1])
 
     for _ in range(3):
         solver.advance_frame(on_substep=check)
+
+
+def test_each_fields_box_is_the_box_of_its_particles_stencils():
+    """Row f of ``region`` is the stencil box of physics field f's particles, row B + g that of kinematic field g's
+    (clamped to the grid), whether P2G folds them (the CPU) or CUDA's block-reduced pass finds them, its blocks
+    of 256 particles run as cooperative lanes, one of them holding particles of both bodies."""
+    for lanes in (1, 256):
+        solver = contact_scene(True, pusher_length_m=0.1125)
+        contact = solver.model.contact_field.numpy()
+        kinematic = solver.model.kinematic_field.numpy()
+        assert np.bincount(contact)[0] % 256 != 0  # a block of 256 particles holds both bodies
+        if lanes > 1:  # CUDA's block-reduced pass, its blocks run as cooperative lanes (else P2G folds the boxes)
+            solver._region_host = None
+        solver.begin_frame()
+        x = solver.positions()
+        with cpu_blocks(lanes > 1):
+            solver.clear_grids()
+            solver.particles_to_grid(1e-4)
+        g = solver.grid
+        xg = (x - np.asarray(g.origin, np.float32)) * np.float32(1.0 / g.dx)
+        base = np.floor(xg - np.float32(0.5)).astype(int)
+        top = np.asarray(g.shape) - 1
+        rows = solver.region.numpy()
+        for row, sel in [(0, contact == 0), (1, contact == 1), (solver.num_bodies, kinematic == 0)]:
+            np.testing.assert_array_equal(rows[row, :3], np.clip(base[sel].min(0), 0, top), err_msg=f"{lanes} {row}")
+            np.testing.assert_array_equal(rows[row, 3:], np.clip(base[sel].max(0) + 2, 0, top), err_msg=f"{lanes} {row}")
+
+
+@contextlib.contextmanager
+def cpu_blocks(on: bool):
+    """CPU launches with ``block_dim`` cooperative lanes (Warp's experimental ``enable_cpu_blocks``), as CUDA
+    runs a block, instead of one."""
+    import warp as wp
+
+    saved = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = on
+    try:
+        yield
+    finally:
+        wp.config.enable_cpu_blocks = saved
 
 
 def test_the_active_region_is_the_box_of_the_particles_stencils():
@@ -291,7 +346,7 @@ def test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box():
     two runs of the same solver differ); a stale or missed node would differ by far more."""
     runs = {}
     for name, active in [("on", True), ("on_again", True), ("off", False)]:
-        solver = contact_scene(active, device="cuda:0")
+        solver = contact_scene(active, device="cuda:0", pusher_length_m=0.1125)
         for _ in range(4):
             solver.advance_frame()
         runs[name] = snapshot(solver)
@@ -302,9 +357,16 @@ def test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box():
             solver.substep(1e-4)
             xg = (x - np.asarray(g.origin, np.float32)) * np.float32(1.0 / g.dx)
             base = np.floor(xg - np.float32(0.5)).astype(int)
+            top = np.asarray(g.shape) - 1
             lo, hi = solver.grid_region()
-            np.testing.assert_array_equal(lo, np.clip(base.min(0), 0, np.asarray(g.shape) - 1))
-            np.testing.assert_array_equal(hi, np.clip(base.max(0) + 2, 0, np.asarray(g.shape) - 1))
+            np.testing.assert_array_equal(lo, np.clip(base.min(0), 0, top))
+            np.testing.assert_array_equal(hi, np.clip(base.max(0) + 2, 0, top))
+            rows = solver.region.numpy()  # each field's own box, a block straddling the two bodies included
+            contact = solver.model.contact_field.numpy()
+            assert np.bincount(contact)[0] % 256 != 0
+            for row, sel in [(0, contact == 0), (1, contact == 1), (solver.num_bodies, solver.model.kinematic_field.numpy() == 0)]:
+                np.testing.assert_array_equal(rows[row, :3], np.clip(base[sel].min(0), 0, top))
+                np.testing.assert_array_equal(rows[row, 3:], np.clip(base[sel].max(0) + 2, 0, top))
     for name, atol in [("x", 1e-4), ("v", 1e-3), ("F", 1e-4), ("C", 1e-1)]:
         noise = np.abs(runs["on"][name] - runs["on_again"][name]).max()
         diff = np.abs(runs["on"][name] - runs["off"][name]).max()
