@@ -4,8 +4,9 @@ find, reset and clear them.
 Boxes of grid nodes are rows of six ints, ``(lo_i, lo_j, lo_k, hi_i, hi_j, hi_k)`` inclusive; a box with
 ``hi < lo`` is empty. Row ``f`` is physics field ``f``'s box (``f < B``, the physics fields), row ``B + g``
 kinematic field ``g``'s: every field is zero outside its own box, so the grid work of a scene of many bodies
-follows each body's box, not the box around all of them. ``region_from_particles`` (CUDA; on the CPU ``transfer.p2g`` itself) finds the boxes,
-``clear_region`` / ``clear_region_box`` zero each field inside its box, ``region_reset`` empties the rows.
+follows each body's box, not the box around all of them. ``region_from_particles`` finds the boxes on CUDA
+(``transfer.p2g`` itself on the CPU), ``clear_region`` / ``clear_region_box`` zero each field inside its box,
+``region_reset`` empties the rows.
 """
 
 from __future__ import annotations
