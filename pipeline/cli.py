@@ -139,8 +139,8 @@ def main_simulate(argv: list[str] | None = None) -> int:
 
 def _solver_overrides(items: list[str]) -> dict:
     """``--solver-option NAME=VALUE`` items as a dict; a name that is no ``SolverOptions`` field, or an item
-    without ``=``, is one error naming it and the allowed names; a value ``SolverOptions`` refuses is one error
-    naming the item and what it says."""
+    without ``=``, is one error naming it and the allowed names; a value of the wrong type (a scalar field's
+    annotation) or one ``SolverOptions`` refuses is one error naming the item and what was expected."""
     import dataclasses
 
     from sim import SolverOptions
@@ -149,15 +149,21 @@ def _solver_overrides(items: list[str]) -> dict:
         return {}
     import yaml  # only here: a benchmark without overrides runs where PyYAML is not installed
 
-    known = sorted(f.name for f in dataclasses.fields(SolverOptions))
+    fields = {f.name: str(f.type) for f in dataclasses.fields(SolverOptions)}
+    known = sorted(fields)
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or name.strip() not in known:
             raise ValueError(f"--solver-option {item!r}: expected NAME=VALUE with NAME one of {known}")
-        out[name.strip()] = yaml.safe_load(value)
+        out[name.strip()] = parsed = yaml.safe_load(value)
+        base, _, optional = fields[name.strip()].partition(" | ")
+        allowed = {"bool": (bool,), "int": (int,), "float": (int, float), "str": (str,)}.get(base)
+        if allowed is not None and not ((parsed is None and optional == "None")
+                                        or (isinstance(parsed, allowed) and (base == "bool") == isinstance(parsed, bool))):
+            raise ValueError(f"--solver-option {item!r}: expected {base}{' or null' if optional else ''}, got {parsed!r}")
         try:  # the option's own check, alone (the scene's settings are merged with it later)
-            dataclasses.replace(SolverOptions(), **{name.strip(): out[name.strip()]})
+            dataclasses.replace(SolverOptions(), **{name.strip(): parsed})
         except (TypeError, ValueError) as e:
             raise ValueError(f"--solver-option {item!r}: {e}") from None
     return out

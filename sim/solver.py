@@ -438,8 +438,8 @@ class SolverOptions:
             its label. Checked on the device in every substep's G2P and read once per frame.
             ``math.inf`` disables the speed bound.
         active_region: Limit the grid work to the nodes particles occupy, field by field: the bounding box of
-            each grid field's particles' stencils (base node + 0..2 per axis) is found on the device every
-            substep by a block-reduced pass (``K.region.region_from_particles``), the grid update (contact,
+            each grid field's particles' stencils (base node + 0..2 per axis) is found every substep (on CUDA
+            by a block-reduced pass, ``K.region.region_from_particles``; on the CPU by P2G), the grid update (contact,
             ground, walls) visits only the physics fields' boxes, reading each field inside its own box, and
             the next clearing zeroes each field inside its box only. Results equal the whole-grid version
             (False: every node is cleared and updated every substep). On the CPU the grid launches are sized

@@ -29,10 +29,13 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
-def scatter_scalar(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: wp.array(dtype=wp.vec3),
-                   m: wp.array(dtype=float), origin: wp.vec3, inv_dx: float, split: int,
-                   mass: wp.array4d(dtype=float), momentum: wp.array4d(dtype=wp.vec3),
-                   kinematic_momentum: wp.array4d(dtype=wp.vec3)):
+def scatter(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: wp.array(dtype=wp.vec3),
+            m: wp.array(dtype=float), origin: wp.vec3, inv_dx: float, split: int, vector: int,
+            mass: wp.array4d(dtype=float), momentum: wp.array4d(dtype=wp.vec3), kinematic_momentum: wp.array4d(dtype=wp.vec3),
+            node: wp.array4d(dtype=wp.vec4), kinematic_node: wp.array4d(dtype=wp.vec4)):
+    """P2G's scatter of mass, momentum and kinematic momentum: 7 scalar atomics per node into three arrays, or
+    (``vector``) 2 vector ones into ``vec4`` nodes; ``split`` threads a particle, each a third of the x offsets
+    when 3."""
     p = wp.tid() // split
     base, fx, w = stencil(x[p], origin, inv_dx)
     mp = m[p]
@@ -44,28 +47,13 @@ def scatter_scalar(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: w
             for c in range(3):
                 weight = w[a, 0] * w[b, 1] * w[c, 2]
                 i, j, k = base[0] + a, base[1] + b, base[2] + c
-                wp.atomic_add(momentum, 0, i, j, k, weight * q)
-                wp.atomic_add(mass, 0, i, j, k, weight * mp)
-                wp.atomic_add(kinematic_momentum, 0, i, j, k, weight * qk)
-
-
-@wp.kernel
-def scatter_vec4(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: wp.array(dtype=wp.vec3),
-                 m: wp.array(dtype=float), origin: wp.vec3, inv_dx: float, split: int,
-                 node: wp.array4d(dtype=wp.vec4), kinematic_node: wp.array4d(dtype=wp.vec4)):
-    p = wp.tid() // split
-    base, fx, w = stencil(x[p], origin, inv_dx)
-    mp = m[p]
-    q = wp.vec4(mp * v[p][0], mp * v[p][1], mp * v[p][2], mp)
-    qk = wp.vec4(mp * vk[p][0], mp * vk[p][1], mp * vk[p][2], 0.0)
-    for ai in range(3 // split):
-        a = wp.tid() % split + ai * split
-        for b in range(3):
-            for c in range(3):
-                weight = w[a, 0] * w[b, 1] * w[c, 2]
-                i, j, k = base[0] + a, base[1] + b, base[2] + c
-                add_node(node, 0, i, j, k, weight * q)
-                add_node(kinematic_node, 0, i, j, k, weight * qk)
+                if vector != 0:
+                    add_node(node, 0, i, j, k, weight * wp.vec4(q[0], q[1], q[2], mp))
+                    add_node(kinematic_node, 0, i, j, k, weight * wp.vec4(qk[0], qk[1], qk[2], 0.0))
+                else:
+                    wp.atomic_add(momentum, 0, i, j, k, weight * q)
+                    wp.atomic_add(mass, 0, i, j, k, weight * mp)
+                    wp.atomic_add(kinematic_momentum, 0, i, j, k, weight * qk)
 
 
 def time_launches(device, launch, repeat: int) -> float:
@@ -109,13 +97,12 @@ def run_scene(path: str, device, repeat: int) -> dict:
     node = wp.zeros(shape, dtype=wp.vec4, device=device)
     knode = wp.zeros(shape, dtype=wp.vec4, device=device)
 
-    def scalar(split, block=256):
-        return lambda: wp.launch(scatter_scalar, n * split, inputs=[x, v, vk, m, origin, inv_dx, split, mass, momentum, kmom],
-                                 device=device, block_dim=block)
+    def launcher(vec: int):
+        return lambda split, block=256: lambda: wp.launch(
+            scatter, n * split, inputs=[x, v, vk, m, origin, inv_dx, split, vec, mass, momentum, kmom, node, knode],
+            device=device, block_dim=block)
 
-    def vector(split, block=256):
-        return lambda: wp.launch(scatter_vec4, n * split, inputs=[x, v, vk, m, origin, inv_dx, split, node, knode], device=device,
-                                 block_dim=block)
+    scalar, vector = launcher(0), launcher(1)
 
     # the sums first (one launch each from zero)
     scalar(1)()

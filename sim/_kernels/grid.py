@@ -10,8 +10,8 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .region import box_count, box_node, in_earlier_region, in_region
-from .structs import Grids, StepParams
+from .region import box_count, box_node, in_any_region, in_region
+from .structs import Grids, StepParams, node_value, node_xyz
 
 # Ground / wall behaviour codes.
 BOUNDARY_SLIP = 0  # remove the inward normal velocity, keep the tangential one (Coulomb friction)
@@ -63,11 +63,6 @@ def mass_gradient(node: wp.array4d(dtype=wp.vec4), f: int, i: int, j: int, k: in
 
 
 @wp.func
-def momentum_of(q: wp.vec4) -> wp.vec3:
-    return wp.vec3(q[0], q[1], q[2])
-
-
-@wp.func
 def field_node(node: wp.array4d(dtype=wp.vec4), region: wp.array2d(dtype=int), row: int, f: int, i: int, j: int,
                k: int) -> wp.vec4:
     """Field ``f``'s node ``(i, j, k)``, read only inside the field's box ``region[row]`` (outside it the field is
@@ -95,7 +90,7 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, reg
         q = field_node(node, region, f, f, i, j, k)
         if q[3] > 0.0:
             total_mass += q[3]
-            total_momentum += momentum_of(q)
+            total_momentum += node_xyz(q)
             occupied += 1
     on_ground = origin[1] + dx * float(j) <= ground_y
     num_kinematic = int(0)
@@ -109,7 +104,7 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, reg
         q = field_node(node, region, f, f, i, j, k)
         m = q[3]
         if m > 0.0:
-            momentum = momentum_of(q)
+            momentum = node_xyz(q)
             vel = momentum / m
             if occupied > 1:
                 v_cm = total_momentum / total_mass
@@ -134,10 +129,10 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, reg
                 v_ref = wp.vec3()
                 for kf in range(num_kinematic):
                     if kinematic_body[kf] == f:
-                        v_ref += momentum_of(field_node(kinematic_node, region, num_bodies + kf, kf, i, j, k)) / m
+                        v_ref += node_xyz(field_node(kinematic_node, region, num_bodies + kf, kf, i, j, k)) / m
                 vel = v_ref + ground_contact(vel - v_ref, wp.vec3(0.0, 1.0, 0.0), ground_friction, ground_mode)
             vel = wall_contact(vel, i, j, k, shape, wall_cells)
-            node[f, i, j, k] = wp.vec4(vel[0], vel[1], vel[2], m)
+            node[f, i, j, k] = node_value(vel, m)
     for f in range(num_kinematic_fields):
         if in_region(region, num_bodies + f, i, j, k):
             qk = kinematic_node[f, i, j, k]
@@ -145,8 +140,7 @@ def update_node(grids: Grids, params: StepParams, num_kinematic_fields: int, reg
             if params.kinematic_mass_shared != 0:
                 mk = node[f, i, j, k][3]  # kinematic field f holds exactly contact field f's particles
             if mk > 0.0:
-                vk = momentum_of(qk) / mk
-                kinematic_node[f, i, j, k] = wp.vec4(vk[0], vk[1], vk[2], qk[3])
+                kinematic_node[f, i, j, k] = node_value(node_xyz(qk) / mk, qk[3])
 
 
 @wp.kernel
@@ -188,7 +182,7 @@ def grid_update(
     j = b + offset[1]
     k = c + offset[2]
     if check_region != 0:
-        if not in_earlier_region(region, grids.node.shape[0], i, j, k):
+        if not in_any_region(region, grids.node.shape[0], i, j, k):
             return
     update_node(grids, params, num_kinematic_fields, region, i, j, k)
 
@@ -209,7 +203,7 @@ def grid_update_box(
     for f in range(grids.node.shape[0]):
         for n in range(tid, box_count(region, f), stride):
             ijk = box_node(region, f, n)
-            if not in_earlier_region(region, f, ijk[0], ijk[1], ijk[2]):
+            if not in_any_region(region, f, ijk[0], ijk[1], ijk[2]):
                 update_node(grids, params, num_kinematic_fields, region, ijk[0], ijk[1], ijk[2])
 
 

@@ -40,9 +40,9 @@ def in_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -
 
 
 @wp.func
-def in_earlier_region(region: wp.array2d(dtype=int), row: int, i: int, j: int, k: int) -> bool:
-    """Whether node ``(i, j, k)`` lies in one of the boxes ``region[0:row]``."""
-    for r in range(row):
+def in_any_region(region: wp.array2d(dtype=int), rows: int, i: int, j: int, k: int) -> bool:
+    """Whether node ``(i, j, k)`` lies in one of the boxes ``region[0:rows]``."""
+    for r in range(rows):
         if in_region(region, r, i, j, k):
             return True
     return False
@@ -127,11 +127,22 @@ def fold_box(region: wp.array2d(dtype=int), row: int, lo: wp.vec3i, hi: wp.vec3i
 
 
 @wp.func
+def stencil_box(base: wp.vec3i, node: wp.array4d(dtype=wp.vec4)):
+    """The nodes of a stencil with base node ``base`` (base + 0..2 per axis), clamped to the grid, as ``lo, hi``."""
+    lo = wp.vec3i()
+    hi = wp.vec3i()
+    for d in range(3):
+        top = node.shape[d + 1] - 1
+        lo[d] = wp.clamp(base[d], 0, top)
+        hi[d] = wp.clamp(base[d] + 2, 0, top)
+    return lo, hi
+
+
+@wp.func
 def particle_box(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int, p: int):
     """Particle ``p``'s stencil box (base node + 0..2 per axis, clamped to the grid) as ``lo, hi``, its physics
     field and its kinematic field (-1: none, or no kinematic grids in use); an empty box and field -1 for a
     particle that does not count (past the end, its body not live, or its position not finite)."""
-    shape = wp.vec3i(grids.node.shape[1], grids.node.shape[2], grids.node.shape[3])
     lo = wp.vec3i(REGION_EMPTY_LO, REGION_EMPTY_LO, REGION_EMPTY_LO)
     hi = wp.vec3i(REGION_EMPTY_HI, REGION_EMPTY_HI, REGION_EMPTY_HI)
     field = int(-1)
@@ -140,10 +151,8 @@ def particle_box(model: ParticleModel, state: ParticleState, grids: Grids, num_k
         x = state.x[p]
         if state.body_live[model.body[p]] == 1 and wp.isfinite(x):
             xg = (x - grids.origin) * grids.inv_dx
-            for d in range(3):
-                base = int(wp.floor(xg[d] - 0.5))
-                lo[d] = wp.clamp(base, 0, shape[d] - 1)
-                hi[d] = wp.clamp(base + 2, 0, shape[d] - 1)
+            base = wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
+            lo, hi = stencil_box(base, grids.node)
             field = model.contact_field[p]
             if num_kinematic_fields > 0:
                 kinematic = model.kinematic_field[p]

@@ -68,6 +68,18 @@ class Grids:
     contact_impulse: wp.array(dtype=wp.vec3)
 
 
+@wp.func
+def node_xyz(node: wp.vec4) -> wp.vec3:
+    """A ``Grids`` node's momentum (velocity after the grid update)."""
+    return wp.vec3(node[0], node[1], node[2])
+
+
+@wp.func
+def node_value(xyz: wp.vec3, w: float) -> wp.vec4:
+    """A ``Grids`` node from its momentum (or velocity) and its mass."""
+    return wp.vec4(xyz[0], xyz[1], xyz[2], w)
+
+
 @wp.struct
 class StepParams:
     """The solver options the kernels read (``sim.SolverOptions``), as device scalars: transfer (``apic``

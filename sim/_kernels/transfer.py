@@ -11,8 +11,8 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from .constitutive import MATERIAL_VON_MISES, kirchhoff_stress, von_mises_return
-from .region import fold_box
-from .structs import Grids, Health, ParticleModel, ParticleState, StepParams
+from .region import fold_box, stencil_box
+from .structs import Grids, Health, ParticleModel, ParticleState, StepParams, node_value, node_xyz
 
 # Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
 HEALTH_POSITION = 1  # non-finite x
@@ -50,16 +50,6 @@ def quadratic_weights(fx: wp.vec3) -> wp.mat33:
 
 
 @wp.func
-def with_mass(momentum: wp.vec3, mass: float) -> wp.vec4:
-    return wp.vec4(momentum[0], momentum[1], momentum[2], mass)
-
-
-@wp.func
-def velocity_of(node: wp.vec4) -> wp.vec3:
-    return wp.vec3(node[0], node[1], node[2])
-
-
-@wp.func
 def stencil_base(xg: wp.vec3) -> wp.vec3i:
     return wp.vec3i(int(wp.floor(xg[0] - 0.5)), int(wp.floor(xg[1] - 0.5)), int(wp.floor(xg[2] - 0.5)))
 
@@ -72,6 +62,20 @@ def stencil(x: wp.vec3, origin: wp.vec3, inv_dx: float):
     base = stencil_base(xg)
     fx = xg - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     return base, fx, quadratic_weights(fx)
+
+
+@wp.func
+def scatter_affine(grid: wp.array4d(dtype=wp.vec4), f: int, base: wp.vec3i, w: wp.mat33, q0: wp.vec4, qx: wp.vec4,
+                   qy: wp.vec4, qz: wp.vec4):
+    """Add ``w_abc (q0 + a qx + b qy + c qz)`` to node ``base + (a, b, c)`` of ``grid``'s field ``f``, over the
+    3x3x3 stencil (``p2g``'s scatter into one grid)."""
+    for a in range(3):
+        qa = q0 + float(a) * qx
+        for b in range(3):
+            qb = qa + float(b) * qy
+            wab = w[a, 0] * w[b, 1]
+            for c in range(3):
+                add_node(grid, f, base[0] + a, base[1] + b, base[2] + c, (wab * w[c, 2]) * (qb + float(c) * qz))
 
 
 @wp.kernel
@@ -128,9 +132,7 @@ def p2g(
     q0, qx, qy, qz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
     body = model.contact_field[p]
     if track_region != 0:
-        top = wp.vec3i(grids.node.shape[1] - 1, grids.node.shape[2] - 1, grids.node.shape[3] - 1)
-        lo = wp.vec3i(wp.clamp(base[0], 0, top[0]), wp.clamp(base[1], 0, top[1]), wp.clamp(base[2], 0, top[2]))
-        hi = wp.vec3i(wp.clamp(base[0] + 2, 0, top[0]), wp.clamp(base[1] + 2, 0, top[1]), wp.clamp(base[2] + 2, 0, top[2]))
+        lo, hi = stencil_box(base, grids.node)
         if physics:
             fold_box(region, body, lo, hi)
         if kinematic:
@@ -142,10 +144,10 @@ def p2g(
         affine = (-dt * volume[p] * 4.0 * inv_dx * inv_dx) * tau
         if params.apic != 0:
             affine = affine + m * C[p]
-        q0 = with_mass(m * (v[p] + (dt * model.gravity_scale[p]) * gravity) - affine * (fx * dx), m)
-        qx = with_mass(dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0]), 0.0)
-        qy = with_mass(dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1]), 0.0)
-        qz = with_mass(dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2]), 0.0)
+        q0 = node_value(m * (v[p] + (dt * model.gravity_scale[p]) * gravity) - affine * (fx * dx), m)
+        qx = node_value(dx * wp.vec3(affine[0, 0], affine[1, 0], affine[2, 0]), 0.0)
+        qy = node_value(dx * wp.vec3(affine[0, 1], affine[1, 1], affine[2, 1]), 0.0)
+        qz = node_value(dx * wp.vec3(affine[0, 2], affine[1, 2], affine[2, 2]), 0.0)
     # Driven: the commanded momentum m (vk + Ck (node - x)) to the kinematic grid, built up the same way; its
     # mass only where that grid is not the physics field's own mass (``kinematic_mass_shared``).
     k0, kx, ky, kz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
@@ -154,29 +156,16 @@ def p2g(
         kinematic_mass = m
         if params.kinematic_mass_shared != 0:
             kinematic_mass = 0.0
-        k0 = with_mass(m * state.kinematic_velocity[p] - Ck * (fx * dx), kinematic_mass)
-        kx = with_mass(dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0]), 0.0)
-        ky = with_mass(dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1]), 0.0)
-        kz = with_mass(dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2]), 0.0)
+        k0 = node_value(m * state.kinematic_velocity[p] - Ck * (fx * dx), kinematic_mass)
+        kx = node_value(dx * wp.vec3(Ck[0, 0], Ck[1, 0], Ck[2, 0]), 0.0)
+        ky = node_value(dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1]), 0.0)
+        kz = node_value(dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2]), 0.0)
     node, kinematic_node = grids.node, grids.kinematic_node
     if physics and not kinematic:
-        for a in range(3):
-            qa = q0 + float(a) * qx
-            for b in range(3):
-                qb = qa + float(b) * qy
-                wab = w[a, 0] * w[b, 1]
-                for c in range(3):
-                    add_node(node, body, base[0] + a, base[1] + b, base[2] + c, (wab * w[c, 2]) * (qb + float(c) * qz))
+        scatter_affine(node, body, base, w, q0, qx, qy, qz)
     elif kinematic and not physics:
-        for a in range(3):
-            ka = k0 + float(a) * kx
-            for b in range(3):
-                kb = ka + float(b) * ky
-                wab = w[a, 0] * w[b, 1]
-                for c in range(3):
-                    add_node(kinematic_node, field, base[0] + a, base[1] + b, base[2] + c,
-                             (wab * w[c, 2]) * (kb + float(c) * kz))
-    else:
+        scatter_affine(kinematic_node, field, base, w, k0, kx, ky, kz)
+    else:  # both grids in one pass over the stencil (the weights once)
         for a in range(3):
             qa = q0 + float(a) * qx
             ka = k0 + float(a) * kx
@@ -266,11 +255,11 @@ def g2p(
             for c in range(3):
                 weight = wab * w[c, 2]
                 k = base[2] + c
-                g = weight * velocity_of(node[body, i, j, k])
+                g = weight * node_xyz(node[body, i, j, k])
                 vb += g
                 Sc += float(c) * g
                 if gather_kinematic:
-                    gk = weight * velocity_of(kinematic_node[field, i, j, k])
+                    gk = weight * node_xyz(kinematic_node[field, i, j, k])
                     kb += gk
                     Kc += float(c) * gk
             va += vb

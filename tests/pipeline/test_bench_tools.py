@@ -123,6 +123,12 @@ def test_a_solver_option_overrides_the_scenes(table3, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--solver-option 'kinematic_gradient=bones'" in err and "'grid' or 'analytic'" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    for item, expected in (("active_region=maybe", "expected bool or null, got 'maybe'"),
+                           ("cuda_block_dim=abc", "expected int or null, got 'abc'"),
+                           ("substeps=true", "expected int or null, got True"), ("cfl=fast", "expected float, got 'fast'")):
+        assert main_benchmark(args + ["--solver-option", item]) == 2
+        err = capsys.readouterr().err
+        assert f"--solver-option '{item}': {expected}" in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_a_truncated_scene_is_one_error_line(table3, tmp_path, capsys):
