@@ -438,8 +438,8 @@ class SolverOptions:
             its label. Checked on the device in every substep's G2P and read once per frame.
             ``math.inf`` disables the speed bound.
         active_region: Limit the grid work to the nodes particles occupy, field by field: the bounding box of
-            each grid field's particles' stencils (base node + 0..2 per axis) is found every substep (on CUDA
-            by a block-reduced pass, ``K.region.region_from_particles``; on the CPU by P2G), the grid update (contact,
+            each grid field's particles' stencils (base node + 0..2 per axis) is found every substep by P2G
+            (on CUDA reduced per thread block, ``K.region.fold_block_boxes``), the grid update (contact,
             ground, walls) visits only the physics fields' boxes, reading each field inside its own box, and
             the next clearing zeroes each field inside its box only. Results equal the whole-grid version
             (False: every node is cleared and updated every substep). On the CPU the grid launches are sized
@@ -880,11 +880,15 @@ class MPMSolver:
         empty = np.array([K.region.REGION_EMPTY_LO] * 3 + [K.region.REGION_EMPTY_HI] * 3, np.int32)
         whole = np.array([0, 0, 0, *(np.asarray(shape) - 1)], np.int32)
         rows = np.tile(empty if self._active_region else whole, (self.num_bodies + self.num_fields, 1))
-        self.region = wp.array(rows, dtype=int, device=dev)
+        # Two buffers: the clear reads the boxes of the latest P2G from one while the next P2G folds its own into
+        # the other, so emptying that one costs no launch of its own on CUDA (``clear_grids``). ``region`` is the
+        # one of the latest P2G (``_region_index``); every frame's substeps start and end with buffer 0.
+        self._regions = (wp.array(rows, dtype=int, device=dev), wp.array(rows, dtype=int, device=dev))
+        self._region_index = 0
         # On the CPU launches run synchronously in this thread, so the box is read from host memory
         # (a view, no copy) to size the grid launches; on CUDA they cover the whole grid (threads
         # outside the box return at once) and the box is never read back.
-        self._region_host = self.region.numpy() if dev.is_cpu else None
+        self._region_hosts = tuple(r.numpy() for r in self._regions) if dev.is_cpu else None
         # Threads of a box-strided grid launch: at most about one wave of an H100 (132 SMs x 2048; a box of half a
         # million nodes is then two nodes a thread), fewer for fewer particles (their boxes are smaller, and a wave
         # of idle threads still costs a small scene's launch its start).
@@ -979,23 +983,43 @@ class MPMSolver:
         self.step(self.state, self.control, dt, index, count)
 
     def clear_grids(self) -> None:
-        """Zero the grids before P2G: with ``active_region`` only the nodes the latest P2G wrote
-        (the physics box, and the kinematic box when the kinematic grids are in use), then empty
-        those boxes; else every node."""
+        """Zero the grids before P2G: with ``active_region`` only the nodes the latest P2G wrote (each field
+        inside its box ``region``), else every node. The boxes then move to the other buffer, emptied here for
+        the coming P2G to fold its boxes into (on CUDA by the clear itself)."""
         if not self._active_region:
             self.grid_node.zero_()
             if self._grid_fields:
                 self.kinematic_node.zero_()
             return
-        rows = self.num_bodies + self._grid_fields  # the physics rows, then the kinematic ones in use
+        latest, following = self.region, self._regions[1 - self._region_index]
         grids = (self.grid_node, self.kinematic_node)
         if self._box_on_device:
-            wp.launch(K.region.clear_region_box, self._box_threads, inputs=[self.region, self._grid_fields, self._box_threads,
-                                                                           *grids], device=self.device)
+            wp.launch(K.region.clear_region_box, self._box_threads, inputs=[latest, self._grid_fields, self._box_threads,
+                                                                           *grids, following], device=self.device)
         else:
-            _run_chunks([(K.region.clear_region, dim, [self.region, offset, self._grid_fields, *grids])
-                         for dim, offset in self._grid_slabs(range(rows))], self.device, self._workers)
-        wp.launch(K.region.region_reset, rows, inputs=[self.region], device=self.device)
+            _run_chunks([(K.region.clear_region, dim, [latest, offset, self._grid_fields, *grids])
+                         for dim, offset in self._grid_slabs(range(self.num_bodies + self._grid_fields))],
+                        self.device, self._workers)
+            wp.launch(K.region.region_reset, following.shape[0], inputs=[following, 0], device=self.device)
+        self._region_index = 1 - self._region_index
+
+    @property
+    def region(self) -> wp.array:
+        """The grid fields' node boxes, shape (B + G, 6), int: those the latest P2G wrote (empty between
+        ``clear_grids`` and the next P2G); ``K.region`` says what the rows are."""
+        return self._regions[self._region_index]
+
+    @property
+    def _region_host(self) -> np.ndarray | None:
+        """``region`` in host memory (the CPU; a view), None on CUDA."""
+        return None if self._region_hosts is None else self._region_hosts[self._region_index]
+
+    def _settle_region(self) -> None:
+        """Leave the boxes in buffer 0 (a device copy if they are in 1), so that each frame's substeps start from
+        the same buffer and a captured graph of them stays valid for every replay."""
+        if self._region_index == 1:
+            wp.copy(self._regions[0], self._regions[1])
+            self._region_index = 0
 
     def _cuda_block_dim(self, chosen: int | None) -> int:
         """Threads per block of the particle kernels (``SolverOptions.cuda_block_dim``); 256 on the CPU (unused)."""
@@ -1045,23 +1069,25 @@ class MPMSolver:
         s = self.state if state is None else state
         # The fields' boxes: folded by P2G itself on the CPU, by a block-reduced pass of its own on CUDA (P2G's
         # per-particle atomics cost more there than the box saved; bench/NOTES.md).
-        track = self._active_region and not self._box_on_device
-        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, int(track), self.region]
-        if (self._workers > 1 and self._grid_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
-                and not self.device.is_capturing):
-            parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
-        else:
-            parts = (K.transfer.P2G_BOTH,)
-        if self.device.is_cuda:
-            wp.launch(K.transfer.p2g, self.num_particles, inputs=[*common, parts[0]], device=self.device,
+        mode = K.transfer.REGION_OFF
+        if self._active_region:
+            mode = K.transfer.REGION_BLOCKS if self._box_on_device else K.transfer.REGION_PARTICLES
+        common = [self.model.device_view(), s.device_view(), self._grids, self._params, dt, mode, self.region,
+                  self._grid_fields]
+        if mode == K.transfer.REGION_BLOCKS:  # the launch rounded up to whole blocks, each reducing its box
+            block = self._particle_block_dim
+            wp.launch(K.transfer.p2g, -(-self.num_particles // block) * block, inputs=[*common, K.transfer.P2G_BOTH],
+                      device=self.device, block_dim=block)
+        elif self.device.is_cuda:
+            wp.launch(K.transfer.p2g, self.num_particles, inputs=[*common, K.transfer.P2G_BOTH], device=self.device,
                       block_dim=self._particle_block_dim)
         else:
+            parts = (K.transfer.P2G_BOTH,)
+            if (self._workers > 1 and self._grid_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
+                    and not self.device.is_capturing):
+                parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
             _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device,
                         self._workers)
-        if self._active_region and not track:
-            block = K.region.REGION_BLOCK
-            wp.launch(K.region.region_from_particles, -(-self.num_particles // block) * block, block_dim=block, device=self.device,
-                      inputs=[self.model.device_view(), s.device_view(), self._grids, self._grid_fields, self.region])
 
     def update_grid(self) -> None:
         """Momentum to velocity on both grids; contact, ground and walls on the physics grid; inside
@@ -1190,12 +1216,14 @@ class MPMSolver:
         ``on_substep(index)``, if given, is called on the host after each substep (diagnostics and
         tests; it turns graph replay off for these substeps).
         """
+        self._settle_region()
         if self.device.is_cuda and self.use_cuda_graphs and on_substep is None:
             graph = self._graphs.get(n)
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as capture:
                     for i in range(n):
                         self.substep(dt, i, n)
+                    self._settle_region()
                 graph = self._graphs[n] = capture.graph
             wp.capture_launch(graph)
         else:
@@ -1203,6 +1231,7 @@ class MPMSolver:
                 self.substep(dt, i, n)
                 if on_substep is not None:
                     on_substep(i)
+            self._settle_region()
 
     def begin_frame(self) -> None:
         """The once-per-frame kinematic update (Kabsch, next pose, LBS, kinematic velocity), if driven.
@@ -1465,3 +1494,8 @@ class MPMSolver:
             yield self
         finally:
             self.kinematic_field, self.num_fields = saved
+            # Nothing cleared the kinematic grids or kept their boxes within the block: start them afresh.
+            self.kinematic_node.zero_()
+            if self._active_region and self.num_fields:
+                for region in self._regions:
+                    wp.launch(K.region.region_reset, self.num_fields, inputs=[region, self.num_bodies], device=self.device)

@@ -45,3 +45,9 @@ for s in ag default smplx; do
   step "kernels_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_${s}.json 2>&1 | tail -1"
 done
 step kernels_ag4 150 "$S/scene_ag4_n4.npz" bash -c "python3 scripts/benchmark.py $S/scene_ag4_n4.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_ag4.json 2>&1 | tail -1"
+# issue 14 (session 16): what bounds P2G, G2P and the grid update at AG scale, from the hardware counters (Nsight
+# Compute, clocks left alone; the kernels of a warmed-up run, each profiled once)
+step ncu_ag 200 "$S/scene_ag_n1.npz" bash -c "NCU=\$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1); \$NCU --clock-control none -k 'regex:p2g|g2p|grid_update_box|clear_region_box' --launch-skip 80 --launch-count 4 --section SpeedOfLight --section Occupancy --section LaunchStats --section MemoryWorkloadAnalysis --section WarpStateStats python3 scripts/benchmark.py $S/scene_ag_n1.npz --device $DEV --frames 2 --warmup 2 > $OUT/ncu_ag.txt 2>&1; grep -E 'p2g|g2p|grid_update|clear_region|Duration|Throughput|Registers|Achieved Occupancy|Theoretical Occupancy|L1/TEX Hit|L2 Hit|Stall|Warp Cycles Per Issued' $OUT/ncu_ag.txt | head -120"
+# issue 14 (session 16): P2G's scatter summed per thread block in shared memory first, against the global vector
+# atomics, in three particle orders (as stored, Morton, Morton interleaved per block)
+step shared_p2g 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "python3 bench/gpu/diag_shared_p2g.py $S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz --device $DEV --out $OUT/shared_p2g.json 2>&1 | grep -v '^Module\\|^Warp\\|^   '"

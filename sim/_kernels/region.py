@@ -4,9 +4,10 @@ find, reset and clear them.
 Boxes of grid nodes are rows of six ints, ``(lo_i, lo_j, lo_k, hi_i, hi_j, hi_k)`` inclusive; a box with
 ``hi < lo`` is empty. Row ``f`` is physics field ``f``'s box (``f < B``, the physics fields), row ``B + g``
 kinematic field ``g``'s: every field is zero outside its own box, so the grid work of a scene of many bodies
-follows each body's box, not the box around all of them. ``region_from_particles`` finds the boxes on CUDA
-(``transfer.p2g`` itself on the CPU), ``clear_region`` / ``clear_region_box`` zero each field inside its box,
-``region_reset`` empties the rows.
+follows each body's box, not the box around all of them. P2G finds the boxes (``fold_block_boxes``, reduced per
+thread block, on CUDA; per particle on the CPU), ``clear_region`` / ``clear_region_box`` zero each field inside
+its box, ``region_reset`` (or ``clear_region_box`` on the way) empties the rows of the other of two buffers for
+the next P2G (``MPMSolver.clear_grids``).
 """
 
 from __future__ import annotations
@@ -19,17 +20,20 @@ from .structs import Grids, ParticleModel, ParticleState
 
 REGION_EMPTY_LO = 2147483647
 REGION_EMPTY_HI = -1
-REGION_BLOCK = 256  # threads per block of ``region_from_particles`` (one reduction, one set of atomics each)
 
 
-@wp.kernel
-def region_reset(region: wp.array2d(dtype=int)):
-    """Empty row ``tid`` of ``region``; launched over the rows to empty (the physics rows, and the kinematic
-    rows when the kinematic grids are in use) after the grids were cleared inside them."""
-    r = wp.tid()
+@wp.func
+def empty_row(region: wp.array2d(dtype=int), r: int):
     for d in range(3):
         region[r, d] = REGION_EMPTY_LO
         region[r, d + 3] = REGION_EMPTY_HI
+
+
+@wp.kernel
+def region_reset(region: wp.array2d(dtype=int), first_row: int):
+    """Empty row ``first_row + tid`` of ``region``; launched over the rows to empty (on the CPU, before P2G
+    folds the boxes into them)."""
+    empty_row(region, first_row + wp.tid())
 
 
 @wp.func
@@ -102,11 +106,16 @@ def clear_region_box(
     stride: int,
     node: wp.array4d(dtype=wp.vec4),
     kinematic_node: wp.array4d(dtype=wp.vec4),
+    next_region: wp.array2d(dtype=int),
 ):
     """Zero each field inside its own box as the boxes are on the device: ``stride`` threads whatever the boxes,
     thread ``tid`` taking nodes ``tid, tid + stride, ...`` of each field's box (``box_node``). A fixed launch a
-    CUDA graph replays; its cost follows the fields' boxes, not the box around them."""
+    CUDA graph replays; its cost follows the fields' boxes, not the box around them. Empties the rows of
+    ``next_region`` (the other buffer, which the coming P2G folds its boxes into) on the way, so that takes no
+    launch of its own."""
     tid = wp.tid()
+    if tid < next_region.shape[0]:
+        empty_row(next_region, tid)
     physics_fields = node.shape[0]
     for f in range(physics_fields):
         for n in range(tid, box_count(region, f), stride):
@@ -159,17 +168,17 @@ def particle_box(model: ParticleModel, state: ParticleState, grids: Grids, num_k
     return lo, hi, field, kinematic
 
 
-@wp.kernel
-def region_from_particles(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int,
-                          region: wp.array2d(dtype=int)):
+@wp.func
+def fold_block_boxes(model: ParticleModel, state: ParticleState, grids: Grids, num_kinematic_fields: int,
+                     region: wp.array2d(dtype=int), p: int, fold_physics: bool, fold_kinematic: bool):
     """Fold each live particle's stencil box (base node + 0..2 per axis, clamped to the grid) into the row of its
-    physics field and, with kinematic grids, of its kinematic field. Per block of ``REGION_BLOCK`` particles the
-    box is reduced in shared memory; a block whose particles all feed one field (particles are stored body by
-    body, so nearly every block) folds it into that row with one set of atomics, any other block particle by
-    particle. Launched over the particle count rounded up to whole blocks; live particles with a finite position
-    count (``particle_box``). On CUDA; on the CPU P2G folds each particle's box itself (``transfer.p2g``'s
-    ``track_region``), cheaper there than a pass of its own."""
-    p = wp.tid()
+    physics field (``fold_physics``) and, with kinematic grids, of its kinematic field (``fold_kinematic``). Per
+    thread block the box is reduced in shared memory; a block whose particles all feed one field (particles are
+    stored body by body, so nearly every block) folds it into that row with one set of atomics, any other block
+    particle by particle. Called by every thread of a launch over the particle count rounded up to whole blocks,
+    before any thread leaves (the reductions are block-wide); live particles with a finite position count
+    (``particle_box``). CUDA's P2G calls it (``transfer.p2g``'s ``REGION_BLOCKS``); on the CPU P2G folds each
+    particle's box itself (``REGION_PARTICLES``), cheaper there than the reductions."""
     physics_fields = grids.node.shape[0]
     lo, hi, field, kinematic = particle_box(model, state, grids, num_kinematic_fields, p)
     block_lo = wp.vec3i()
@@ -182,12 +191,13 @@ def region_from_particles(model: ParticleModel, state: ParticleState, grids: Gri
     last_field = wp.tile_extract(wp.tile_max(wp.tile(field)), 0)
     counted = lo[0] <= hi[0]
     lane = p % wp.block_dim()
-    if first_field == last_field:
-        if lane == 0:
-            fold_box(region, first_field, block_lo, block_hi)
-    elif counted:
-        fold_box(region, field, lo, hi)
-    if num_kinematic_fields > 0:
+    if fold_physics:
+        if first_field == last_field:
+            if lane == 0:
+                fold_box(region, first_field, block_lo, block_hi)
+        elif counted:
+            fold_box(region, field, lo, hi)
+    if num_kinematic_fields > 0 and fold_kinematic:
         # -1 (a counted particle on no kinematic grid) takes part in the minimum, so a block is one kinematic
         # field's only if each of its counted particles feeds that field
         first_kinematic = wp.tile_extract(wp.tile_min(wp.tile(wp.where(counted, kinematic, REGION_EMPTY_LO))), 0)

@@ -11,7 +11,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from .constitutive import MATERIAL_VON_MISES, kirchhoff_stress, von_mises_return
-from .region import fold_box, stencil_box
+from .region import fold_block_boxes, fold_box, stencil_box
 from .structs import Grids, Health, ParticleModel, ParticleState, StepParams, node_value, node_xyz
 
 # Health-check codes (``g2p`` records the first bad particle of a frame; see ``report_bad``).
@@ -21,6 +21,9 @@ HEALTH_DEFORMATION = 3  # non-finite F
 HEALTH_SPEED = 4  # |v| above the speed bound
 HEALTH_CODES = 8  # the recorded key is particle * HEALTH_CODES + code
 P2G_BOTH, P2G_PHYSICS, P2G_KINEMATIC = 0, 1, 2  # ``p2g``'s ``part``
+# ``p2g``'s ``region_mode``: no boxes; each particle folds its own (the CPU); each thread block folds its particles'
+# reduced box (CUDA; the launch rounded up to whole blocks, ``region.fold_block_boxes``)
+REGION_OFF, REGION_PARTICLES, REGION_BLOCKS = 0, 1, 2
 
 
 @wp.func_native("""
@@ -85,8 +88,9 @@ def p2g(
     grids: Grids,
     params: StepParams,
     dt: float,
-    track_region: int,
+    region_mode: int,
     region: wp.array2d(dtype=int),
+    num_kinematic_fields: int,
     part: int,
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
@@ -106,13 +110,20 @@ def p2g(
     A particle whose position is not finite is skipped (it would index outside the grid); ``g2p``
     reports it. A particle with ``mu = lam = 0`` (Young's modulus 0) carries no stress: its stress
     is not evaluated (nor its F read).
-    With ``track_region`` (the CPU) the particle's stencil box (base node + 0..2 per axis, clamped to the grid) is
-    folded into its fields' rows of ``region`` (``region.region_from_particles`` says what they are): the
-    physics row by the physics scatter, the kinematic row by the kinematic one, so the two can run as two
-    launches at once.
+    With ``region_mode`` the particles' stencil boxes (base node + 0..2 per axis, clamped to the grid) are folded
+    into their fields' rows of ``region`` (the module ``region`` says what they are): ``REGION_PARTICLES`` (the
+    CPU) particle by particle, ``REGION_BLOCKS`` (CUDA) reduced per thread block first (``fold_block_boxes``: a
+    box pass fused into P2G; the launch covers the particle count rounded up to whole blocks). The physics rows
+    are folded by the physics scatter, the kinematic rows by the kinematic one, so the two can run as two
+    launches at once; ``num_kinematic_fields``: the kinematic grids in use (0: no kinematic rows).
     """
     p = wp.tid()
     x = state.x
+    if region_mode == REGION_BLOCKS:  # every thread of the block, before any leaves
+        fold_block_boxes(model, state, grids, num_kinematic_fields, region, p, part != P2G_KINEMATIC,
+                         part != P2G_PHYSICS)
+        if p >= x.shape[0]:
+            return
     if state.body_live[model.body[p]] != 1 or not wp.isfinite(x[p]):
         return
     v, C, F = state.v, state.C, state.F
@@ -131,7 +142,7 @@ def p2g(
     # Each is a vec4 whose w is the mass term (m, then 0 for the affine parts), the node's layout (``Grids``).
     q0, qx, qy, qz = wp.vec4(), wp.vec4(), wp.vec4(), wp.vec4()
     body = model.contact_field[p]
-    if track_region != 0:
+    if region_mode == REGION_PARTICLES:
         lo, hi = stencil_box(base, grids.node)
         if physics:
             fold_box(region, body, lo, hi)

@@ -154,7 +154,7 @@ def test_the_active_region_gives_the_whole_grid_results_bit_for_bit():
     # the launches as on CUDA: the boxes from the block-reduced pass (one lane a block here, not P2G) sized on the device,
     # each grid kernel a fixed launch striding over them (97 threads here: many nodes each, rows split across threads)
     as_on_cuda = contact_scene(True)
-    as_on_cuda._region_host = None
+    as_on_cuda._region_hosts = None
     as_on_cuda._box_threads = 97
     assert as_on_cuda._box_on_device
     states_on, boxes = record(on, 8)
@@ -214,7 +214,7 @@ def test_each_fields_box_is_the_box_of_its_particles_stencils():
         kinematic = solver.model.kinematic_field.numpy()
         assert np.bincount(contact)[0] % 256 != 0  # a block of 256 particles holds both bodies
         if lanes > 1:  # CUDA's block-reduced pass, its blocks run as cooperative lanes (else P2G folds the boxes)
-            solver._region_host = None
+            solver._region_hosts = None
         solver.begin_frame()
         x = solver.positions()
         with cpu_blocks(lanes > 1):
