@@ -468,6 +468,12 @@ class SolverOptions:
             (down to 32) while the particles would fill fewer than ``CUDA_BLOCKS_PER_SM`` blocks per
             multiprocessor, so a small scene's P2G spreads its atomics over every SM. Results do not depend on
             it. Ignored on the CPU.
+        shared_scatter: (CUDA, with ``active_region``) P2G sums each thread block's particles in shared memory
+            first where they feed one field and fit a window of ``K.transfer.window_capacity()`` nodes, then adds each
+            node to the grids once (``K.transfer.scatter_window``); other blocks scatter particle by particle.
+            It is meant for particles stored in grid order (``cell_order``; ``benchmark.py --particle-order
+            cell``), where a block's particles span a few hundred nodes. None (default): on. Results equal the particle-by-particle scatter's up to float summation order. The CPU
+            scatters particle by particle.
         cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): P2G's physics
             and kinematic scatters run as two launches, G2P (a gather: each particle reads the grid and
             writes only itself) as this many chunks of the particles, the grid clear and update as
@@ -506,6 +512,7 @@ class SolverOptions:
     skip_idle: bool = False
     skip_idle_tolerance_m: float = 1.0e-3
     cuda_block_dim: int | None = None
+    shared_scatter: bool | None = None
     cpu_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -895,6 +902,9 @@ class MPMSolver:
         self._box_threads = int(min(BOX_THREADS, self.grid.num_nodes,
                                     max(MIN_BOX_THREADS, 1 << max(self.num_particles - 1, 0).bit_length())))
         self._particle_block_dim = self._cuda_block_dim(options.cuda_block_dim)
+        #: P2G's shared-memory window per thread block (``SolverOptions.shared_scatter``): where the boxes come from
+        #: P2G's block reductions (CUDA, or tests emulating it on the CPU).
+        self._shared_scatter = options.shared_scatter is not False
 
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)
@@ -1076,17 +1086,17 @@ class MPMSolver:
                   self._grid_fields]
         if mode == K.transfer.REGION_BLOCKS:  # the launch rounded up to whole blocks, each reducing its box
             block = self._particle_block_dim
-            wp.launch(K.transfer.p2g, -(-self.num_particles // block) * block, inputs=[*common, K.transfer.P2G_BOTH],
-                      device=self.device, block_dim=block)
+            wp.launch(K.transfer.p2g, -(-self.num_particles // block) * block, device=self.device, block_dim=block,
+                      inputs=[*common, K.transfer.P2G_BOTH, int(self._shared_scatter)])
         elif self.device.is_cuda:
-            wp.launch(K.transfer.p2g, self.num_particles, inputs=[*common, K.transfer.P2G_BOTH], device=self.device,
+            wp.launch(K.transfer.p2g, self.num_particles, inputs=[*common, K.transfer.P2G_BOTH, 0], device=self.device,
                       block_dim=self._particle_block_dim)
         else:
             parts = (K.transfer.P2G_BOTH,)
             if (self._workers > 1 and self._grid_fields and self.num_particles >= MIN_SPLIT_P2G_PARTICLES
                     and not self.device.is_capturing):
                 parts = (K.transfer.P2G_PHYSICS, K.transfer.P2G_KINEMATIC)
-            _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part]) for part in parts], self.device,
+            _run_chunks([(K.transfer.p2g, self.num_particles, [*common, part, 0]) for part in parts], self.device,
                         self._workers)
 
     def update_grid(self) -> None:

@@ -45,6 +45,13 @@ for s in ag default smplx; do
   step "kernels_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_${s}.json 2>&1 | tail -1"
 done
 step kernels_ag4 150 "$S/scene_ag4_n4.npz" bash -c "python3 scripts/benchmark.py $S/scene_ag4_n4.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_ag4.json 2>&1 | tail -1"
+# issue 14 (session 16): the whole substep with P2G's shared-memory window per block on and off, the particles as
+# prepared and in grid order (sim.cell_order), alternated twice
+step window_ab 420 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for r in 1 2; do for o in input cell; do for w in false true; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --particle-order \$o --solver-option shared_scatter=\$w --out /tmp/window.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/window.json')); print('window', '\$s', '\$o', 'shared_scatter=\$w', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done; done; done"
+for s in ag default smplx; do
+  step "plain_cell_$s" 200 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --particle-order cell --out $OUT/cell_${s}.json 2>&1 | tail -2"
+  step "kernels_cell_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --particle-order cell --out $OUT/kernels_cell_${s}.json 2>&1 | tail -1; python3 -c \"import json; print(json.load(open('$OUT/kernels_cell_${s}.json'))['kernel_ms'])\""
+done
 # issue 14 (session 16): what bounds P2G, G2P and the grid update at AG scale, from the hardware counters (Nsight
 # Compute, clocks left alone; the kernels of a warmed-up run, each profiled once)
 step ncu_ag 200 "$S/scene_ag_n1.npz" bash -c "NCU=\$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1); \$NCU --clock-control none -k 'regex:p2g|g2p|grid_update_box|clear_region_box' --launch-skip 80 --launch-count 4 --section SpeedOfLight --section Occupancy --section LaunchStats --section MemoryWorkloadAnalysis --section WarpStateStats python3 scripts/benchmark.py $S/scene_ag_n1.npz --device $DEV --frames 2 --warmup 2 > $OUT/ncu_ag.txt 2>&1; grep -E 'p2g|g2p|grid_update|clear_region|Duration|Throughput|Registers|Achieved Occupancy|Theoretical Occupancy|L1/TEX Hit|L2 Hit|Stall|Warp Cycles Per Issued' $OUT/ncu_ag.txt | head -120"

@@ -178,7 +178,11 @@ def fold_block_boxes(model: ParticleModel, state: ParticleState, grids: Grids, n
     particle by particle. Called by every thread of a launch over the particle count rounded up to whole blocks,
     before any thread leaves (the reductions are block-wide); live particles with a finite position count
     (``particle_box``). CUDA's P2G calls it (``transfer.p2g``'s ``REGION_BLOCKS``); on the CPU P2G folds each
-    particle's box itself (``REGION_PARTICLES``), cheaper there than the reductions."""
+    particle's box itself (``REGION_PARTICLES``), cheaper there than the reductions.
+
+    Returns the block's box ``lo, hi`` (the same in every thread), the one physics field of its counted particles
+    (-1: none, or several) and their one kinematic field (-1: none of them on one, or no kinematic grids in use;
+    -2: several, or some on one and some not)."""
     physics_fields = grids.node.shape[0]
     lo, hi, field, kinematic = particle_box(model, state, grids, num_kinematic_fields, p)
     block_lo = wp.vec3i()
@@ -197,13 +201,18 @@ def fold_block_boxes(model: ParticleModel, state: ParticleState, grids: Grids, n
                 fold_box(region, first_field, block_lo, block_hi)
         elif counted:
             fold_box(region, field, lo, hi)
-    if num_kinematic_fields > 0 and fold_kinematic:
+    block_field = wp.where(first_field == last_field, first_field, -1)
+    block_kinematic = int(-1)
+    if num_kinematic_fields > 0:
         # -1 (a counted particle on no kinematic grid) takes part in the minimum, so a block is one kinematic
         # field's only if each of its counted particles feeds that field
         first_kinematic = wp.tile_extract(wp.tile_min(wp.tile(wp.where(counted, kinematic, REGION_EMPTY_LO))), 0)
         last_kinematic = wp.tile_extract(wp.tile_max(wp.tile(kinematic)), 0)
-        if first_kinematic == last_kinematic and first_kinematic >= 0:
-            if lane == 0:
-                fold_box(region, physics_fields + first_kinematic, block_lo, block_hi)
-        elif last_kinematic >= 0 and kinematic >= 0:
-            fold_box(region, physics_fields + kinematic, lo, hi)
+        block_kinematic = wp.where(first_kinematic == last_kinematic, first_kinematic, -2)
+        if fold_kinematic:
+            if first_kinematic == last_kinematic and first_kinematic >= 0:
+                if lane == 0:
+                    fold_box(region, physics_fields + first_kinematic, block_lo, block_hi)
+            elif last_kinematic >= 0 and kinematic >= 0:
+                fold_box(region, physics_fields + kinematic, lo, hi)
+    return block_lo, block_hi, block_field, block_kinematic

@@ -40,6 +40,77 @@ def add_node(grid: wp.array4d(dtype=wp.vec4), f: int, i: int, j: int, k: int, va
     ...
 
 
+# The shared-memory window of a thread block's P2G (``scatter_window``): 4 nodes a thread, at least 256, so 128 B of
+# shared memory a thread (32 KiB for a block of 256; static, so under CUDA's 48 KiB without an opt-in). A block of
+# particles stored in grid order (``sim.cell_order``) spans a few hundred nodes (bench/NOTES.md, session 16).
+_WINDOW_NODES = "((4 * WP_TILE_BLOCK_DIM < 256) ? 256 : 4 * WP_TILE_BLOCK_DIM)"
+
+
+@wp.func_native(f"return {_WINDOW_NODES};")
+def window_capacity() -> int:
+    """Nodes ``scatter_window``'s shared window holds, for the launch's block size."""
+    ...
+
+
+# Every lane of the block calls it, in uniform control flow (it has barriers). Shared layout: component-major
+# (acc[e * cap + n]), so lanes on neighbouring nodes hit different banks. On the CPU a block's lanes are fibers
+# (Warp's ``enable_cpu_blocks``; one lane otherwise) that switch only at WP_TILE_SYNC (__syncthreads on CUDA), so a
+# static array stands for shared memory and plain adds for the atomics.
+_SCATTER_WINDOW = f"    constexpr int cap = {_WINDOW_NODES};\n" + """
+#if defined(__CUDA_ARCH__)
+    __shared__ float acc[8 * cap];
+#else
+    static float acc[8 * cap];  // one launch at a time uses it: the CPU solver folds boxes per particle (tests emulate CUDA)
+#endif
+    const int lane = WP_TILE_THREAD_IDX, lanes = WP_TILE_BLOCK_DIM;
+    const int nj = extent[1], nk = extent[2], count = extent[0] * nj * nk;
+    const int values = g >= 0 ? 8 : 4;
+    for (int n = lane; n < count; n += lanes)
+        for (int e = 0; e < values; ++e)
+            acc[e * cap + n] = 0.0f;
+    WP_TILE_SYNC();
+    if (has) {
+        const int o = ((base[0] - lo[0]) * nj + (base[1] - lo[1])) * nk + (base[2] - lo[2]);
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                const float wab = w.data[a][0] * w.data[b][1];
+                for (int c = 0; c < 3; ++c) {
+                    const float weight = wab * w.data[c][2];
+                    const int n = o + (a * nj + b) * nk + c;
+                    for (int e = 0; e < values; ++e) {
+                        const float value = e < 4 ? q0[e] + a * qx[e] + b * qy[e] + c * qz[e]
+                                                  : k0[e - 4] + a * kx[e - 4] + b * ky[e - 4] + c * kz[e - 4];
+#if defined(__CUDA_ARCH__)
+                        atomicAdd(&acc[e * cap + n], weight * value);
+#else
+                        acc[e * cap + n] += weight * value;
+#endif
+                    }
+                }
+            }
+    }
+    WP_TILE_SYNC();
+    for (int n = lane; n < count; n += lanes) {
+        if (acc[3 * cap + n] != 0.0f) {  // a node no particle of the block touches has no mass
+            const int i = lo[0] + n / (nj * nk), j = lo[1] + (n / nk) % nj, k = lo[2] + n % nk;
+#if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900)  // as add_node
+            atomicAdd(reinterpret_cast<float4*>(&wp::index(node, f, i, j, k)),
+                      make_float4(acc[n], acc[cap + n], acc[2 * cap + n], acc[3 * cap + n]));
+            if (g >= 0)
+                atomicAdd(reinterpret_cast<float4*>(&wp::index(kinematic_node, g, i, j, k)),
+                          make_float4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], acc[7 * cap + n]));
+#else
+            wp::atomic_add(&wp::index(node, f, i, j, k), wp::vec4(acc[n], acc[cap + n], acc[2 * cap + n], acc[3 * cap + n]));
+            if (g >= 0)
+                wp::atomic_add(&wp::index(kinematic_node, g, i, j, k),
+                               wp::vec4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], acc[7 * cap + n]));
+#endif
+        }
+    }
+    WP_TILE_SYNC();  // before the block's lanes take another block (a grid-stride launch) and zero acc again
+"""
+
+
 @wp.func
 def quadratic_weights(fx: wp.vec3) -> wp.mat33:
     """Quadratic B-spline weights: row ``a`` holds the weights of stencil offset ``a`` per axis.
@@ -67,6 +138,18 @@ def stencil(x: wp.vec3, origin: wp.vec3, inv_dx: float):
     return base, fx, quadratic_weights(fx)
 
 
+@wp.func_native(_SCATTER_WINDOW)
+def scatter_window(node: wp.array4d(dtype=wp.vec4), kinematic_node: wp.array4d(dtype=wp.vec4), f: int, g: int,
+                   base: wp.vec3i, w: wp.mat33, q0: wp.vec4, qx: wp.vec4, qy: wp.vec4, qz: wp.vec4, k0: wp.vec4,
+                   kx: wp.vec4, ky: wp.vec4, kz: wp.vec4, lo: wp.vec3i, extent: wp.vec3i, has: int):
+    """P2G's scatter of a thread block whose particles all feed physics field ``f`` and kinematic field ``g`` (-1:
+    none) and whose stencils lie in the window ``lo + [0, extent)`` (at most ``window_capacity()`` nodes): each
+    lane's particle (``has``) adds ``w_abc (q0 + a qx + b qy + c qz)`` (and the kinematic ``k``'s) to its stencil's
+    nodes in shared memory, then each node of the window with mass goes to the grids with one ``add_node`` per
+    grid. Called by every lane of the block."""
+    ...
+
+
 @wp.func
 def scatter_affine(grid: wp.array4d(dtype=wp.vec4), f: int, base: wp.vec3i, w: wp.mat33, q0: wp.vec4, qx: wp.vec4,
                    qy: wp.vec4, qz: wp.vec4):
@@ -92,6 +175,7 @@ def p2g(
     region: wp.array2d(dtype=int),
     num_kinematic_fields: int,
     part: int,
+    windowed: int,
 ):
     """Scatter mass, momentum and stress to the physics grid; kinematic velocity to the kinematic grid.
 
@@ -116,15 +200,27 @@ def p2g(
     box pass fused into P2G; the launch covers the particle count rounded up to whole blocks). The physics rows
     are folded by the physics scatter, the kinematic rows by the kinematic one, so the two can run as two
     launches at once; ``num_kinematic_fields``: the kinematic grids in use (0: no kinematic rows).
+    With ``windowed`` (and ``REGION_BLOCKS``) a block whose particles feed one physics and at most one kinematic
+    field, and whose box fits ``window_capacity()`` nodes, sums them in shared memory first and adds each node of
+    its box to the grids once (``scatter_window``: about a tenth of the global atomics for particles stored in grid
+    order); any other block scatters particle by particle.
     """
-    p = wp.tid()
+    tid = wp.tid()
     x = state.x
+    num_particles = x.shape[0]
+    in_window = False
+    window_lo, window_hi, window_field, window_kinematic = wp.vec3i(), wp.vec3i(), int(-1), int(-1)
     if region_mode == REGION_BLOCKS:  # every thread of the block, before any leaves
-        fold_block_boxes(model, state, grids, num_kinematic_fields, region, p, part != P2G_KINEMATIC,
-                         part != P2G_PHYSICS)
-        if p >= x.shape[0]:
+        window_lo, window_hi, window_field, window_kinematic = fold_block_boxes(
+            model, state, grids, num_kinematic_fields, region, tid, part != P2G_KINEMATIC, part != P2G_PHYSICS)
+        extent = window_hi - window_lo + wp.vec3i(1, 1, 1)
+        in_window = (windowed != 0 and part == P2G_BOTH and window_field >= 0 and window_kinematic >= -1
+                     and extent[0] * extent[1] * extent[2] <= window_capacity())  # the same in the whole block
+        if tid >= num_particles and not in_window:
             return
-    if state.body_live[model.body[p]] != 1 or not wp.isfinite(x[p]):
+    p = wp.min(tid, num_particles - 1)  # a lane past the end reads the last particle and adds nothing
+    live = tid < num_particles and state.body_live[model.body[p]] == 1 and wp.isfinite(x[p])
+    if not live and not in_window:
         return
     v, C, F = state.v, state.C, state.F
     mass, volume, mu, lam, material = model.mass, model.volume, model.mu, model.lam, model.material
@@ -172,7 +268,10 @@ def p2g(
         ky = node_value(dx * wp.vec3(Ck[0, 1], Ck[1, 1], Ck[2, 1]), 0.0)
         kz = node_value(dx * wp.vec3(Ck[0, 2], Ck[1, 2], Ck[2, 2]), 0.0)
     node, kinematic_node = grids.node, grids.kinematic_node
-    if physics and not kinematic:
+    if in_window:
+        scatter_window(node, kinematic_node, window_field, window_kinematic, base, w, q0, qx, qy, qz, k0, kx, ky, kz,
+                       window_lo, window_hi - window_lo + wp.vec3i(1, 1, 1), int(live))
+    elif physics and not kinematic:
         scatter_affine(node, body, base, w, q0, qx, qy, qz)
     elif kinematic and not physics:
         scatter_affine(kinematic_node, field, base, w, k0, kx, ky, kz)

@@ -230,6 +230,50 @@ def test_each_fields_box_is_the_box_of_its_particles_stencils():
             np.testing.assert_array_equal(rows[row, 3:], np.clip(base[sel].max(0) + 2, 0, top), err_msg=f"{lanes} {row}")
 
 
+def test_the_shared_window_scatter_gives_the_particle_scatter_sums():
+    """CUDA's P2G with blocks summed in a shared-memory window (``shared_scatter``; here 256 cooperative CPU lanes a
+    block, as on CUDA) puts the same mass and momentum on every field as the particle-by-particle scatter, to float
+    rounding: blocks of one avatar and its kinematic field, of the undriven block (no kinematic field) and one
+    straddling both bodies (scattered particle by particle) alike; then a frame runs to the same state."""
+    def p2g(windowed: bool) -> tuple[MPMSolver, dict]:
+        solver = contact_scene(True, pusher_length_m=0.1125)
+        if windowed:
+            solver._region_hosts = None  # the boxes from P2G's block reductions, as on CUDA
+        solver.begin_frame()
+        with cpu_blocks(windowed):
+            solver.clear_grids()
+            solver.particles_to_grid(1e-4)
+        return solver, solver.grid_numpy()
+
+    solver, windowed = p2g(True)
+    _, reference = p2g(False)
+    # the scene's blocks of 256: which fit one field and a window (the kernel's choice, counted here)
+    x, contact = solver.positions(), solver.model.contact_field.numpy()
+    kinematic = solver.model.kinematic_field.numpy()
+    base = np.floor((x - np.asarray(solver.grid.origin, np.float32)) * np.float32(1.0 / solver.grid.dx) - 0.5).astype(int)
+    kinds = []
+    for start in range(0, len(x), 256):
+        rows = slice(start, start + 256)
+        nodes = int(np.prod(base[rows].max(0) - base[rows].min(0) + 3))
+        one = len(set(contact[rows])) == 1 and len(set(kinematic[rows])) == 1 and nodes <= 4 * 256
+        kinds.append("mixed" if not one else ("driven" if kinematic[start] >= 0 else "free"))
+    assert {"driven", "free", "mixed"} <= set(kinds), kinds
+    for name in ("mass", "momentum", "kinematic_momentum"):
+        scale = np.abs(reference[name]).max()
+        assert scale > 0
+        np.testing.assert_allclose(windowed[name], reference[name], rtol=0, atol=2e-6 * scale, err_msg=name)
+        assert np.array_equal(windowed[name] != 0, reference[name] != 0) or name != "mass"
+    # a frame of substeps with the window, as on CUDA, against the CPU's own
+    on_cuda = contact_scene(True, pusher_length_m=0.1125)
+    on_cuda._region_hosts = None
+    on_cpu = contact_scene(True, pusher_length_m=0.1125)
+    with cpu_blocks(True):
+        on_cuda.advance_frame()
+    on_cpu.advance_frame()
+    np.testing.assert_allclose(on_cuda.positions(), on_cpu.positions(), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(on_cuda.velocities(), on_cpu.velocities(), rtol=0, atol=1e-4)
+
+
 @contextlib.contextmanager
 def cpu_blocks(on: bool):
     """CPU launches with ``block_dim`` cooperative lanes (Warp's experimental ``enable_cpu_blocks``), as CUDA
