@@ -64,7 +64,7 @@ _SCATTER_WINDOW = f"    constexpr int cap = {_WINDOW_NODES};\n" + """
 #endif
     const int lane = WP_TILE_THREAD_IDX, lanes = WP_TILE_BLOCK_DIM;
     const int nj = extent[1], nk = extent[2], count = extent[0] * nj * nk;
-    const int values = g >= 0 ? 8 : 4;
+    const int values = g < 0 ? 4 : (kinematic_mass ? 8 : 7);  // no kinematic mass where it is the physics field's
     for (int n = lane; n < count; n += lanes)
         for (int e = 0; e < values; ++e)
             acc[e * cap + n] = 0.0f;
@@ -98,12 +98,12 @@ _SCATTER_WINDOW = f"    constexpr int cap = {_WINDOW_NODES};\n" + """
                       make_float4(acc[n], acc[cap + n], acc[2 * cap + n], acc[3 * cap + n]));
             if (g >= 0)
                 atomicAdd(reinterpret_cast<float4*>(&wp::index(kinematic_node, g, i, j, k)),
-                          make_float4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], acc[7 * cap + n]));
+                          make_float4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], kinematic_mass ? acc[7 * cap + n] : 0.0f));
 #else
             wp::atomic_add(&wp::index(node, f, i, j, k), wp::vec4(acc[n], acc[cap + n], acc[2 * cap + n], acc[3 * cap + n]));
             if (g >= 0)
                 wp::atomic_add(&wp::index(kinematic_node, g, i, j, k),
-                               wp::vec4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], acc[7 * cap + n]));
+                               wp::vec4(acc[4 * cap + n], acc[5 * cap + n], acc[6 * cap + n], kinematic_mass ? acc[7 * cap + n] : 0.0f));
 #endif
         }
     }
@@ -141,12 +141,13 @@ def stencil(x: wp.vec3, origin: wp.vec3, inv_dx: float):
 @wp.func_native(_SCATTER_WINDOW)
 def scatter_window(node: wp.array4d(dtype=wp.vec4), kinematic_node: wp.array4d(dtype=wp.vec4), f: int, g: int,
                    base: wp.vec3i, w: wp.mat33, q0: wp.vec4, qx: wp.vec4, qy: wp.vec4, qz: wp.vec4, k0: wp.vec4,
-                   kx: wp.vec4, ky: wp.vec4, kz: wp.vec4, lo: wp.vec3i, extent: wp.vec3i, has: int):
+                   kx: wp.vec4, ky: wp.vec4, kz: wp.vec4, lo: wp.vec3i, extent: wp.vec3i, has: int, kinematic_mass: int):
     """P2G's scatter of a thread block whose particles all feed physics field ``f`` and kinematic field ``g`` (-1:
     none) and whose stencils lie in the window ``lo + [0, extent)`` (at most ``window_capacity()`` nodes): each
     lane's particle (``has``) adds ``w_abc (q0 + a qx + b qy + c qz)`` (and the kinematic ``k``'s) to its stencil's
     nodes in shared memory, then each node of the window with mass goes to the grids with one ``add_node`` per
-    grid. Called by every lane of the block."""
+    grid; the kinematic field's mass (``k0``'s w) only with ``kinematic_mass`` (else it is the physics field's and
+    stays 0: ``StepParams.kinematic_mass_shared``). Called by every lane of the block."""
     ...
 
 
@@ -270,7 +271,7 @@ def p2g(
     node, kinematic_node = grids.node, grids.kinematic_node
     if in_window:
         scatter_window(node, kinematic_node, window_field, window_kinematic, base, w, q0, qx, qy, qz, k0, kx, ky, kz,
-                       window_lo, window_hi - window_lo + wp.vec3i(1, 1, 1), int(live))
+                       window_lo, window_hi - window_lo + wp.vec3i(1, 1, 1), int(live), 1 - params.kinematic_mass_shared)
     elif physics and not kinematic:
         scatter_affine(node, body, base, w, q0, qx, qy, qz)
     elif kinematic and not physics:

@@ -115,13 +115,14 @@ def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
 
 
 def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float = 0.01, device="cpu",
-                  pusher_length_m: float = 0.1) -> MPMSolver:
+                  pusher_length_m: float = 0.1, target_contact: int = 1) -> MPMSolver:
     """A driven block (kinematic rig, contact field 0) sweeping along x into a free elastic block
     (contact field 1) that falls onto the ground: particles cross cells, two contact fields meet,
     the ground and a kinematic grid are in use. The pusher is ``pusher_length_m`` long along x (0.1: 512
-    particles; 0.1125: 576, so a block of 256 particles holds both bodies)."""
+    particles; 0.1125: 576, so a block of 256 particles holds both bodies). ``target_contact`` 0: one physics field
+    for both (the kinematic grid's mass is then not the physics field's)."""
     pusher = block([-0.2, 0.05, -0.05], [pusher_length_m, 0.1, 0.1], 0.0125, E=5e4, gravity=0.0, field=0, contact=0)
-    target = block([-0.06, 0.1, -0.04], [0.08, 0.08, 0.08], 0.0125, E=2e4, gravity=1.0, contact=1)
+    target = block([-0.06, 0.1, -0.04], [0.08, 0.08, 0.08], 0.0125, E=2e4, gravity=1.0, contact=target_contact)
     ps = ParticleSet.concatenate([pusher, target])
     rig = translating_rig(pusher, frames, frame_dt, (1.5, 0.0, 0.0))
     grid = GridSpec.from_bounds([-0.3, 0.0, -0.2], [0.4, 0.4, 0.2], 0.025)
@@ -230,13 +231,15 @@ def test_each_fields_box_is_the_box_of_its_particles_stencils():
             np.testing.assert_array_equal(rows[row, 3:], np.clip(base[sel].max(0) + 2, 0, top), err_msg=f"{lanes} {row}")
 
 
-def test_the_shared_window_scatter_gives_the_particle_scatter_sums():
+@pytest.mark.parametrize("target_contact", [1, 0])
+def test_the_shared_window_scatter_gives_the_particle_scatter_sums(target_contact):
     """CUDA's P2G with blocks summed in a shared-memory window (``shared_scatter``; here 256 cooperative CPU lanes a
     block, as on CUDA) puts the same mass and momentum on every field as the particle-by-particle scatter, to float
     rounding: blocks of one avatar and its kinematic field, of the undriven block (no kinematic field) and one
-    straddling both bodies (scattered particle by particle) alike; then a frame runs to the same state."""
+    straddling both bodies (scattered particle by particle) alike, with the kinematic grid's mass the physics
+    field's (two fields) or its own (one); then a frame runs to the same state."""
     def p2g(windowed: bool) -> tuple[MPMSolver, dict]:
-        solver = contact_scene(True, pusher_length_m=0.1125)
+        solver = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
         if windowed:
             solver._region_hosts = None  # the boxes from P2G's block reductions, as on CUDA
         solver.begin_frame()
@@ -258,15 +261,16 @@ def test_the_shared_window_scatter_gives_the_particle_scatter_sums():
         one = len(set(contact[rows])) == 1 and len(set(kinematic[rows])) == 1 and nodes <= 4 * 256
         kinds.append("mixed" if not one else ("driven" if kinematic[start] >= 0 else "free"))
     assert {"driven", "free", "mixed"} <= set(kinds), kinds
-    for name in ("mass", "momentum", "kinematic_momentum"):
+    assert solver.kinematic_mass_shared == (target_contact == 1)
+    for name in ("mass", "momentum", "kinematic_mass", "kinematic_momentum"):
         scale = np.abs(reference[name]).max()
         assert scale > 0
         np.testing.assert_allclose(windowed[name], reference[name], rtol=0, atol=2e-6 * scale, err_msg=name)
         assert np.array_equal(windowed[name] != 0, reference[name] != 0) or name != "mass"
     # a frame of substeps with the window, as on CUDA, against the CPU's own
-    on_cuda = contact_scene(True, pusher_length_m=0.1125)
+    on_cuda = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
     on_cuda._region_hosts = None
-    on_cpu = contact_scene(True, pusher_length_m=0.1125)
+    on_cpu = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
     with cpu_blocks(True):
         on_cuda.advance_frame()
     on_cpu.advance_frame()
