@@ -472,8 +472,8 @@ class SolverOptions:
             first where they feed one field and fit a window of ``K.transfer.window_capacity()`` nodes, then adds each
             node to the grids once (``K.transfer.scatter_window``); other blocks scatter particle by particle.
             It is meant for particles stored in grid order (``cell_order``; ``benchmark.py --particle-order
-            cell``), where a block's particles span a few hundred nodes. None (default): on. Results equal the particle-by-particle scatter's up to float summation order. The CPU
-            scatters particle by particle.
+            cell``), where a block's particles span a few hundred nodes. None (default): on. Results equal the
+            particle-by-particle scatter's up to float summation order. The CPU scatters particle by particle.
         cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): P2G's physics
             and kinematic scatters run as two launches, G2P (a gather: each particle reads the grid and
             writes only itself) as this many chunks of the particles, the grid clear and update as
@@ -1077,8 +1077,8 @@ class MPMSolver:
         result is the one launch's bit for bit. (A scatter split by particles would need a grid per thread
         and their sum, which cost what the threads saved: ``bench/NOTES.md``.)"""
         s = self.state if state is None else state
-        # The fields' boxes: folded by P2G itself on the CPU, by a block-reduced pass of its own on CUDA (P2G's
-        # per-particle atomics cost more there than the box saved; bench/NOTES.md).
+        # The fields' boxes: folded by P2G, particle by particle on the CPU, reduced per thread block first on CUDA
+        # (per-particle atomics cost more there than the box saved; bench/NOTES.md).
         mode = K.transfer.REGION_OFF
         if self._active_region:
             mode = K.transfer.REGION_BLOCKS if self._box_on_device else K.transfer.REGION_PARTICLES
