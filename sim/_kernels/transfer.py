@@ -6,6 +6,8 @@ Units: metres, seconds, kilograms, pascals. Node ``(i, j, k)`` sits at ``origin 
 
 from __future__ import annotations
 
+import os
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
@@ -24,6 +26,11 @@ P2G_BOTH, P2G_PHYSICS, P2G_KINEMATIC = 0, 1, 2  # ``p2g``'s ``part``
 # ``p2g``'s ``region_mode``: no boxes; each particle folds its own (the CPU); each thread block folds its particles'
 # reduced box (CUDA; the launch rounded up to whole blocks, ``region.fold_block_boxes``)
 REGION_OFF, REGION_PARTICLES, REGION_BLOCKS = 0, 1, 2
+#: Register cap (``__maxnreg__``) of P2G and G2P on CUDA, None: the compiler's choice. Uncapped, ptxas gives each ~146
+#: registers for sm_90, so only one block of 256 threads fits a multiprocessor (12.5 % occupancy); the cap trades
+#: occupancy for spills (bench/NOTES.md, session 16). ``$PIAVATAR_CUDA_MAX_REGISTERS`` (0: none) overrides it at
+#: import, for measuring.
+CUDA_MAX_REGISTERS = int(os.environ.get("PIAVATAR_CUDA_MAX_REGISTERS", "0")) or None
 
 
 @wp.func_native("""
@@ -165,7 +172,7 @@ def scatter_affine(grid: wp.array4d(dtype=wp.vec4), f: int, base: wp.vec3i, w: w
                 add_node(grid, f, base[0] + a, base[1] + b, base[2] + c, (wab * w[c, 2]) * (qb + float(c) * qz))
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=CUDA_MAX_REGISTERS)
 def p2g(
     model: ParticleModel,
     state: ParticleState,
@@ -309,7 +316,7 @@ def report_bad(health: wp.array(dtype=int), health_speed: wp.array(dtype=float),
             wp.atomic_max(health_speed, 0, speed)
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=CUDA_MAX_REGISTERS)
 def g2p(
     model: ParticleModel,
     state: ParticleState,
