@@ -361,10 +361,10 @@ class SimConfig:
     cuda_block_dim: Optional[Literal[32, 64, 128, 256, 512, 1024]] = _option(None, solver="cuda_block_dim")
     """Threads per block of the particle kernels (P2G, G2P) on CUDA; null (default): 256, fewer for scenes too
     small to give every multiprocessor 4 blocks. A tuning knob: results do not depend on it."""
-    shared_scatter: Optional[bool] = _option(None, solver="shared_scatter")
+    shared_scatter: bool = _option(False, solver="shared_scatter")
     """(CUDA) P2G sums each thread block's particles in shared memory first where they fit a window of nodes, then
-    adds each node once; null (default): on. A tuning knob: results equal the particle-by-particle scatter's up to
-    float summation order."""
+    adds each node once; off by default until it is timed on a GPU. A tuning knob: results equal the
+    particle-by-particle scatter's up to float summation order."""
     skip_idle: bool = _option(True, solver="skip_idle")
     """Simulate per frame only the bodies that need it: an avatar alone (nothing within 4 grid cells of
     its path through the frame), settled (within ``skip_idle_tolerance_m`` of its pose) and not stopped

@@ -472,8 +472,9 @@ class SolverOptions:
             first where they feed one field and fit a window of ``K.transfer.window_capacity()`` nodes, then adds each
             node to the grids once (``K.transfer.scatter_window``); other blocks scatter particle by particle.
             It is meant for particles stored in grid order (``cell_order``; ``benchmark.py --particle-order
-            cell``), where a block's particles span a few hundred nodes. None (default): on. Results equal the
-            particle-by-particle scatter's up to float summation order. The CPU scatters particle by particle.
+            cell``), where a block's particles span a few hundred nodes. Off by default until it is timed on a
+            GPU (``bench/NOTES.md``, session 16). Results equal the particle-by-particle scatter's up to float
+            summation order. The CPU scatters particle by particle.
         cpu_threads: Threads of the CPU kernels (Warp's CPU kernels run on one core each): P2G's physics
             and kinematic scatters run as two launches, G2P (a gather: each particle reads the grid and
             writes only itself) as this many chunks of the particles, the grid clear and update as
@@ -512,7 +513,7 @@ class SolverOptions:
     skip_idle: bool = False
     skip_idle_tolerance_m: float = 1.0e-3
     cuda_block_dim: int | None = None
-    shared_scatter: bool | None = None
+    shared_scatter: bool = False
     cpu_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -904,7 +905,7 @@ class MPMSolver:
         self._particle_block_dim = self._cuda_block_dim(options.cuda_block_dim)
         #: P2G's shared-memory window per thread block (``SolverOptions.shared_scatter``): where the boxes come from
         #: P2G's block reductions (CUDA, or tests emulating it on the CPU).
-        self._shared_scatter = options.shared_scatter is not False
+        self._shared_scatter = bool(options.shared_scatter)
 
         self.escaped = wp.zeros(1, dtype=int, device=dev)
         self._speed = wp.zeros(1, dtype=float, device=dev)

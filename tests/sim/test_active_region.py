@@ -115,7 +115,7 @@ def test_stress_of_a_zero_modulus_particle_is_not_evaluated():
 
 
 def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float = 0.01, device="cpu",
-                  pusher_length_m: float = 0.1, target_contact: int = 1) -> MPMSolver:
+                  pusher_length_m: float = 0.1, target_contact: int = 1, shared_scatter: bool = False) -> MPMSolver:
     """A driven block (kinematic rig, contact field 0) sweeping along x into a free elastic block
     (contact field 1) that falls onto the ground: particles cross cells, two contact fields meet,
     the ground and a kinematic grid are in use. The pusher is ``pusher_length_m`` long along x (0.1: 512
@@ -126,7 +126,8 @@ def contact_scene(active_region: bool | None, frames: int = 8, frame_dt: float =
     ps = ParticleSet.concatenate([pusher, target])
     rig = translating_rig(pusher, frames, frame_dt, (1.5, 0.0, 0.0))
     grid = GridSpec.from_bounds([-0.3, 0.0, -0.2], [0.4, 0.4, 0.2], 0.025)
-    opts = SolverOptions(frame_dt=frame_dt, substeps=10, contact_friction=0.2, active_region=active_region)
+    opts = SolverOptions(frame_dt=frame_dt, substeps=10, contact_friction=0.2, active_region=active_region,
+                         shared_scatter=shared_scatter)
     return MPMSolver(ps, grid, opts, [rig], device=device)
 
 
@@ -239,7 +240,7 @@ def test_the_shared_window_scatter_gives_the_particle_scatter_sums(target_contac
     straddling both bodies (scattered particle by particle) alike, with the kinematic grid's mass the physics
     field's (two fields) or its own (one); then a frame runs to the same state."""
     def p2g(windowed: bool) -> tuple[MPMSolver, dict]:
-        solver = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
+        solver = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact, shared_scatter=True)
         if windowed:
             solver._region_hosts = None  # the boxes from P2G's block reductions, as on CUDA
         solver.begin_frame()
@@ -268,7 +269,7 @@ def test_the_shared_window_scatter_gives_the_particle_scatter_sums(target_contac
         np.testing.assert_allclose(windowed[name], reference[name], rtol=0, atol=2e-6 * scale, err_msg=name)
         assert np.array_equal(windowed[name] != 0, reference[name] != 0) or name != "mass"
     # a frame of substeps with the window, as on CUDA, against the CPU's own
-    on_cuda = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
+    on_cuda = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact, shared_scatter=True)
     on_cuda._region_hosts = None
     on_cpu = contact_scene(True, pusher_length_m=0.1125, target_contact=target_contact)
     with cpu_blocks(True):
@@ -390,11 +391,12 @@ cuda_only = pytest.mark.skipif(not _cuda_available(), reason="needs a CUDA devic
 @cuda_only
 def test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box():
     """On CUDA (substeps graph-captured): the box equals the stencil box exactly (integer atomics),
-    and the state equals the whole-grid run up to float atomics' summation order (which also makes
+    and the state (also with P2G's shared-memory window, ``shared_scatter``) equals the whole-grid run up to float
+    atomics' summation order (which also makes
     two runs of the same solver differ); a stale or missed node would differ by far more."""
     runs = {}
-    for name, active in [("on", True), ("on_again", True), ("off", False)]:
-        solver = contact_scene(active, device="cuda:0", pusher_length_m=0.1125)
+    for name, active in [("on", True), ("on_again", True), ("off", False), ("window", True)]:
+        solver = contact_scene(active, device="cuda:0", pusher_length_m=0.1125, shared_scatter=name == "window")
         for _ in range(4):
             solver.advance_frame()
         runs[name] = snapshot(solver)
@@ -419,3 +421,5 @@ def test_cuda_active_region_matches_the_whole_grid_and_the_stencil_box():
         noise = np.abs(runs["on"][name] - runs["on_again"][name]).max()
         diff = np.abs(runs["on"][name] - runs["off"][name]).max()
         assert diff < atol, (name, diff, noise)
+        window = np.abs(runs["window"][name] - runs["off"][name]).max()  # P2G's shared-memory window per block
+        assert window < atol, (name, window, noise)

@@ -69,14 +69,16 @@ def _devices() -> list:
 
 
 @pytest.mark.parametrize("device", _devices())
-def test_p2g_puts_every_particles_mass_and_momentum_on_the_grids(device):
+@pytest.mark.parametrize("shared_scatter", [False, True])
+def test_p2g_puts_every_particles_mass_and_momentum_on_the_grids(device, shared_scatter):
     """One P2G of the driven block pushing into the free one (``test_active_region.contact_scene``): the grids
     hold the particles' total mass and momentum, physics and kinematic, as the quadratic B-spline's weights
     sum to 1 and its affine and stress terms to 0 about each particle (mass and momentum share a node's vec4,
-    added with one vector atomic on sm_90: a lost or misplaced component would show here)."""
+    added with one vector atomic on sm_90: a lost or misplaced component would show here); with CUDA's
+    shared-memory window per block too (``shared_scatter``; the CPU scatters particle by particle)."""
     from test_active_region import contact_scene
 
-    solver = contact_scene(True, device=device)
+    solver = contact_scene(True, device=device, shared_scatter=shared_scatter)
     for _ in range(2):
         solver.advance_frame()  # some stress, affine velocity and a kinematic field
     dt = 1e-4
