@@ -28,11 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
+from diag_vec_atomics import time_launches  # this script's folder is on sys.path when it runs
 
 from sim._kernels.transfer import add_node, stencil
 from sim.solver import cell_order
@@ -177,27 +177,6 @@ def scatter_shared(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), vk: w
         scatter_stencil(node, kinematic_node, base, w, value, kinematic_value)
 
 
-def time_launches(device, launch, repeat: int) -> float:
-    """ms per launch: ``repeat`` launches captured in one graph after one warm-up on CUDA; one launch on the CPU (the
-    check's launch compiled the kernel)."""
-    if not device.is_cuda:
-        t0 = time.perf_counter()
-        launch()
-        wp.synchronize_device(device)
-        return (time.perf_counter() - t0) * 1e3
-    launch()
-    wp.synchronize_device(device)
-    with wp.ScopedCapture(device=device) as cap:
-        for _ in range(repeat):
-            launch()
-    wp.capture_launch(cap.graph)
-    wp.synchronize_device(device)
-    t0 = time.perf_counter()
-    wp.capture_launch(cap.graph)
-    wp.synchronize_device(device)
-    return (time.perf_counter() - t0) * 1e3 / repeat
-
-
 def stencil_bases(x: np.ndarray, origin: np.ndarray, inv_dx: np.float32) -> np.ndarray:
     """Each particle's stencil base node (as ``stencil``, float32), flattened to one int64 key."""
     base = np.floor((x - origin) * inv_dx - np.float32(0.5)).astype(np.int64)
@@ -310,7 +289,8 @@ def run_scene(path: str, device, repeat: int, blocks: list[int]) -> dict:
             rounds = 2 if device.is_cuda else 1
             for _ in range(rounds):  # alternated
                 for kernel, launch in kernels.items():
-                    run["ms_per_launch"].setdefault(kernel, []).append(round(time_launches(device, launch, repeat), 4))
+                    ms = time_launches(device, launch, repeat if device.is_cuda else 1)
+                    run["ms_per_launch"].setdefault(kernel, []).append(round(ms, 4))
             for kernel in kernels:
                 ms = " ".join(f"{t:.4f}" for t in run["ms_per_launch"][kernel])
                 extra = ""
