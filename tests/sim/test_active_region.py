@@ -232,6 +232,35 @@ def test_each_fields_box_is_the_box_of_its_particles_stencils():
             np.testing.assert_array_equal(rows[row, 3:], np.clip(base[sel].max(0) + 2, 0, top), err_msg=f"{lanes} {row}")
 
 
+def test_an_odd_substep_count_leaves_the_boxes_in_the_first_buffer():
+    """The boxes alternate between two buffers substep by substep (the clear empties the next P2G's); a frame of an
+    odd count ends with them copied back into buffer 0, so every frame (a captured graph on CUDA) starts from the
+    same buffer. The box-strided run (as on CUDA) and the CPU's equal the whole-grid run bit for bit, frame after
+    frame (a clear of the wrong buffer's boxes would leave stale nodes behind)."""
+    def run(active: bool, cuda_like: bool = False) -> tuple[MPMSolver, list]:
+        solver = contact_scene(active)
+        solver.options.substeps = 3
+        if cuda_like:
+            solver._region_hosts = None
+            solver._box_threads = 97
+        states = []
+        for _ in range(4):
+            solver.advance_frame()
+            assert solver._region_index == 0
+            states.append(snapshot(solver))
+        return solver, states
+
+    solver, cuda_like = run(True, cuda_like=True)
+    _, cpu = run(True)
+    _, whole = run(False)
+    for frame, (a, b, c) in enumerate(zip(cuda_like, cpu, whole)):
+        for name in a:
+            assert np.array_equal(a[name], c[name]) and np.array_equal(b[name], c[name]), (frame, name)
+    rows = solver.region.numpy()
+    assert np.all(rows[:, 3:] >= rows[:, :3])  # every field's box is there
+    assert np.array_equal(rows, solver._regions[1].numpy())  # copied back after the odd count
+
+
 @pytest.mark.parametrize("target_contact", [1, 0])
 def test_the_shared_window_scatter_gives_the_particle_scatter_sums(target_contact):
     """CUDA's P2G with blocks summed in a shared-memory window (``shared_scatter``; here 256 cooperative CPU lanes a
