@@ -45,14 +45,11 @@ for s in ag default smplx; do
   step "kernels_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_${s}.json 2>&1 | tail -1"
 done
 step kernels_ag4 150 "$S/scene_ag4_n4.npz" bash -c "python3 scripts/benchmark.py $S/scene_ag4_n4.npz --device $DEV --frames 2 --warmup 2 --kernel-times --out $OUT/kernels_ag4.json 2>&1 | tail -1"
-# issue 14 (session 16): the whole substep with P2G's shared-memory window per block on and off, the particles as
-# prepared and in grid order (sim.cell_order), alternated
-step window_ab 240 "$S/scene_ag_n1.npz $S/scene_default_n1.npz $S/scene_smplx_n1.npz" bash -c "for s in smplx default ag; do for r in 1; do for o in input cell; do for w in false true; do python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --particle-order \$o --solver-option shared_scatter=\$w --out /tmp/window.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/window.json')); print('window', '\$s', '\$o', 'shared_scatter=\$w', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done; done; done"
 # issue 14 (session 16): P2G and G2P capped at fewer registers (PIAVATAR_CUDA_MAX_REGISTERS; 0: the compiler's ~146,
 # one block of 256 per SM), with the shared window on and off, the particles as prepared and in grid order
 # REGS_SCENES / REGS_CONFIGS / REGS_LIMIT_S narrow it for a short device budget
 : "${REGS_SCENES:=default ag}" "${REGS_LIMIT_S:=330}"
-: "${REGS_CONFIGS:='0 false input' '0 true input' '0 true cell' '128 true cell' '80 true cell' '128 true input' '128 false cell'}"
+: "${REGS_CONFIGS:='0 false input' '0 true input' '0 false cell' '0 true cell' '128 true cell' '80 true cell' '128 true input' '128 false cell'}"
 step regs_ab "$REGS_LIMIT_S" "$S/scene_ag_n1.npz $S/scene_default_n1.npz" bash -c "for s in $REGS_SCENES; do for c in $REGS_CONFIGS; do set -- \$c; PIAVATAR_CUDA_MAX_REGISTERS=\$1 python3 scripts/benchmark.py $S/scene_\${s}_n1.npz --device $DEV --frames 4 --warmup 2 --particle-order \$3 --solver-option shared_scatter=\$2 --out /tmp/regs.json > /dev/null 2>&1; python3 -c \"import json; d = json.load(open('/tmp/regs.json')); print('regs', '\$s', 'max_registers=\$1', 'shared_scatter=\$2', '\$3', round(d['ms_per_substep'], 4), {k: round(v, 4) for k, v in (d.get('regions_ms') or {}).items()})\"; done; done"
 # issue 14 (session 16): at AG scale, smaller blocks for P2G and G2P (ptxas gives them ~146 registers: one block of
 # 256 threads per SM, three of 128), alternated
@@ -61,7 +58,6 @@ for s in ag default smplx; do
   step "plain_best_$s" 150 "$S/scene_${s}_n1.npz $R" bash -c "PIAVATAR_CUDA_MAX_REGISTERS=128 python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds 2 --plain-reference $R --particle-order cell --solver-option shared_scatter=true --out $OUT/best_${s}.json 2>&1 | tail -2"
 done
 for s in ag default smplx; do
-  step "plain_cell_$s" 200 "$S/scene_${s}_n1.npz $R" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 4 --warmup 2 --compare-plain --rounds $ROUNDS --plain-reference $R --particle-order cell --solver-option shared_scatter=true --out $OUT/cell_${s}.json 2>&1 | tail -2"
   step "kernels_cell_$s" 100 "$S/scene_${s}_n1.npz" bash -c "python3 scripts/benchmark.py $S/scene_${s}_n1.npz --device $DEV --frames 2 --warmup 2 --kernel-times --particle-order cell --solver-option shared_scatter=true --out $OUT/kernels_cell_${s}.json 2>&1 | tail -1; python3 -c \"import json; print(json.load(open('$OUT/kernels_cell_${s}.json'))['kernel_ms'])\""
 done
 # issue 14 (session 16): what bounds P2G, G2P and the grid update at AG scale, from the hardware counters (Nsight

@@ -7,6 +7,7 @@ Units: metres, seconds, kilograms, pascals. Node ``(i, j, k)`` sits at ``origin 
 from __future__ import annotations
 
 import os
+import warnings
 
 import warp as wp
 
@@ -30,7 +31,15 @@ REGION_OFF, REGION_PARTICLES, REGION_BLOCKS = 0, 1, 2
 #: registers for sm_90, so only one block of 256 threads fits a multiprocessor (12.5 % occupancy); the cap trades
 #: occupancy for spills (bench/NOTES.md, session 16). ``$PIAVATAR_CUDA_MAX_REGISTERS`` (0: none) overrides it at
 #: import, for measuring.
-CUDA_MAX_REGISTERS = int(os.environ.get("PIAVATAR_CUDA_MAX_REGISTERS", "0")) or None
+def _max_registers(value: str) -> int | None:
+    if not value.strip().isdigit():
+        warnings.warn(f"PIAVATAR_CUDA_MAX_REGISTERS={value!r} is not a whole number of registers (0: none); ignored",
+                      stacklevel=2)
+        return None
+    return int(value) or None
+
+
+CUDA_MAX_REGISTERS = _max_registers(os.environ.get("PIAVATAR_CUDA_MAX_REGISTERS", "0"))
 
 
 @wp.func_native("""
@@ -217,13 +226,13 @@ def p2g(
     x = state.x
     num_particles = x.shape[0]
     in_window = False
-    window_lo, window_hi, window_field, window_kinematic = wp.vec3i(), wp.vec3i(), int(-1), int(-1)
+    window_lo, window_extent, window_field, window_kinematic = wp.vec3i(), wp.vec3i(), int(-1), int(-1)
     if region_mode == REGION_BLOCKS:  # every thread of the block, before any leaves
         window_lo, window_hi, window_field, window_kinematic = fold_block_boxes(
             model, state, grids, num_kinematic_fields, region, tid, part != P2G_KINEMATIC, part != P2G_PHYSICS)
-        extent = window_hi - window_lo + wp.vec3i(1, 1, 1)
+        window_extent = window_hi - window_lo + wp.vec3i(1, 1, 1)
         in_window = (windowed != 0 and part == P2G_BOTH and window_field >= 0 and window_kinematic >= -1
-                     and extent[0] * extent[1] * extent[2] <= window_capacity())  # the same in the whole block
+                     and window_extent[0] * window_extent[1] * window_extent[2] <= window_capacity())  # block-uniform
         if tid >= num_particles and not in_window:
             return
     p = wp.min(tid, num_particles - 1)  # a lane past the end reads the last particle and adds nothing
@@ -278,7 +287,7 @@ def p2g(
     node, kinematic_node = grids.node, grids.kinematic_node
     if in_window:
         scatter_window(node, kinematic_node, window_field, window_kinematic, base, w, q0, qx, qy, qz, k0, kx, ky, kz,
-                       window_lo, window_hi - window_lo + wp.vec3i(1, 1, 1), int(live), 1 - params.kinematic_mass_shared)
+                       window_lo, window_extent, int(live), 1 - params.kinematic_mass_shared)
     elif physics and not kinematic:
         scatter_affine(node, body, base, w, q0, qx, qy, qz)
     elif kinematic and not physics:
